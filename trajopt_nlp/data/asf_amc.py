@@ -1,0 +1,327 @@
+"""Acclaim ASF (skeleton) and AMC (motion) reader, as used by HDM05 and CMU.
+
+No maintained parser exists on PyPI, so this is a small one. It follows the file's own
+declarations: ``:units length`` (the Acclaim convention: inches / length, so metres =
+value * 0.0254 / length), ``angle deg|rad``, each bone's ``axis`` pre-rotation with its Euler
+order, and ``dof`` order. Files are read as Latin-1 (HDM05 headers are not UTF-8).
+"""
+
+from __future__ import annotations
+
+import re
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from trajopt_nlp.data.errors import MotionFileError
+from trajopt_nlp.data.motion import Motion
+from trajopt_nlp.data.skeleton import Bone, Skeleton
+from trajopt_nlp.rotations import (
+    Y_UP_TO_Z_UP,
+    euler_to_matrix,
+    make_rotvec_continuous,
+    matrix_to_rotvec,
+)
+
+INCH = 0.0254
+_ROT_DOFS = {"rx": "x", "ry": "y", "rz": "z"}
+
+
+class AsfSkeleton:
+    """An ASF file parsed: the project :class:`Skeleton` plus what AMC decoding needs."""
+
+    def __init__(self, skeleton: Skeleton, root_order: list[str], root_axis: np.ndarray,
+                 dof_names: dict[str, list[str]], to_metres: float, to_radians: float) -> None:
+        self.skeleton = skeleton
+        self.root_order = root_order  # e.g. ['tx','ty','tz','rx','ry','rz']
+        self.root_axis = root_axis  # C of the root, source frame
+        self.dof_names = dof_names  # bone -> ['rx','rz'] as listed in the file
+        self.to_metres = to_metres
+        self.to_radians = to_radians
+
+
+def _floats(tokens: list[str], path: Path, line: int, n: int | None = None) -> list[float]:
+    try:
+        vals = [float(t) for t in tokens]
+    except ValueError as e:
+        raise MotionFileError(str(path), line, f"expected numbers, got {' '.join(tokens)!r}") from e
+    if n is not None and len(vals) != n:
+        raise MotionFileError(str(path), line, f"expected {n} numbers, got {len(vals)}")
+    if not all(np.isfinite(vals)):
+        raise MotionFileError(str(path), line, "non-finite number")
+    return vals
+
+
+def _axis_matrix(angles: list[float], order: str, to_rad: float, path: Path, line: int) -> np.ndarray:
+    order = order.lower()
+    if sorted(order) != ["x", "y", "z"]:
+        raise MotionFileError(str(path), line, f"bad axis order {order!r}")
+    return euler_to_matrix(np.asarray(angles) * to_rad, order)
+
+
+@lru_cache(maxsize=64)
+def _read_asf_cached(path: str, mtime: float) -> AsfSkeleton:
+    return _parse_asf(Path(path))
+
+
+def read_asf(path: str | Path) -> AsfSkeleton:
+    """Parse an ASF skeleton file (cached per path and modification time)."""
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"ASF file not found: {p}")
+    return _read_asf_cached(str(p.resolve()), p.stat().st_mtime)
+
+
+def _parse_asf(path: Path) -> AsfSkeleton:
+    lines = path.read_text(encoding="latin-1").splitlines()
+    length_unit, angle_unit = 1.0, "deg"
+    root_order: list[str] = []
+    root_axis_order, root_orient = "xyz", [0.0, 0.0, 0.0]
+    raw_bones: dict[str, dict] = {}
+    hierarchy: dict[str, list[str]] = {}
+    section = None
+    cur: dict | None = None
+    i = 0
+    while i < len(lines):
+        ln = i + 1
+        toks = lines[i].split()
+        i += 1
+        if not toks or toks[0].startswith("#"):
+            continue
+        key = toks[0].lower()
+        if key.startswith(":"):
+            section = key
+            if section not in (":version", ":name", ":units", ":documentation", ":root", ":bonedata",
+                               ":hierarchy", ":skin"):
+                raise MotionFileError(str(path), ln, f"unknown ASF section {toks[0]!r}")
+            continue
+        if section == ":units":
+            if key == "length":
+                length_unit = _floats(toks[1:2], path, ln, 1)[0]
+                if length_unit <= 0:
+                    raise MotionFileError(str(path), ln, "length unit must be positive")
+            elif key == "angle":
+                if len(toks) < 2 or toks[1].lower() not in ("deg", "rad"):
+                    raise MotionFileError(str(path), ln, "angle unit must be deg or rad")
+                angle_unit = toks[1].lower()
+        elif section == ":root":
+            if key == "order":
+                root_order = [t.lower() for t in toks[1:]]
+                bad = [t for t in root_order if t not in ("tx", "ty", "tz", "rx", "ry", "rz")]
+                if bad or len(set(root_order)) != len(root_order):
+                    raise MotionFileError(str(path), ln, f"bad root order {toks[1:]}")
+            elif key == "axis":
+                if len(toks) != 2:
+                    raise MotionFileError(str(path), ln, "root axis needs one Euler order, e.g. XYZ")
+                root_axis_order = toks[1].lower()
+            elif key == "orientation":
+                root_orient = _floats(toks[1:], path, ln, 3)
+        elif section == ":bonedata":
+            if key == "begin":
+                cur = {"line": ln, "dof": [], "limits": []}
+            elif key == "end":
+                if cur is None or "name" not in cur:
+                    raise MotionFileError(str(path), ln, "bone block without a name")
+                for need in ("direction", "length", "axis"):
+                    if need not in cur:
+                        raise MotionFileError(str(path), cur["line"], f"bone {cur['name']!r} has no {need}")
+                raw_bones[cur["name"]] = cur
+                cur = None
+            elif cur is None:
+                raise MotionFileError(str(path), ln, f"{toks[0]!r} outside a begin/end bone block")
+            elif key == "name":
+                cur["name"] = toks[1]
+            elif key == "direction":
+                cur["direction"] = _floats(toks[1:], path, ln, 3)
+            elif key == "length":
+                cur["length"] = _floats(toks[1:2], path, ln, 1)[0]
+            elif key == "axis":
+                if len(toks) != 5:
+                    raise MotionFileError(str(path), ln, "axis needs three angles and an order")
+                cur["axis"] = (_floats(toks[1:4], path, ln, 3), toks[4], ln)
+            elif key == "dof":
+                dofs = [t.lower() for t in toks[1:]]
+                bad = [d for d in dofs if d not in _ROT_DOFS]
+                if bad:
+                    raise MotionFileError(str(path), ln, f"unsupported bone DOF {bad} (only rx, ry, rz)")
+                cur["dof"] = dofs
+            elif key == "limits":
+                text = " ".join(toks[1:])
+                while text.count("(") < len(cur["dof"]) and i < len(lines):
+                    text += " " + lines[i]
+                    i += 1
+                pairs = re.findall(r"\(\s*([^\s()]+)\s+([^\s()]+)\s*\)", text)
+                if len(pairs) != len(cur["dof"]):
+                    raise MotionFileError(str(path), ln, f"{len(pairs)} limits for {len(cur['dof'])} DOF")
+                try:
+                    cur["limits"] = [(float(a), float(b)) for a, b in pairs]
+                except ValueError as e:
+                    raise MotionFileError(str(path), ln, f"bad limits {text!r}") from e
+        elif section == ":hierarchy":
+            if key in ("begin", "end"):
+                continue
+            hierarchy[toks[0]] = toks[1:]
+    if not raw_bones:
+        raise MotionFileError(str(path), None, "no :bonedata found (not an ASF file?)")
+    if not root_order:
+        raise MotionFileError(str(path), None, "no root order found")
+    if not hierarchy:
+        raise MotionFileError(str(path), None, "no :hierarchy found")
+
+    to_m = INCH / length_unit
+    to_rad = np.pi / 180.0 if angle_unit == "deg" else 1.0
+    parent_of: dict[str, str | None] = {}
+    for parent, children in hierarchy.items():
+        if parent != "root" and parent not in raw_bones:
+            raise MotionFileError(str(path), None, f"hierarchy names unknown bone {parent!r}")
+        for c in children:
+            if c not in raw_bones:
+                raise MotionFileError(str(path), None, f"hierarchy names unknown bone {c!r}")
+            parent_of[c] = None if parent == "root" else parent
+    # topological order: walk from the root in hierarchy order
+    order: list[str] = []
+    stack = list(reversed(hierarchy.get("root", [])))
+    while stack:
+        b = stack.pop()
+        order.append(b)
+        stack.extend(reversed(hierarchy.get(b, [])))
+    unattached = sorted(set(raw_bones) - set(order))
+    if unattached:
+        raise MotionFileError(str(path), None, f"bones not in the hierarchy: {unattached}")
+
+    bones = []
+    for name in order:
+        rb = raw_bones[name]
+        d = np.asarray(rb["direction"], dtype=float)
+        nd = np.linalg.norm(d)
+        if nd < 1e-9:
+            raise MotionFileError(str(path), rb["line"], f"bone {name!r} has a zero direction")
+        end_src = rb["length"] * to_m * d / nd
+        parent = parent_of[name]
+        if parent is None:
+            offset_src = np.zeros(3)
+        else:
+            pb = raw_bones[parent]
+            pd = np.asarray(pb["direction"], dtype=float)
+            offset_src = pb["length"] * to_m * pd / np.linalg.norm(pd)
+        ang, ax_order, ax_line = rb["axis"]
+        c_src = _axis_matrix(ang, ax_order, to_rad, path, ax_line)
+        dofs = tuple(_ROT_DOFS[x] for x in rb["dof"])
+        limits = {_ROT_DOFS[x]: (lo * to_rad, hi * to_rad) for x, (lo, hi) in zip(rb["dof"], rb["limits"],
+                                                                                     strict=False)}
+        bones.append(Bone(
+            name=name, parent=parent,
+            offset=Y_UP_TO_Z_UP @ offset_src,
+            axis=Y_UP_TO_Z_UP @ c_src,
+            dofs=dofs, limits=limits,
+            end_offset=Y_UP_TO_Z_UP @ end_src,
+        ))
+    skel = Skeleton(name=path.stem, bones=tuple(bones), source=str(path))
+    root_axis = _axis_matrix(root_orient, root_axis_order, to_rad, path, 0)
+    dof_names = {n: raw_bones[n]["dof"] for n in order}
+    return AsfSkeleton(skel, root_order, root_axis, dof_names, to_m, to_rad)
+
+
+def find_asf(amc_path: Path) -> Path:
+    """The ASF beside an AMC: ``HDM_bd_xxx.amc`` → ``HDM_bd.asf``, else the only ASF in the folder."""
+    m = re.match(r"^(HDM_[A-Za-z]+)_", amc_path.name)
+    if m and (amc_path.parent / f"{m.group(1)}.asf").is_file():
+        return amc_path.parent / f"{m.group(1)}.asf"
+    prefix = amc_path.name.split("_")[0]
+    cands = sorted(amc_path.parent.glob("*.asf"))
+    same = [c for c in cands if c.stem == prefix]
+    if same:
+        return same[0]
+    if len(cands) == 1:
+        return cands[0]
+    raise FileNotFoundError(
+        f"no ASF skeleton found for {amc_path} ({len(cands)} candidates); pass asf=... explicitly")
+
+
+def _fps_from_name(path: Path) -> float | None:
+    m = re.search(r"_(\d+)\.amc$", path.name, flags=re.IGNORECASE)
+    return float(m.group(1)) if m and 10 <= int(m.group(1)) <= 1000 else None
+
+
+def read_amc(path: str | Path, asf: str | Path | None = None, fps: float | None = None) -> Motion:
+    """Read an AMC motion with its ASF skeleton into a :class:`Motion` (Z up, metres, radians).
+
+    ``fps`` defaults to the ``_120`` suffix of HDM05 names, else 120 (the Acclaim default).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"AMC file not found: {path}")
+    asf_path = Path(asf) if asf is not None else find_asf(path)
+    sk = read_asf(asf_path)
+    fps = float(fps or _fps_from_name(path) or 120.0)
+    bones_with_dof = [b for b in sk.skeleton.bones if b.dofs]
+    needed = {"root": len(sk.root_order), **{b.name: len(b.dofs) for b in bones_with_dof}}
+    known = {"root"} | set(sk.skeleton.bone_names)
+
+    frames: list[dict[str, list[float]]] = []
+    cur: dict[str, list[float]] | None = None
+    cur_line = 0
+    lines = path.read_text(encoding="latin-1").splitlines()
+
+    def close(frame: dict | None, line: int) -> None:
+        if frame is None:
+            return
+        missing = [k for k in needed if k not in frame]
+        if missing:
+            raise MotionFileError(str(path), line, f"frame {len(frames) + 1} is missing {missing} (truncated?)")
+        frames.append(frame)
+
+    for i, raw in enumerate(lines):
+        ln = i + 1
+        toks = raw.split()
+        if not toks or toks[0].startswith("#") or toks[0].startswith(":"):
+            continue
+        if len(toks) == 1 and toks[0].isdigit():
+            close(cur, cur_line)
+            if int(toks[0]) != len(frames) + 1:
+                raise MotionFileError(str(path), ln, f"frame number {toks[0]}, expected {len(frames) + 1}")
+            cur, cur_line = {}, ln
+            continue
+        if cur is None:
+            raise MotionFileError(str(path), ln, f"data before the first frame number: {raw.strip()!r}")
+        name = toks[0]
+        if name not in known:
+            raise MotionFileError(str(path), ln, f"unknown bone {name!r} for skeleton {asf_path.name}")
+        n = needed.get(name, 0)
+        cur[name] = _floats(toks[1:], path, ln, n)
+    close(cur, cur_line if cur is not None else len(lines))
+    if not frames:
+        raise MotionFileError(str(path), None, "no frames found (empty or not an AMC file?)")
+    return _frames_to_motion(sk, frames, fps, str(path))
+
+
+def _frames_to_motion(sk: AsfSkeleton, frames: list[dict], fps: float, source: str) -> Motion:
+    n = len(frames)
+    root = np.asarray([f["root"] for f in frames], dtype=float)
+    t_idx = [sk.root_order.index(a) for a in ("tx", "ty", "tz")] if all(
+        a in sk.root_order for a in ("tx", "ty", "tz")) else None
+    translation = np.zeros((n, 3)) if t_idx is None else root[:, t_idx] * sk.to_metres
+    rot_cols = [j for j, a in enumerate(sk.root_order) if a.startswith("r")]
+    rot_order = "".join(sk.root_order[j][1] for j in rot_cols)
+    m_root = euler_to_matrix(root[:, rot_cols] * sk.to_radians, rot_order)
+    c = sk.root_axis
+    r_world = Y_UP_TO_Z_UP @ c @ m_root @ c.T @ Y_UP_TO_Z_UP.T
+    parts = {"base.translation": translation @ Y_UP_TO_Z_UP.T}
+    # all exp-maps (base and 3-DOF bones) are made continuous in one vectorised pass
+    names3 = ["base.rotation"]
+    rv = [matrix_to_rotvec(r_world)]
+    for b in sk.skeleton.bones:
+        if not b.dofs:
+            continue
+        vals = np.asarray([f[b.name] for f in frames], dtype=float) * sk.to_radians  # file dof order
+        if len(b.dofs) == 3:
+            names3.append(b.name)
+            rv.append(matrix_to_rotvec(euler_to_matrix(vals, b.dofs)))
+        else:
+            parts[b.name] = np.unwrap(vals, axis=0)
+    rv_all = make_rotvec_continuous(np.stack(rv, axis=1))
+    for k, name in enumerate(names3):
+        parts[name] = rv_all[:, k]
+    layout = sk.skeleton.layout()
+    return Motion(sk.skeleton, fps, layout.pack(parts), source)

@@ -1,0 +1,93 @@
+"""A motion clip: states over time on a skeleton, plus rotation-correct resampling."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from trajopt_nlp.data.skeleton import Skeleton, StateLayout
+from trajopt_nlp.rotations import make_rotvec_continuous
+
+
+@dataclass
+class Motion:
+    """``states`` [N, D] on ``skeleton`` sampled at ``fps``; layout is ``skeleton.layout()``."""
+
+    skeleton: Skeleton
+    fps: float
+    states: np.ndarray
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        self.states = np.asarray(self.states, dtype=float)
+        d = self.layout.dim
+        if self.states.ndim != 2 or self.states.shape[1] != d:
+            raise ValueError(f"Motion {self.source!r}: states must be [N, {d}], got {self.states.shape}")
+        if not np.all(np.isfinite(self.states)):
+            raise ValueError(f"Motion {self.source!r}: states contain NaN or inf")
+        if not self.fps > 0:
+            raise ValueError(f"Motion {self.source!r}: fps must be positive, got {self.fps}")
+
+    @property
+    def layout(self) -> StateLayout:
+        return self.skeleton.layout()
+
+    def __len__(self) -> int:
+        return self.states.shape[0]
+
+    @property
+    def duration(self) -> float:
+        return (len(self) - 1) / self.fps
+
+    @property
+    def base_translation(self) -> np.ndarray:
+        return self.states[:, 0:3]
+
+    @property
+    def base_rotation(self) -> np.ndarray:
+        """Base orientation as rotation vectors [N, 3] (world frame)."""
+        return self.states[:, 3:6]
+
+    @property
+    def joint_rotations(self) -> dict[str, np.ndarray]:
+        """Per moving bone: exp-map [N, 3] (3-DOF) or Euler angles [N, k] (1-/2-DOF)."""
+        parts = self.layout.unpack(self.states)
+        return {k: v for k, v in parts.items() if not k.startswith("base.")}
+
+    def window(self, start: int, stop: int) -> Motion:
+        if not 0 <= start < stop <= len(self):
+            raise IndexError(f"window [{start}, {stop}) outside a motion of {len(self)} frames")
+        return Motion(self.skeleton, self.fps, self.states[start:stop].copy(), self.source)
+
+    def resample(self, fps: float) -> Motion:
+        """Resample to ``fps``: slerp for rotation vectors, linear for translations and angles.
+
+        Integer decimation (e.g. 120 → 24 Hz) hits original frames exactly.
+        """
+        if fps <= 0:
+            raise ValueError(f"fps must be positive, got {fps}")
+        return Motion(self.skeleton, fps, resample_states(self.layout, self.states, self.fps, fps), self.source)
+
+
+def resample_states(layout: StateLayout, states: np.ndarray, fps_in: float, fps_out: float) -> np.ndarray:
+    """Rotation-correct resampling of a state sequence [N, D] from ``fps_in`` to ``fps_out``."""
+    n = states.shape[0]
+    t_in = np.arange(n) / fps_in
+    n_out = int(np.floor(t_in[-1] * fps_out + 1e-9)) + 1
+    t_out = np.arange(n_out) / fps_out
+    ratio = fps_in / fps_out
+    if abs(ratio - round(ratio)) < 1e-9:
+        return states[:: int(round(ratio))][:n_out].copy()
+    out = np.empty((n_out, states.shape[1]))
+    for b in layout.blocks:
+        x = states[:, b.slice]
+        if b.kind == "rotvec" and n > 1:
+            slerp = Slerp(t_in, Rotation.from_rotvec(x))
+            rv = slerp(np.clip(t_out, 0, t_in[-1])).as_rotvec()
+            # start from the input's first representative, so both sequences agree on 2π offsets
+            out[:, b.slice] = make_rotvec_continuous(np.concatenate([x[:1], rv]))[1:]
+        else:
+            out[:, b.slice] = np.stack([np.interp(t_out, t_in, x[:, j]) for j in range(b.size)], axis=1)
+    return out
