@@ -56,16 +56,36 @@ def make_rotvec_continuous(rotvecs: np.ndarray) -> np.ndarray:
     rv = np.array(rotvecs, dtype=float, copy=True)
     if rv.shape[0] < 2:
         return rv
-    theta = np.linalg.norm(rv, axis=-1, keepdims=True)
-    axis = np.where(theta > 1e-12, rv / np.maximum(theta, 1e-300), 0.0)
-    ks = np.arange(-2, 3, dtype=float)
+    theta = np.linalg.norm(rv, axis=-1)
+    axis = np.where(theta[..., None] > 1e-12, rv / np.maximum(theta, 1e-300)[..., None], 0.0)
+    two_pi = 2.0 * np.pi
+    # The candidates a (θ + 2πk) lie on a line; the one closest to the previous vector p has
+    # θ + 2πk closest to a·p, so k = round((a·p - θ) / 2π): O(1) numpy calls per frame.
+    # A (near-)identity has no axis; continue along the previous vector's (multiples of 2π).
+    small = theta <= 1e-12
+    any_small = bool(small[1:].any())
+    prev = rv[0]
     for i in range(1, rv.shape[0]):
-        # candidates [..., 5, 3]
-        cand = axis[i][..., None, :] * (theta[i][..., None, :] + 2.0 * np.pi * ks[:, None])
-        dist = np.linalg.norm(cand - rv[i - 1][..., None, :], axis=-1)
-        best = np.argmin(dist, axis=-1)
-        rv[i] = np.take_along_axis(cand, best[..., None, None], axis=-2)[..., 0, :]
+        a, th = axis[i], theta[i]
+        if any_small and small[i].any():
+            pn = np.linalg.norm(prev, axis=-1, keepdims=True)
+            a = np.where(small[i][..., None], prev / np.maximum(pn, 1e-300), a)
+        k = np.round(((a * prev).sum(axis=-1) - th) / two_pi)
+        prev = a * (th + two_pi * k)[..., None]
+        rv[i] = prev
     return rv
+
+
+def continuous_angles(angles: np.ndarray) -> np.ndarray:
+    """Euler-angle sequences [N, ...]: first frame wrapped to (-π, π], then 2π jumps removed.
+
+    Same rotations, but clips agree on the 2π offset (e.g. 268° and -92° both start at -92°).
+    """
+    a = np.array(angles, dtype=float, copy=True)
+    if a.shape[0] == 0:
+        return a
+    first = wrap_angle(a[:1])
+    return np.unwrap(np.concatenate([first, a[1:]], axis=0), axis=0)
 
 
 def wrap_angle(x: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ order, and ``dof`` order. Files are read as Latin-1 (HDM05 headers are not UTF-8
 
 from __future__ import annotations
 
+import math
 import re
 from functools import lru_cache
 from pathlib import Path
@@ -19,6 +20,7 @@ from trajopt_nlp.data.motion import Motion
 from trajopt_nlp.data.skeleton import Bone, Skeleton
 from trajopt_nlp.rotations import (
     Y_UP_TO_Z_UP,
+    continuous_angles,
     euler_to_matrix,
     make_rotvec_continuous,
     matrix_to_rotvec,
@@ -148,7 +150,8 @@ def _parse_asf(path: Path) -> AsfSkeleton:
                 cur["dof"] = dofs
             elif key == "limits":
                 text = " ".join(toks[1:])
-                while text.count("(") < len(cur["dof"]) and i < len(lines):
+                # continuation lines hold only "(lo hi)" pairs; never swallow the next keyword
+                while text.count("(") < len(cur["dof"]) and i < len(lines) and lines[i].lstrip().startswith("("):
                     text += " " + lines[i]
                     i += 1
                 pairs = re.findall(r"\(\s*([^\s()]+)\s+([^\s()]+)\s*\)", text)
@@ -259,49 +262,118 @@ def read_amc(path: str | Path, asf: str | Path | None = None, fps: float | None 
     needed = {"root": len(sk.root_order), **{b.name: len(b.dofs) for b in bones_with_dof}}
     known = {"root"} | set(sk.skeleton.bone_names)
 
+    lines = path.read_text(encoding="latin-1").splitlines()
+    fast = _parse_amc_fast(lines, needed, known)
+    if fast is not None:
+        return _frames_to_motion(sk, fast, fps, str(path))
+
+    # careful line-by-line pass: accepts any valid layout and names the line of any error
     frames: list[dict[str, list[float]]] = []
     cur: dict[str, list[float]] | None = None
     cur_line = 0
-    lines = path.read_text(encoding="latin-1").splitlines()
+    needed_keys = needed.keys()
+    spath = str(path)
 
     def close(frame: dict | None, line: int) -> None:
         if frame is None:
             return
-        missing = [k for k in needed if k not in frame]
-        if missing:
-            raise MotionFileError(str(path), line, f"frame {len(frames) + 1} is missing {missing} (truncated?)")
+        if not needed_keys <= frame.keys():
+            missing = [k for k in needed if k not in frame]
+            raise MotionFileError(spath, line, f"frame {len(frames) + 1} is missing {missing} (truncated?)")
         frames.append(frame)
 
-    for i, raw in enumerate(lines):
-        ln = i + 1
+    # hot loop (HDM05: ~70k frames, 2M lines): plain Python, no numpy call per line
+    isfinite = math.isfinite
+    for ln, raw in enumerate(lines, 1):
         toks = raw.split()
-        if not toks or toks[0].startswith("#") or toks[0].startswith(":"):
+        if not toks:
             continue
-        if len(toks) == 1 and toks[0].isdigit():
+        name = toks[0]
+        if name[0] in "#:":
+            continue
+        if len(toks) == 1 and name.isdigit():
             close(cur, cur_line)
-            if int(toks[0]) != len(frames) + 1:
-                raise MotionFileError(str(path), ln, f"frame number {toks[0]}, expected {len(frames) + 1}")
+            if int(name) != len(frames) + 1:
+                raise MotionFileError(spath, ln, f"frame number {name}, expected {len(frames) + 1}")
             cur, cur_line = {}, ln
             continue
         if cur is None:
-            raise MotionFileError(str(path), ln, f"data before the first frame number: {raw.strip()!r}")
-        name = toks[0]
-        if name not in known:
-            raise MotionFileError(str(path), ln, f"unknown bone {name!r} for skeleton {asf_path.name}")
-        n = needed.get(name, 0)
-        cur[name] = _floats(toks[1:], path, ln, n)
+            raise MotionFileError(spath, ln, f"data before the first frame number: {raw.strip()!r}")
+        n = needed.get(name)
+        if n is None:
+            if name not in known:
+                raise MotionFileError(spath, ln, f"unknown bone {name!r} for skeleton {asf_path.name}")
+            n = 0
+        if name in cur:
+            raise MotionFileError(spath, ln, f"bone {name!r} given twice in frame {len(frames) + 1}")
+        if len(toks) - 1 != n:
+            raise MotionFileError(spath, ln, f"bone {name!r}: expected {n} numbers, got {len(toks) - 1}")
+        try:
+            vals = [float(t) for t in toks[1:]]
+        except ValueError as e:
+            raise MotionFileError(spath, ln, f"expected numbers, got {' '.join(toks[1:])!r}") from e
+        if not all(map(isfinite, vals)):
+            raise MotionFileError(spath, ln, f"non-finite number in {raw.strip()!r}")
+        cur[name] = vals
     close(cur, cur_line if cur is not None else len(lines))
     if not frames:
         raise MotionFileError(str(path), None, "no frames found (empty or not an AMC file?)")
-    return _frames_to_motion(sk, frames, fps, str(path))
+    values = {k: np.asarray([f[k] for f in frames], dtype=float).reshape(len(frames), n)
+              for k, n in needed.items()}
+    return _frames_to_motion(sk, values, fps, str(path))
 
 
-def _frames_to_motion(sk: AsfSkeleton, frames: list[dict], fps: float, source: str) -> Motion:
-    n = len(frames)
-    root = np.asarray([f["root"] for f in frames], dtype=float)
-    t_idx = [sk.root_order.index(a) for a in ("tx", "ty", "tz")] if all(
-        a in sk.root_order for a in ("tx", "ty", "tz")) else None
-    translation = np.zeros((n, 3)) if t_idx is None else root[:, t_idx] * sk.to_metres
+def _parse_amc_fast(lines: list[str], needed: dict[str, int], known: set[str]) -> dict[str, np.ndarray] | None:
+    """Vectorised AMC parse for the common rigid layout (same bone lines in the same order each frame).
+
+    Returns per-bone value arrays [N, k] (file DOF order, file units), or ``None`` when anything
+    deviates from that layout or from what the careful parser would accept; the caller then
+    runs the careful parser, which reports the exact error line. So this only changes speed.
+    """
+    start = 0
+    while start < len(lines) and (not lines[start].split() or lines[start].lstrip()[0] in "#:"):
+        start += 1
+    data = [ln for ln in lines[start:] if ln and not ln.isspace()]
+    if not data or data[0].strip() != "1":
+        return None
+    width = 1  # lines per frame, from the first frame
+    while width < len(data) and not data[width].strip().isdigit():
+        width += 1
+    names = [data[j].split(None, 1)[0] for j in range(1, width)]
+    if (len(set(names)) != len(names) or not set(names) <= known or not needed.keys() <= set(names)
+            or len(data) % width):
+        return None
+    n_frames = len(data) // width
+    grid = np.asarray(data, dtype=object).reshape(n_frames, width)
+    if " ".join(grid[:, 0]).split() != [str(i) for i in range(1, n_frames + 1)]:
+        return None
+    out: dict[str, np.ndarray] = {}
+    for j, name in enumerate(names, start=1):
+        k = needed.get(name, 0)
+        toks = " ".join(grid[:, j]).split()
+        # every line starts with a name and names are not numbers, so a name at every (k+1)-th
+        # token and the right total mean every line holds exactly the name and k values
+        if len(toks) != n_frames * (k + 1) or toks[:: k + 1].count(name) != n_frames:
+            return None
+        try:
+            vals = np.asarray(toks, dtype=object).reshape(n_frames, k + 1)[:, 1:].astype(float)
+        except ValueError:
+            return None
+        if not np.all(np.isfinite(vals)):
+            return None
+        if name in needed:
+            out[name] = vals
+    return out
+
+
+def _frames_to_motion(sk: AsfSkeleton, values: dict[str, np.ndarray], fps: float, source: str) -> Motion:
+    """Per-bone AMC values [N, k] (file DOF order, file units) to a Z-up, metric :class:`Motion`."""
+    root = values["root"]
+    n = root.shape[0]
+    translation = np.zeros((n, 3))
+    for axis, a in enumerate(("tx", "ty", "tz")):
+        if a in sk.root_order:
+            translation[:, axis] = root[:, sk.root_order.index(a)] * sk.to_metres
     rot_cols = [j for j, a in enumerate(sk.root_order) if a.startswith("r")]
     rot_order = "".join(sk.root_order[j][1] for j in rot_cols)
     m_root = euler_to_matrix(root[:, rot_cols] * sk.to_radians, rot_order)
@@ -314,12 +386,12 @@ def _frames_to_motion(sk: AsfSkeleton, frames: list[dict], fps: float, source: s
     for b in sk.skeleton.bones:
         if not b.dofs:
             continue
-        vals = np.asarray([f[b.name] for f in frames], dtype=float) * sk.to_radians  # file dof order
+        vals = values[b.name] * sk.to_radians  # file dof order
         if len(b.dofs) == 3:
             names3.append(b.name)
             rv.append(matrix_to_rotvec(euler_to_matrix(vals, b.dofs)))
         else:
-            parts[b.name] = np.unwrap(vals, axis=0)
+            parts[b.name] = continuous_angles(vals)
     rv_all = make_rotvec_continuous(np.stack(rv, axis=1))
     for k, name in enumerate(names3):
         parts[name] = rv_all[:, k]

@@ -1,0 +1,264 @@
+"""Train the seq2seq GRU on HDM05 (train actors only) and write a checkpoint plus loss curves.
+
+Run as ``trajopt-nlp train --out models/hdm05_gru.pt`` or ``python -m training.train --out ...``.
+
+Recipe (documented defaults): 1 s observed + 0.5 s predicted windows at 24 Hz, sliding by one
+frame, every 120→24 Hz decimation phase used; a random yaw and horizontal shift of each whole
+window; normalisation from the (augmented) training windows only; sampling-based loss (the
+decoder is fed its own outputs) with the 2π wrap-around error on angles; Adam, lr 0.005, batch
+16 (the paper's values), gradient-norm clipping at 5 (Martinez et al.), lr halved when the
+validation loss stalls, early stopping on a validation split of clips of the train actors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from trajopt_nlp.checkpoint import save_checkpoint
+from trajopt_nlp.data.skeleton import Bone, Skeleton
+from trajopt_nlp.dataset import (
+    TEST_ACTORS,
+    TRAIN_ACTORS,
+    default_data_root,
+    hdm05_clips,
+    load_resampled,
+    random_base_transform,
+    sliding_windows,
+)
+from trajopt_nlp.model import GRUConfig, MotionGRU, wrapped_mse
+
+
+@dataclass
+class TrainConfig:
+    data: str = str(default_data_root())
+    actors: tuple[str, ...] = TRAIN_ACTORS
+    classes: tuple[str, ...] | None = None  # None: all 11 classes
+    val_fraction: float = 0.15
+    fps: float = 24.0
+    observed_frames: int = 24
+    predicted_frames: int = 12
+    hidden_size: int = 128
+    num_layers: int = 1
+    batch_size: int = 16
+    lr: float = 0.005
+    grad_clip: float = 5.0
+    max_iters: int = 30000
+    max_minutes: float = 18.0
+    eval_every: int = 500
+    patience: int = 6  # evaluations without improvement before stopping
+    lr_patience: int = 2  # evaluations without improvement before halving the lr
+    max_shift: float = 1.0  # m, horizontal shift of the random base transform
+    seed: int = 0
+    threads: int = 2
+    extra: dict = field(default_factory=dict)
+
+
+def split_clips(clips: list, val_fraction: float, seed: int) -> tuple[list, list]:
+    """Seeded split of clips (not windows, so no window straddles both sides)."""
+    rng = np.random.default_rng(seed)
+    idx = rng.permutation(len(clips))
+    n_val = max(1, int(round(val_fraction * len(clips))))
+    val = sorted(idx[:n_val].tolist())
+    return [c for i, c in enumerate(clips) if i not in set(val)], [clips[i] for i in val]
+
+
+def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:
+    """A reference skeleton with the mean bone geometry of the given (same-structure) skeletons."""
+    ref = skeletons[0]
+    bones = []
+    for i, b in enumerate(ref.bones):
+        others = [s.bones[i] for s in skeletons]
+        if any((o.name, o.parent, o.dofs) != (b.name, b.parent, b.dofs) for o in others):
+            raise ValueError("training skeletons differ in structure")
+        ends = [o.end_offset for o in others if o.end_offset is not None]
+        bones.append(Bone(b.name, b.parent, np.mean([o.offset for o in others], axis=0), b.axis, b.dofs,
+                          b.limits, None if not ends else np.mean(ends, axis=0)))
+    return Skeleton(name, tuple(bones), "mean of " + ", ".join(s.name for s in skeletons))
+
+
+def normalisation(windows: np.ndarray, floor: float = 1e-2) -> tuple[np.ndarray, np.ndarray]:
+    flat = windows.reshape(-1, windows.shape[-1])
+    return flat.mean(axis=0), np.maximum(flat.std(axis=0), floor)
+
+
+def evaluate_loss(model: MotionGRU, windows: torch.Tensor, cfg: TrainConfig, batch: int = 512) -> float:
+    model.eval()
+    tot, n = 0.0, 0
+    with torch.no_grad():
+        for i in range(0, len(windows), batch):
+            w = windows[i:i + batch]
+            pred = model(w[:, :cfg.observed_frames], cfg.predicted_frames)
+            tot += wrapped_mse(pred, w[:, cfg.observed_frames:], model.angular_mask).item() * len(w)
+            n += len(w)
+    model.train()
+    return tot / n
+
+
+def plot_curves(history: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4))
+    ax.plot(history["iter"], history["train"], label="train (running mean)")
+    ax.plot(history["iter"], history["val"], label="validation")
+    ax.set_yscale("log")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("wrapped MSE (m², rad²)")
+    ax.set_title("GRU training on HDM05 (train actors)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool = True) -> dict:
+    """Train, save the best-validation checkpoint to ``out`` and its loss curves beside it."""
+    if set(cfg.actors) & set(TEST_ACTORS):
+        raise ValueError(f"refusing to train on test actors {sorted(set(cfg.actors) & set(TEST_ACTORS))}")
+    out = Path(out)
+    if out.exists() and not overwrite:
+        raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.threads)
+    rng = np.random.default_rng(cfg.seed)
+    t_start = time.time()
+
+    clips = hdm05_clips(cfg.data, cfg.actors, cfg.classes)
+    train_clips, val_clips = split_clips(clips, cfg.val_fraction, cfg.seed)
+    length = cfg.observed_frames + cfg.predicted_frames
+    train_m = load_resampled(train_clips, cfg.fps, phases=True)
+    val_m = load_resampled(val_clips, cfg.fps, phases=False)
+    train_w = sliding_windows(train_m, length)
+    val_w = random_base_transform(sliding_windows(val_m, length), np.random.default_rng(cfg.seed + 1),
+                                  cfg.max_shift)
+    skeletons = {}
+    for m in train_m:
+        skeletons.setdefault(m.skeleton.name, m.skeleton)
+    ref = mean_skeleton(list(skeletons.values()), "hdm05_train_mean")
+    layout = ref.layout()
+    mean, std = normalisation(random_base_transform(train_w, np.random.default_rng(cfg.seed + 2), cfg.max_shift))
+
+    mcfg = GRUConfig(state_dim=layout.dim, hidden_size=cfg.hidden_size, num_layers=cfg.num_layers, fps=cfg.fps,
+                     observed_frames=cfg.observed_frames, predicted_frames=cfg.predicted_frames)
+    model = MotionGRU(mcfg, mean, std, layout.angular_mask())
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    val_t = torch.as_tensor(val_w, dtype=torch.float32)
+    history: dict[str, list] = {"iter": [], "train": [], "val": [], "lr": [], "minutes": []}
+    best = (math.inf, None, 0)
+    bad_evals, lr_bad = 0, 0
+    running = []
+    stop_reason = "max_iters"
+    bar = tqdm(range(1, cfg.max_iters + 1), desc="train", disable=not progress, dynamic_ncols=True)
+    for it in bar:
+        idx = rng.integers(0, len(train_w), size=cfg.batch_size)
+        batch = torch.as_tensor(random_base_transform(train_w[idx], rng, cfg.max_shift), dtype=torch.float32)
+        pred = model(batch[:, :cfg.observed_frames], cfg.predicted_frames)
+        loss = wrapped_mse(pred, batch[:, cfg.observed_frames:], model.angular_mask)
+        opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        running.append(loss.item())
+        if it % cfg.eval_every == 0 or it == cfg.max_iters:
+            val = evaluate_loss(model, val_t, cfg)
+            minutes = (time.time() - t_start) / 60
+            history["iter"].append(it)
+            history["train"].append(float(np.mean(running)))
+            history["val"].append(val)
+            history["lr"].append(opt.param_groups[0]["lr"])
+            history["minutes"].append(minutes)
+            running = []
+            bar.set_postfix(train=f"{history['train'][-1]:.4g}", val=f"{val:.4g}", lr=f"{history['lr'][-1]:.2g}")
+            if val < best[0]:
+                best = (val, {k: v.detach().clone() for k, v in model.state_dict().items()}, it)
+                bad_evals, lr_bad = 0, 0
+            else:
+                bad_evals += 1
+                lr_bad += 1
+                if lr_bad >= cfg.lr_patience:
+                    for g in opt.param_groups:
+                        g["lr"] *= 0.5
+                    lr_bad = 0
+            if bad_evals >= cfg.patience:
+                stop_reason = "early_stop"
+                break
+            if minutes >= cfg.max_minutes:
+                stop_reason = "time_budget"
+                break
+    bar.close()
+    model.load_state_dict(best[1])
+    info = {
+        "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
+        "train_clips": [str(Path(c.path).name) for c in train_clips],
+        "val_clips": [str(Path(c.path).name) for c in val_clips],
+        "n_train_windows": int(len(train_w)),
+        "n_val_windows": int(len(val_w)),
+        "best_val": float(best[0]),
+        "best_iter": int(best[2]),
+        "stop_reason": stop_reason,
+        "minutes": (time.time() - t_start) / 60,
+        "history": history,
+        "data_licence": "HDM05, CC BY-SA 3.0 (Müller et al., Tech. Rep. CG-2007-2, Universität Bonn, 2007)",
+    }
+    save_checkpoint(out, model, ref, info, overwrite=overwrite)
+    plot_curves(history, out.with_suffix(".loss.png"))
+    out.with_suffix(".history.json").write_text(json.dumps(info, indent=1))
+    return info
+
+
+def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
+    p = p or argparse.ArgumentParser(prog="trajopt-nlp train", description=__doc__.splitlines()[0])
+    d = TrainConfig()
+    p.add_argument("--out", required=True, type=Path, help="checkpoint path to write (.pt)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing checkpoint")
+    p.add_argument("--data", default=d.data, help="HDM05 folder (default ../shared/data/hdm05)")
+    p.add_argument("--hidden-size", type=int, default=d.hidden_size)
+    p.add_argument("--num-layers", type=int, default=d.num_layers)
+    p.add_argument("--fps", type=float, default=d.fps)
+    p.add_argument("--observed-frames", type=int, default=d.observed_frames)
+    p.add_argument("--predicted-frames", type=int, default=d.predicted_frames)
+    p.add_argument("--batch-size", type=int, default=d.batch_size)
+    p.add_argument("--lr", type=float, default=d.lr)
+    p.add_argument("--grad-clip", type=float, default=d.grad_clip)
+    p.add_argument("--max-iters", type=int, default=d.max_iters)
+    p.add_argument("--max-minutes", type=float, default=d.max_minutes)
+    p.add_argument("--eval-every", type=int, default=d.eval_every)
+    p.add_argument("--patience", type=int, default=d.patience)
+    p.add_argument("--classes", nargs="*", default=None, help="motion classes (default: all)")
+    p.add_argument("--seed", type=int, default=d.seed)
+    p.add_argument("--threads", type=int, default=d.threads)
+    p.add_argument("--no-progress", action="store_true")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = TrainConfig(data=args.data, hidden_size=args.hidden_size, num_layers=args.num_layers, fps=args.fps,
+                      observed_frames=args.observed_frames, predicted_frames=args.predicted_frames,
+                      batch_size=args.batch_size, lr=args.lr, grad_clip=args.grad_clip, max_iters=args.max_iters,
+                      max_minutes=args.max_minutes, eval_every=args.eval_every, patience=args.patience,
+                      classes=tuple(args.classes) if args.classes else None, seed=args.seed,
+                      threads=args.threads)
+    info = train(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
+    print(f"saved {args.out}: best validation loss {info['best_val']:.5g} at iteration {info['best_iter']} "
+          f"({info['stop_reason']}, {info['minutes']:.1f} min)")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(build_parser().parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

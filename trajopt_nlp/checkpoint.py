@@ -1,0 +1,119 @@
+"""One-file checkpoints: weights, config, normalisation, fps, state layout and skeleton.
+
+The file is a plain ``torch.save`` dict of tensors, numbers, strings and lists, loaded with
+``weights_only=True``; the kinematics can be rebuilt from it without the dataset.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from trajopt_nlp.data.skeleton import Skeleton, StateLayout
+from trajopt_nlp.model import GRUConfig, MotionGRU
+
+FORMAT = "trajopt-nlp-gru/1"
+MODEL_NAME = "hdm05_gru.pt"
+
+
+def default_model_path() -> Path:
+    """The shipped model: ``$TRAJOPT_NLP_MODEL``, else ``models/`` of the source tree, else the installed copy."""
+    import os
+
+    env = os.environ.get("TRAJOPT_NLP_MODEL")
+    if env:
+        return Path(env)
+    here = Path(__file__).resolve().parent
+    for cand in (here.parent / "models" / MODEL_NAME, here / "models" / MODEL_NAME):
+        if cand.is_file():
+            return cand
+    return here.parent / "models" / MODEL_NAME
+
+
+class CheckpointError(ValueError):
+    """A checkpoint is unreadable, of another format, or does not match the given skeleton/layout."""
+
+
+@dataclass
+class Checkpoint:
+    model: MotionGRU
+    layout: StateLayout
+    skeleton: Skeleton
+    info: dict = field(default_factory=dict)
+
+    @property
+    def fps(self) -> float:
+        return self.model.cfg.fps
+
+    def check_layout(self, layout: StateLayout, what: str = "the given motion") -> None:
+        """Raise :class:`CheckpointError` unless ``layout`` is the model's state layout."""
+        if layout.to_dict() != self.layout.to_dict():
+            mine, theirs = self.layout.names, layout.names
+            diff = sorted(set(mine) ^ set(theirs))
+            raise CheckpointError(
+                f"state layout of {what} (dim {layout.dim}) does not match the checkpoint's (dim "
+                f"{self.layout.dim}); differing blocks: {diff or 'same names, different DOF or order'}")
+
+    def check_skeleton(self, skeleton: Skeleton, what: str = "the given skeleton") -> None:
+        """Bone names, hierarchy and DOF must match; bone lengths may differ (another subject)."""
+        self.check_layout(skeleton.layout(), what)
+        mine = [(b.name, b.parent, b.dofs) for b in self.skeleton.bones]
+        theirs = [(b.name, b.parent, b.dofs) for b in skeleton.bones]
+        if mine != theirs:
+            raise CheckpointError(f"bone hierarchy of {what} does not match the checkpoint's skeleton")
+
+
+def save_checkpoint(path: str | Path, model: MotionGRU, skeleton: Skeleton, info: dict | None = None,
+                    overwrite: bool = False) -> Path:
+    """Write a checkpoint; refuses to overwrite an existing file unless ``overwrite``."""
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"{path} exists; pass overwrite=True (or --overwrite) to replace it")
+    layout = skeleton.layout()
+    if layout.dim != model.cfg.state_dim:
+        raise CheckpointError(f"model state_dim {model.cfg.state_dim} != skeleton layout dim {layout.dim}")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {
+        "format": FORMAT,
+        "config": model.cfg.to_dict(),
+        "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+        "fps": float(model.cfg.fps),
+        "layout": layout.to_dict(),
+        "skeleton": skeleton.to_dict(),
+        "info": info or {},
+    }
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    torch.save(payload, tmp)
+    tmp.replace(path)
+    return path
+
+
+def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
+    """Load a checkpoint (default: the shipped model) and check that its parts agree."""
+    path = Path(path) if path is not None else default_model_path()
+    if not path.is_file():
+        raise FileNotFoundError(f"checkpoint not found: {path}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:  # torch raises many types for corrupt files
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")
+    try:
+        cfg = GRUConfig(**payload["config"])
+        layout = StateLayout.from_dict(payload["layout"])
+        skeleton = Skeleton.from_dict(payload["skeleton"])
+        sd = payload["state_dict"]
+        model = MotionGRU(cfg, sd["mean"].numpy(), sd["std"].numpy(), sd["angular_mask"].numpy())
+        model.load_state_dict(sd)
+    except (KeyError, TypeError, RuntimeError) as e:
+        raise CheckpointError(f"{path}: inconsistent checkpoint ({type(e).__name__}: {e})") from e
+    if skeleton.layout().to_dict() != layout.to_dict() or layout.dim != cfg.state_dim:
+        raise CheckpointError(f"{path}: stored skeleton, layout and model dimension disagree")
+    if not np.array_equal(layout.angular_mask(), sd["angular_mask"].numpy()):
+        raise CheckpointError(f"{path}: angular mask does not match the state layout")
+    model.eval()
+    return Checkpoint(model, layout, skeleton, payload.get("info", {}))

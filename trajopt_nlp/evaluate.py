@@ -1,0 +1,156 @@
+"""Evaluation protocol: key-joint position errors at 125 … 1000 ms on the HDM05 test actors.
+
+``body`` is the mean Euclidean error over the key joints (base, wrists, elbows, knees, ankles),
+averaged over windows; ``wrist`` is the right wrist alone. The paper's Table I reports a "sum of
+mean distances" over joints: that is ``body_sum`` = number of key joints x ``body``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from trajopt_nlp.checkpoint import Checkpoint
+from trajopt_nlp.data import Motion
+from trajopt_nlp.dataset import TEST_ACTORS, hdm05_clips, load_resampled
+from trajopt_nlp.kinematics.frames import FRAME_SCHEMES, KEY_FRAMES
+from trajopt_nlp.kinematics.skeleton_fk import skeleton_fk
+
+HORIZONS_MS = (125, 250, 375, 500, 625, 750, 875, 1000)
+WRIST = "right_wrist"
+
+Predictor = Callable[[np.ndarray, int], np.ndarray]  # (observed [t, D], steps) -> predicted [steps, D]
+
+
+def horizon_frames(fps: float) -> list[int]:
+    """Frame offsets (1-based steps) of the evaluation horizons; they must fall on frames."""
+    frames = [h * fps / 1000.0 for h in HORIZONS_MS]
+    if any(abs(f - round(f)) > 1e-9 for f in frames):
+        raise ValueError(f"fps {fps} puts the 125 ms horizons between frames (use a multiple of 8)")
+    return [int(round(f)) for f in frames]
+
+
+def key_joint_positions(motion_or_skeleton, states: np.ndarray, frames: tuple[str, ...] = KEY_FRAMES) -> np.ndarray:
+    """World positions [N, K, 3] of semantic frames (default the key joints) on an ASF skeleton.
+
+    Uses the numeric skeleton FK (tested equal to Pinocchio) and the ``asf`` frame table.
+    """
+    sk = getattr(motion_or_skeleton, "skeleton", motion_or_skeleton)
+    joints, tips = skeleton_fk(sk, states)
+    table = FRAME_SCHEMES["asf"]
+    out = []
+    for f in frames:
+        kind, name = table[f]
+        out.append(joints["base"] if kind == "joint" else (joints[name] if kind == "bone" else tips[name]))
+    return np.stack(out, axis=1)
+
+
+def zero_velocity(observed: np.ndarray, steps: int) -> np.ndarray:
+    return np.repeat(observed[-1:], steps, axis=0)
+
+
+def constant_velocity(observed: np.ndarray, steps: int) -> np.ndarray:
+    v = observed[-1] - observed[-2]
+    return observed[-1] + np.arange(1, steps + 1)[:, None] * v
+
+
+def gru_batch(ck: Checkpoint, observed: np.ndarray, steps: int) -> np.ndarray:
+    """Unconditioned GRU predictions for a batch of observed windows [B, t, D] → [B, steps, D]."""
+    with torch.no_grad():
+        out = ck.model(torch.as_tensor(observed, dtype=torch.float32), steps)
+    return out.double().numpy()
+
+
+def test_windows(motions: list[Motion], observed: int, predicted: int, stride: int) -> list[tuple[Motion, int]]:
+    """(motion, start) of every window of ``observed + predicted`` frames, every ``stride`` frames."""
+    out = []
+    for m in motions:
+        for start in range(0, len(m) - observed - predicted + 1, stride):
+            out.append((m, start))
+    return out
+
+
+def position_errors(skeleton, pred: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    """Euclidean errors [steps, K] of the key joints between predicted and true states."""
+    return np.linalg.norm(key_joint_positions(skeleton, pred) - key_joint_positions(skeleton, truth), axis=-1)
+
+
+def summarise(errors: dict[str, list[np.ndarray]], hframes: list[int]) -> dict:
+    """errors[row] = list of per-window [steps, K] → the JSON tables (mean and standard error)."""
+    idx = [f - 1 for f in hframes]
+    wrist_k = list(KEY_FRAMES).index(WRIST)
+    out: dict = {"body": {}, "body_sum": {}, "wrist": {}, "body_sem": {}, "wrist_sem": {}}
+    for row, errs in errors.items():
+        e = np.stack(errs)[:, idx, :]  # [W, H, K]
+        body = e.mean(axis=2)  # [W, H]
+        wrist = e[:, :, wrist_k]
+        n = len(e)
+        out["body"][row] = body.mean(axis=0).tolist()
+        out["body_sum"][row] = (body.mean(axis=0) * e.shape[2]).tolist()
+        out["wrist"][row] = wrist.mean(axis=0).tolist()
+        out["body_sem"][row] = (body.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(len(idx))).tolist()
+        out["wrist_sem"][row] = (wrist.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(len(idx))).tolist()
+    return out
+
+
+def evaluate_all(ck: Checkpoint, data_root: str | Path, observed_s: float = 1.0, predicted_s: float = 1.0,
+                 stride_s: float = 0.5, actors: tuple[str, ...] = TEST_ACTORS) -> dict:
+    """Zero-velocity, constant-velocity and GRU errors on all clips of the test actors."""
+    fps = ck.fps
+    hframes = horizon_frames(fps)
+    n_obs, n_pred, stride = int(round(observed_s * fps)), int(round(predicted_s * fps)), int(round(stride_s * fps))
+    if hframes[-1] > n_pred:
+        raise ValueError("prediction shorter than the last horizon")
+    motions = load_resampled(hdm05_clips(data_root, actors), fps)
+    for m in motions:
+        ck.check_skeleton(m.skeleton, m.source)
+    wins = test_windows(motions, n_obs, n_pred, stride)
+    if not wins:
+        raise ValueError("no evaluation window fits in the test clips")
+    obs = np.stack([m.states[s:s + n_obs] for m, s in wins])
+    truth = np.stack([m.states[s + n_obs:s + n_obs + n_pred] for m, s in wins])
+    gru = gru_batch(ck, obs, n_pred)
+    rows: dict[str, list[np.ndarray]] = {"zerovel": [], "constvel": [], "gru": []}
+    for i, (m, _) in enumerate(wins):
+        rows["zerovel"].append(position_errors(m.skeleton, zero_velocity(obs[i], n_pred), truth[i]))
+        rows["constvel"].append(position_errors(m.skeleton, constant_velocity(obs[i], n_pred), truth[i]))
+        rows["gru"].append(position_errors(m.skeleton, gru[i], truth[i]))
+    res = {"horizons_ms": list(HORIZONS_MS), "n_windows": len(wins), "units": "m", "set": "all",
+           "actors": list(actors), "fps": fps, "observed_s": observed_s, "predicted_s": predicted_s,
+           "stride_s": stride_s, "key_joints": list(KEY_FRAMES)}
+    res.update(summarise(rows, hframes))
+    return res
+
+
+def markdown_table(res: dict, title: str) -> str:
+    """The JSON results as markdown tables (body mean, paper-style body sum, right wrist)."""
+    hs = res["horizons_ms"]
+    lines = [f"# {title}", "", f"{res['n_windows']} windows; errors in metres at each horizon (ms); "
+             "± is the standard error over windows.", ""]
+    for key, label in (("body", "Body: mean over the key joints"),
+                       ("body_sum", f"Body, paper-style sum over the {len(res['key_joints'])} key joints"),
+                       ("wrist", "Right wrist")):
+        lines += [f"## {label}", "", "| method | " + " | ".join(str(h) for h in hs) + " |",
+                  "| --- |" + " --- |" * len(hs)]
+        sem = res.get(key + "_sem", {})
+        for row, vals in res[key].items():
+            cells = [f"{v:.3f}" + (f" ± {sem[row][i]:.3f}" if row in sem else "") for i, v in enumerate(vals)]
+            lines.append(f"| {row} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines += ["Key joints: " + ", ".join(res["key_joints"]) + ". `body` is their mean distance, averaged over "
+              "windows; the paper's Table I sums the per-joint mean distances, which is `body_sum` "
+              f"= {len(res['key_joints'])} x `body`.", ""]
+    return "\n".join(lines)
+
+
+def write_results(res: dict, json_path: str | Path | None, md_path: str | Path | None, title: str) -> None:
+    if json_path:
+        Path(json_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(json_path).write_text(json.dumps(res, indent=1))
+    if md_path:
+        Path(md_path).parent.mkdir(parents=True, exist_ok=True)
+        Path(md_path).write_text(markdown_table(res, title))

@@ -1,0 +1,212 @@
+"""Solvers for :class:`~trajopt_nlp.nlp.GoalNLP` behind one call, returning one result type.
+
+* ``gauss-newton``: a Gauss–Newton / SQP method on the single-shooting problem. It needs only the
+  exact 3 x (D T) Jacobian of the hand residual (CasADi reverse mode, 3 directions) and solves a
+  3 x 3 system per step (Woodbury), with an Armijo line search on the exact V. Stationarity is
+  checked with the exact gradient, so it converges to the same optimum as the others.
+* ``ipopt``: IPOPT with the exact Hessian of the Lagrangian (default on the multiple-shooting
+  formulation, where that Hessian is block sparse).
+* ``ipopt-lbfgs``: IPOPT with its limited-memory quasi-Newton Hessian.
+* ``scipy-lbfgsb``: SciPy's L-BFGS-B fed with CasADi's exact V and ∇V.
+* ``alpaqa``: the PANOC solver that ships in the casadi wheel.
+* ``sqpmethod``: CasADi's SQP with the exact Hessian and the qrqp QP solver.
+
+All stop at the same first-order accuracy (``tol`` on ‖∇V‖∞ for the penalty problem, on the KKT
+residual for constrained ones), so timings compare like with like. A solver that fails, or ends
+away from the goal, says so in ``status``; the best iterate is still returned.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import casadi as ca
+import numpy as np
+
+from trajopt_nlp.nlp import GoalNLP
+
+SOLVERS = ("gauss-newton", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod")
+DEFAULT_TOL = 1e-6
+GOAL_TOL = 0.01  # m: the goal counts as reached below this
+
+
+@dataclass
+class SolveResult:
+    """What one solve returns: the optimum (variables and δ), its cost and how it was found."""
+
+    solver: str
+    status: str  # "solved", "goal_not_reached", "max_iter", "solver_failed"
+    w: np.ndarray
+    delta: np.ndarray  # [T, D], normalised units
+    states: np.ndarray  # [T, D], raw units
+    cost: float
+    goal_error: float  # m
+    iterations: int
+    wall_time_s: float
+    message: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def success(self) -> bool:
+        return self.status == "solved"
+
+
+def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, converged: bool, iters: int, t0: float,
+            message: str, goal_tol: float = GOAL_TOL) -> SolveResult:
+    wall = time.perf_counter() - t0
+    w = np.asarray(w, dtype=float).ravel()
+    delta, states = nlp.trajectory(w, p)
+    r, _ = nlp.residual(w, p)
+    cost = float(nlp.f(w, p))
+    goal_err = float(np.linalg.norm(np.asarray(r)))
+    finite = np.all(np.isfinite(w)) and np.isfinite(cost)
+    if not finite:
+        status = "solver_failed"
+    elif not converged:
+        status = "max_iter" if "iter" in message.lower() else "solver_failed"
+    elif goal_err > goal_tol:
+        status = "goal_not_reached"
+    else:
+        status = "solved"
+    return SolveResult(solver, status, w, np.asarray(delta).T, np.asarray(states).T, cost, goal_err, iters, wall,
+                       message)
+
+
+class GaussNewton:
+    """Gauss–Newton (penalty) / Gauss–Newton SQP (hard constraint) on the single-shooting NLP."""
+
+    def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 50) -> None:
+        if nlp.spec.formulation != "single":
+            raise ValueError("gauss-newton works on the single-shooting formulation")
+        self.nlp, self.tol, self.max_iter = nlp, tol, max_iter
+        self.hard = nlp.spec.constraint == "hard"
+
+    def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
+        nlp = self.nlp
+        t0 = time.perf_counter()
+        lam = float(p[-1])
+        w = np.zeros(nlp.w.numel()) if w0 is None else np.array(w0, dtype=float)
+        converged, msg, it = False, "max_iter reached", 0
+        for it in range(1, self.max_iter + 1):
+            r, jac = nlp.residual(w, p)
+            r, jac = np.asarray(r).ravel(), np.asarray(jac)
+            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+                msg = "non-finite residual or Jacobian"
+                break
+            jjt = jac @ jac.T
+            if self.hard:
+                # min ‖w + Δ‖² s.t. r + J Δ = 0  →  w⁺ = Jᵀ (J Jᵀ)⁻¹ (J w − r)
+                kkt = np.linalg.norm(r, np.inf)
+                nu = np.linalg.lstsq(jjt, jac @ w, rcond=None)[0]
+                stat = np.linalg.norm(w - jac.T @ nu, np.inf)
+                if kkt <= self.tol and stat <= self.tol * max(1.0, np.linalg.norm(w, np.inf)):
+                    converged, msg = True, "converged"
+                    break
+                w_new = jac.T @ np.linalg.lstsq(jjt, jac @ w - r, rcond=None)[0]
+                w = w_new
+                continue
+            grad = 2.0 * (w + lam * jac.T @ r)
+            if np.linalg.norm(grad, np.inf) <= self.tol:
+                converged, msg = True, "converged"
+                break
+            # (I + λ JᵀJ) Δ = −(w + λ Jᵀ r), by Woodbury with the 3 x 3 matrix I + λ J Jᵀ
+            rhs = -(w + lam * jac.T @ r)
+            step = rhs - lam * jac.T @ np.linalg.solve(np.eye(len(r)) + lam * jjt, jac @ rhs)
+            v0 = float(w @ w + lam * r @ r)
+            slope = float(grad @ step)
+            alpha = 1.0
+            while alpha > 1e-8:
+                w_try = w + alpha * step
+                v = float(nlp.f(w_try, p))
+                if np.isfinite(v) and v <= v0 + 1e-4 * alpha * slope:
+                    break
+                alpha *= 0.5
+            else:
+                msg = "line search failed"
+                break
+            w = w_try
+        return _finish(nlp, "gauss-newton", w, p, converged, it, t0, msg)
+
+
+class NlpsolSolver:
+    """A CasADi ``nlpsol`` plugin (ipopt, ipopt-lbfgs, alpaqa, sqpmethod), built once per problem."""
+
+    def __init__(self, nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, max_iter: int = 500,
+                 verbose: bool = False) -> None:
+        self.nlp, self.name = nlp, name
+        if name in ("ipopt", "ipopt-lbfgs"):
+            opts = {"ipopt.tol": tol, "ipopt.dual_inf_tol": tol, "ipopt.constr_viol_tol": tol,
+                    "ipopt.compl_inf_tol": tol, "ipopt.max_iter": max_iter,
+                    "ipopt.print_level": 5 if verbose else 0, "print_time": verbose,
+                    "ipopt.sb": "yes", "ipopt.mu_strategy": "adaptive"}
+            if name == "ipopt-lbfgs":
+                opts["ipopt.hessian_approximation"] = "limited-memory"
+            plugin = "ipopt"
+        elif name == "alpaqa":
+            opts = {"alpaqa.tolerance": tol, "alpaqa.max_iter": max_iter, "print_time": verbose}
+            plugin = "alpaqa"
+        elif name == "sqpmethod":
+            opts = {"qpsol": "qrqp", "max_iter": max_iter, "tol_du": tol, "tol_pr": tol, "print_time": verbose,
+                    "print_header": verbose, "print_iteration": verbose, "print_status": verbose,
+                    "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
+                    "error_on_fail": False}
+            plugin = "sqpmethod"
+        else:
+            raise ValueError(f"unknown nlpsol solver {name!r}")
+        self.solver = ca.nlpsol(f"goal_{name.replace('-', '_')}", plugin, nlp.nlp, opts)
+
+    def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
+        nlp = self.nlp
+        t0 = time.perf_counter()
+        w0 = nlp.initial_guess(p) if w0 is None else w0
+        lbg, ubg = nlp.bounds_g()
+        try:
+            sol = self.solver(x0=w0, p=p, lbg=lbg, ubg=ubg)
+            stats = self.solver.stats()
+            w = np.asarray(sol["x"]).ravel()
+        except RuntimeError as e:  # a plugin error is reported, not raised
+            return _finish(nlp, self.name, w0, p, False, 0, t0, f"solver error: {e}")
+        ok = bool(stats.get("success", False))
+        iters = int(stats.get("iter_count", stats.get("iterations", {}).get("iter", [0])[-1]
+                              if isinstance(stats.get("iterations"), dict) else 0))
+        msg = str(stats.get("return_status", stats.get("unified_return_status", "")))
+        if not ok and "Maximum_Iterations" in msg:
+            msg = "max_iter: " + msg
+        return _finish(nlp, self.name, w, p, ok, iters, t0, msg)
+
+
+class ScipyLBFGSB:
+    """SciPy's L-BFGS-B on V with CasADi's exact gradient."""
+
+    def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 1000) -> None:
+        if nlp.spec.constraint != "penalty" or nlp.ng:
+            raise ValueError("scipy-lbfgsb solves the unconstrained (single-shooting penalty) problem")
+        self.nlp, self.tol, self.max_iter = nlp, tol, max_iter
+
+    def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
+        from scipy.optimize import minimize
+
+        nlp = self.nlp
+        t0 = time.perf_counter()
+
+        def fg(w: np.ndarray) -> tuple[float, np.ndarray]:
+            v, g = nlp.f_grad(w, p)
+            return float(v), np.asarray(g).ravel()
+
+        w0 = nlp.initial_guess(p) if w0 is None else w0
+        res = minimize(fg, w0, jac=True, method="L-BFGS-B",
+                       options={"gtol": self.tol, "ftol": 1e-15, "maxiter": self.max_iter, "maxcor": 20})
+        return _finish(nlp, "scipy-lbfgsb", res.x, p, bool(res.success), int(res.nit), t0,
+                       ("max_iter: " if res.status == 1 else "") + str(res.message))
+
+
+def make_solver(nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, **kw):
+    """Build a solver object with ``.solve(p, w0=None) -> SolveResult`` for an NLP."""
+    if name == "gauss-newton":
+        return GaussNewton(nlp, tol, **kw)
+    if name == "scipy-lbfgsb":
+        return ScipyLBFGSB(nlp, tol, **kw)
+    if name in ("ipopt", "ipopt-lbfgs", "alpaqa", "sqpmethod"):
+        return NlpsolSolver(nlp, name, tol, **kw)
+    raise ValueError(f"unknown solver {name!r}; choose one of {SOLVERS} or 'torch-lbfgs'")
