@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from trajopt_nlp.canonical import MODES, canonicalize_windows
 from trajopt_nlp.checkpoint import save_checkpoint
 from trajopt_nlp.data.skeleton import Bone, Skeleton
 from trajopt_nlp.dataset import (
@@ -49,7 +50,7 @@ class TrainConfig:
     hidden_size: int = 128
     num_layers: int = 1
     batch_size: int = 16
-    lr: float = 0.005
+    lr: float = 0.001  # the paper used 0.005 (with SGD); with Adam 0.005 overfit within ~500 iterations here
     grad_clip: float = 5.0
     max_iters: int = 30000
     max_minutes: float = 18.0
@@ -57,6 +58,12 @@ class TrainConfig:
     patience: int = 6  # evaluations without improvement before stopping
     lr_patience: int = 2  # evaluations without improvement before halving the lr
     max_shift: float = 1.0  # m, horizontal shift of the random base transform
+    canonical: str = "yaw_translation"  # base frame the network sees (trajopt_nlp.canonical.MODES)
+    scale_output: bool = True  # scale the decoder output by the typical one-frame change per DOF
+    relative: bool = True  # the network sees states relative to the last observed frame
+    residual: str = "velocity"  # decoder residual: velocity (default, measured better) or position (Martinez)
+    input_noise: float = 0.0  # std of Gaussian noise on the observed frames (normalised units)
+    weight_decay: float = 0.0
     seed: int = 0
     threads: int = 2
     extra: dict = field(default_factory=dict)
@@ -88,6 +95,12 @@ def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:
 def normalisation(windows: np.ndarray, floor: float = 1e-2) -> tuple[np.ndarray, np.ndarray]:
     flat = windows.reshape(-1, windows.shape[-1])
     return flat.mean(axis=0), np.maximum(flat.std(axis=0), floor)
+
+
+def output_scale(windows: np.ndarray, std: np.ndarray, floor: float = 1e-3) -> np.ndarray:
+    """Per-DOF RMS one-frame change in normalised units (the decoder's output scale)."""
+    d = np.diff(windows, axis=1).reshape(-1, windows.shape[-1]) / std
+    return np.maximum(np.sqrt((d ** 2).mean(axis=0)), floor)
 
 
 def evaluate_loss(model: MotionGRU, windows: torch.Tensor, cfg: TrainConfig, batch: int = 512) -> float:
@@ -141,19 +154,26 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     train_m = load_resampled(train_clips, cfg.fps, phases=True)
     val_m = load_resampled(val_clips, cfg.fps, phases=False)
     train_w = sliding_windows(train_m, length)
-    val_w = random_base_transform(sliding_windows(val_m, length), np.random.default_rng(cfg.seed + 1),
-                                  cfg.max_shift)
+    ref = cfg.observed_frames - 1
+    val_w = canonicalize_windows(random_base_transform(sliding_windows(val_m, length),
+                                                       np.random.default_rng(cfg.seed + 1), cfg.max_shift),
+                                 ref, cfg.canonical)
     skeletons = {}
     for m in train_m:
         skeletons.setdefault(m.skeleton.name, m.skeleton)
-    ref = mean_skeleton(list(skeletons.values()), "hdm05_train_mean")
-    layout = ref.layout()
-    mean, std = normalisation(random_base_transform(train_w, np.random.default_rng(cfg.seed + 2), cfg.max_shift))
+    ref_skeleton = mean_skeleton(list(skeletons.values()), "hdm05_train_mean")
+    layout = ref_skeleton.layout()
+    canon_train = canonicalize_windows(
+        random_base_transform(train_w, np.random.default_rng(cfg.seed + 2), cfg.max_shift), ref, cfg.canonical)
+    mean, std = normalisation(canon_train)
+    out_scale = output_scale(canon_train, std) if cfg.scale_output else None
 
     mcfg = GRUConfig(state_dim=layout.dim, hidden_size=cfg.hidden_size, num_layers=cfg.num_layers, fps=cfg.fps,
-                     observed_frames=cfg.observed_frames, predicted_frames=cfg.predicted_frames)
-    model = MotionGRU(mcfg, mean, std, layout.angular_mask())
-    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+                     observed_frames=cfg.observed_frames, predicted_frames=cfg.predicted_frames,
+                     canonical=cfg.canonical, relative=cfg.relative,
+                     residual=cfg.residual)
+    model = MotionGRU(mcfg, mean, std, layout.angular_mask(), out_scale)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     val_t = torch.as_tensor(val_w, dtype=torch.float32)
     history: dict[str, list] = {"iter": [], "train": [], "val": [], "lr": [], "minutes": []}
     best = (math.inf, None, 0)
@@ -163,8 +183,12 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     bar = tqdm(range(1, cfg.max_iters + 1), desc="train", disable=not progress, dynamic_ncols=True)
     for it in bar:
         idx = rng.integers(0, len(train_w), size=cfg.batch_size)
-        batch = torch.as_tensor(random_base_transform(train_w[idx], rng, cfg.max_shift), dtype=torch.float32)
-        pred = model(batch[:, :cfg.observed_frames], cfg.predicted_frames)
+        batch = random_base_transform(train_w[idx], rng, cfg.max_shift)
+        batch = torch.as_tensor(canonicalize_windows(batch, ref, cfg.canonical), dtype=torch.float32)
+        obs = batch[:, :cfg.observed_frames]
+        if cfg.input_noise > 0:
+            obs = obs + cfg.input_noise * model.std * torch.randn_like(obs)
+        pred = model(obs, cfg.predicted_frames)
         loss = wrapped_mse(pred, batch[:, cfg.observed_frames:], model.angular_mask)
         opt.zero_grad()
         loss.backward()
@@ -212,7 +236,7 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
         "history": history,
         "data_licence": "HDM05, CC BY-SA 3.0 (Müller et al., Tech. Rep. CG-2007-2, Universität Bonn, 2007)",
     }
-    save_checkpoint(out, model, ref, info, overwrite=overwrite)
+    save_checkpoint(out, model, ref_skeleton, info, overwrite=overwrite)
     plot_curves(history, out.with_suffix(".loss.png"))
     out.with_suffix(".history.json").write_text(json.dumps(info, indent=1))
     return info
@@ -237,6 +261,14 @@ def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentP
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--patience", type=int, default=d.patience)
     p.add_argument("--classes", nargs="*", default=None, help="motion classes (default: all)")
+    p.add_argument("--canonical", choices=MODES, default=d.canonical,
+                   help="base frame the network sees: none (world, as the paper), translation, yaw_translation")
+    p.add_argument("--lr-patience", type=int, default=d.lr_patience)
+    p.add_argument("--no-scale-output", action="store_true", help="plain Martinez output layer (no per-DOF scale)")
+    p.add_argument("--absolute", action="store_true", help="the network sees absolute (not relative) states")
+    p.add_argument("--input-noise", type=float, default=d.input_noise)
+    p.add_argument("--residual", choices=("position", "velocity"), default=d.residual)
+    p.add_argument("--weight-decay", type=float, default=d.weight_decay)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)
     p.add_argument("--no-progress", action="store_true")
@@ -249,6 +281,9 @@ def run(args: argparse.Namespace) -> int:
                       batch_size=args.batch_size, lr=args.lr, grad_clip=args.grad_clip, max_iters=args.max_iters,
                       max_minutes=args.max_minutes, eval_every=args.eval_every, patience=args.patience,
                       classes=tuple(args.classes) if args.classes else None, seed=args.seed,
+                      canonical=args.canonical, lr_patience=args.lr_patience,
+                      scale_output=not args.no_scale_output, relative=not args.absolute,
+                      input_noise=args.input_noise, weight_decay=args.weight_decay, residual=args.residual,
                       threads=args.threads)
     info = train(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     print(f"saved {args.out}: best validation loss {info['best_val']:.5g} at iteration {info['best_iter']} "

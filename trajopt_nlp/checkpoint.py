@@ -107,7 +107,8 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
         layout = StateLayout.from_dict(payload["layout"])
         skeleton = Skeleton.from_dict(payload["skeleton"])
         sd = payload["state_dict"]
-        model = MotionGRU(cfg, sd["mean"].numpy(), sd["std"].numpy(), sd["angular_mask"].numpy())
+        model = MotionGRU(cfg, sd["mean"].numpy(), sd["std"].numpy(), sd["angular_mask"].numpy(),
+                          sd["out_scale"].numpy())
         model.load_state_dict(sd)
     except (KeyError, TypeError, RuntimeError) as e:
         raise CheckpointError(f"{path}: inconsistent checkpoint ({type(e).__name__}: {e})") from e

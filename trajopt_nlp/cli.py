@@ -76,11 +76,156 @@ def _run_show(args: argparse.Namespace) -> int:
     return 0
 
 
+# ----------------------------------------------------------------------------- train
+
+
+def _add_train(p: argparse.ArgumentParser) -> None:
+    from training.train import build_parser as train_parser
+
+    train_parser(p)
+
+
+def _run_train(args: argparse.Namespace) -> int:
+    from training.train import run
+
+    return run(args)
+
+
+# ----------------------------------------------------------------------------- evaluate
+
+
+def _add_evaluate(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--set", dest="eval_set", choices=("all", "reaching"), default="all",
+                   help="all: every clip of the test actors; reaching: the right-hand reach windows (Table I)")
+    p.add_argument("--data", type=Path, default=None, help="HDM05 folder (default ../shared/data/hdm05)")
+    p.add_argument("--model", type=Path, default=None, help="checkpoint (default: the shipped model)")
+    p.add_argument("--json", type=Path, default=None, help="results JSON to write")
+    p.add_argument("--markdown", type=Path, default=None, help="results markdown table to write")
+    p.add_argument("--figure", type=Path, default=None, help="reaching only: Figure-3-style PNG to write")
+    p.add_argument("--solver", default=None, help="reaching only: solver for the 'ours' row")
+
+
+def _run_evaluate(args: argparse.Namespace) -> int:
+    from trajopt_nlp.checkpoint import load_checkpoint
+    from trajopt_nlp.dataset import default_data_root
+    from trajopt_nlp.evaluate import evaluate_all, markdown_table, write_results
+
+    data = args.data or default_data_root()
+    if args.eval_set == "all":
+        ck = load_checkpoint(args.model)
+        res = evaluate_all(ck, data)
+        write_results(res, args.json, args.markdown, "Unconditioned prediction on all test-actor clips (mm, tr)")
+        print(markdown_table(res, "Unconditioned prediction on all test-actor clips (mm, tr)"))
+        return 0
+    from trajopt_nlp.table1 import run_reaching
+
+    return run_reaching(args)
+
+
+# ----------------------------------------------------------------------------- predict
+
+
+def _add_predict(p: argparse.ArgumentParser) -> None:
+    p.add_argument("file", type=Path, nargs="?", default=None,
+                   help="observed motion (.amc/.bvh); default: a neutral standing pose made from the model")
+    p.add_argument("--model", type=Path, default=None, help="checkpoint (default: the shipped model)")
+    p.add_argument("--asf", type=Path, default=None, help="ASF skeleton for an AMC (default: found beside it)")
+    p.add_argument("--start", type=float, default=None,
+                   help="prediction start time in the file, seconds (default: 1 s in, or the clip's end - 1 s)")
+    p.add_argument("--goal", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
+                   help="goal of the hand in world metres (default: the true wrist position 1 s later when the "
+                        "file has it, else 0.4 m up and 0.2 m forward of the unconditioned prediction)")
+    p.add_argument("--no-goal", action="store_true", help="only the unconditioned GRU prediction")
+    p.add_argument("--hand", choices=("right", "left"), default="right")
+    p.add_argument("--solver", default="gauss-newton")
+    p.add_argument("--lam", type=float, default=None, help="goal weight λ (default: the predictor's)")
+    p.add_argument("--constraint", choices=("penalty", "hard"), default="penalty")
+    p.add_argument("--horizon", type=float, default=1.0, help="seconds to predict")
+    p.add_argument("--out", type=Path, default=Path("prediction.png"), help="PNG to write")
+    p.add_argument("--json", type=Path, default=None, help="write the prediction as JSON")
+
+
+def _run_predict(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from trajopt_nlp.predictor import DEFAULT_LAMBDA, Predictor
+
+    pred = Predictor.load(args.model)
+    fps = pred.fps
+    n_obs = pred.model.cfg.observed_frames
+    steps = int(round(args.horizon * fps))
+    truth = None
+    if args.file is None:
+        observed = pred.neutral_observation()
+        skeleton = pred.skeleton
+        source = "neutral standing pose from the model's normalisation statistics"
+    else:
+        from trajopt_nlp.data import load_motion
+
+        motion = load_motion(args.file, asf=args.asf).resample(fps) if args.file.suffix.lower() == ".amc" else \
+            load_motion(args.file).resample(fps)
+        start = args.start if args.start is not None else min(n_obs / fps, max(2 / fps, motion.duration - args.horizon))
+        k = int(round(start * fps))
+        if not 2 <= k < len(motion):
+            raise ValueError(f"--start {start} s is outside the clip (0..{motion.duration:.2f} s, need 2 frames)")
+        observed = motion.states[max(0, k - n_obs):k]
+        skeleton = motion.skeleton
+        if k + steps <= len(motion):
+            truth = motion.states[k:k + steps]
+        source = f"{args.file} frames {max(0, k - n_obs)}..{k - 1} at {fps:g} Hz"
+    goal = None
+    if not args.no_goal:
+        if args.goal is not None:
+            goal = np.asarray(args.goal, dtype=float)
+        elif truth is not None:
+            goal = pred.key_joint_positions(skeleton, truth[-1:])["right_wrist" if args.hand == "right"
+                                                                 else "left_wrist"][0]
+        else:
+            goal = pred.default_goal(observed, skeleton, args.hand, args.horizon)
+    result = pred.predict(observed, goal=goal, hand=args.hand, solver=args.solver, skeleton=skeleton,
+                          lam=DEFAULT_LAMBDA if args.lam is None else args.lam, constraint=args.constraint,
+                          horizon_s=args.horizon)
+    print(f"observed: {source}")
+    print(result.summary())
+    from trajopt_nlp.plotting import plot_prediction
+
+    plot_prediction(skeleton, observed, result, truth, args.out)
+    print(f"wrote {args.out}")
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result.to_dict(), indent=1))
+        print(f"wrote {args.json}")
+    return 0 if result.status in ("solved", "unconditioned") else 1
+
+
+# ----------------------------------------------------------------------------- bench
+
+
+def _add_bench(p: argparse.ArgumentParser) -> None:
+    from benchmarks.bench_solvers import add_arguments
+
+    add_arguments(p)
+
+
+def _run_bench(args: argparse.Namespace) -> int:
+    from benchmarks.bench_solvers import run
+
+    return run(args)
+
+
 # ----------------------------------------------------------------------------- registry
 
 #: All sub-commands, in ``--help`` order. Add new ones here (train, evaluate, predict, bench, ...).
 COMMANDS: list[Command] = [
     Command("show", "plot a motion file's skeleton at a few frames into a PNG", _add_show, _run_show),
+    Command("predict", "predict the next second, optionally reaching a hand goal (the main job)", _add_predict,
+            _run_predict),
+    Command("train", "train the GRU motion model on HDM05 (train actors)", _add_train, _run_train),
+    Command("evaluate", "evaluate on the HDM05 test actors and write JSON + markdown tables", _add_evaluate,
+            _run_evaluate),
+    Command("bench", "benchmark the solvers on test-actor windows (JSON + markdown)", _add_bench, _run_bench),
 ]
 
 

@@ -10,15 +10,18 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import torch
 
 from trajopt_nlp.checkpoint import Checkpoint
 from trajopt_nlp.data import Motion
 from trajopt_nlp.dataset import TEST_ACTORS, hdm05_clips, load_resampled
 from trajopt_nlp.kinematics.frames import FRAME_SCHEMES, KEY_FRAMES
 from trajopt_nlp.kinematics.skeleton_fk import skeleton_fk
+
+if TYPE_CHECKING:
+    from trajopt_nlp.reaching import ReachWindow
 
 HORIZONS_MS = (125, 250, 375, 500, 625, 750, 875, 1000)
 WRIST = "right_wrist"
@@ -59,10 +62,8 @@ def constant_velocity(observed: np.ndarray, steps: int) -> np.ndarray:
 
 
 def gru_batch(ck: Checkpoint, observed: np.ndarray, steps: int) -> np.ndarray:
-    """Unconditioned GRU predictions for a batch of observed windows [B, t, D] → [B, steps, D]."""
-    with torch.no_grad():
-        out = ck.model(torch.as_tensor(observed, dtype=torch.float32), steps)
-    return out.double().numpy()
+    """Unconditioned GRU predictions for a batch of observed windows [B, t, D] → [B, steps, D] (world)."""
+    return ck.model.predict_world(observed, steps)
 
 
 def test_windows(motions: list[Motion], observed: int, predicted: int, stride: int) -> list[tuple[Motion, int]]:
@@ -153,4 +154,135 @@ def write_results(res: dict, json_path: str | Path | None, md_path: str | Path |
         Path(json_path).write_text(json.dumps(res, indent=1))
     if md_path:
         Path(md_path).parent.mkdir(parents=True, exist_ok=True)
-        Path(md_path).write_text(markdown_table(res, title))
+        md = markdown_reaching(res, title) if res.get("set") == "reaching" else markdown_table(res, title)
+        Path(md_path).write_text(md)
+
+
+# ----------------------------------------------------------------------------- reaching set
+
+#: A reaching row: window → predicted states [t_pred, D] (world) or right-wrist positions [t_pred, 3].
+ReachRow = Callable[["ReachWindow"], np.ndarray]
+
+
+def reaching_rows(ck: Checkpoint | None = None) -> dict[str, ReachRow]:
+    """The standard reaching rows: zerovel, constvel, the GRU (with ``ck``), interp and minjerk."""
+    from trajopt_nlp.reaching import interp_wrist, minjerk_wrist
+
+    rows: dict[str, ReachRow] = {
+        "zerovel": lambda w: zero_velocity(w.observed, w.n_pred),
+        "constvel": lambda w: constant_velocity(w.observed, w.n_pred),
+    }
+    if ck is not None:
+        rows["gru"] = lambda w: gru_batch(ck, w.observed[None], w.n_pred)[0]
+    rows["interp"] = interp_wrist
+    rows["minjerk"] = minjerk_wrist
+    return rows
+
+
+def _mean_sem(values: list[list[float]]) -> tuple[list[float | None], list[float | None]]:
+    """Per horizon: mean and standard error of a ragged list (None where no window counts)."""
+    mean, sem = [], []
+    for v in values:
+        a = np.asarray(v, dtype=float)
+        mean.append(float(a.mean()) if len(a) else None)
+        sem.append(float(a.std(ddof=1) / np.sqrt(len(a))) if len(a) > 1 else (0.0 if len(a) else None))
+    return mean, sem
+
+
+def evaluate_reaching(windows: list, rows: dict[str, ReachRow | list[np.ndarray]],
+                      fps: float | None = None) -> dict:
+    """Body and right-wrist errors per horizon on the reaching windows (:mod:`trajopt_nlp.reaching`).
+
+    ``rows[name]`` is a callable ``window -> array`` or a list of arrays (one per window, same order).
+    An array [t_pred, D] is a state prediction (body and wrist tables); an array [t_pred, 3] is a
+    wrist-only prediction (interp, minjerk: wrist table only). Horizons count from the last observed
+    frame; a window counts at a horizon only if its prediction covers it (``n_per_horizon``).
+    Same JSON shape as :func:`evaluate_all`, plus ``n_per_horizon``, ``wrist_only_rows`` and ``windows``.
+    """
+    from trajopt_nlp.reaching import PROTOCOL, wrist_positions
+
+    if not windows:
+        raise ValueError("no reaching windows to evaluate")
+    fps = float(windows[0].fps if fps is None else fps)
+    if any(abs(w.fps - fps) > 1e-9 for w in windows):
+        raise ValueError("all reaching windows must have the same fps")
+    hframes = horizon_frames(fps)
+    n_per_h = [sum(w.n_pred >= f for w in windows) for f in hframes]
+    k_wrist = list(KEY_FRAMES).index(WRIST)
+    body: dict[str, list[list[float]]] = {}
+    wrist: dict[str, list[list[float]]] = {}
+    wrist_only: list[str] = []
+    for name, row in rows.items():
+        if not callable(row) and len(row) != len(windows):
+            raise ValueError(f"row {name!r}: {len(row)} predictions for {len(windows)} windows")
+        kind = None
+        b_h: list[list[float]] = [[] for _ in hframes]
+        w_h: list[list[float]] = [[] for _ in hframes]
+        for i, w in enumerate(windows):
+            pred = np.asarray(row(w) if callable(row) else row[i], dtype=float)
+            d = w.truth.shape[1]
+            this = "wrist" if pred.ndim == 2 and pred.shape[1] == 3 and d != 3 else "state"
+            if pred.shape != ((w.n_pred, 3) if this == "wrist" else (w.n_pred, d)):
+                raise ValueError(f"row {name!r}, window {w.name}: prediction of shape {pred.shape}, expected "
+                                 f"[{w.n_pred}, {d}] (states) or [{w.n_pred}, 3] (right wrist)")
+            if kind is not None and this != kind:
+                raise ValueError(f"row {name!r} mixes state and wrist-only predictions")
+            kind = this
+            if this == "state":
+                e = position_errors(w.skeleton, pred, w.truth)  # [t_pred, K]
+                eb, ew = e.mean(axis=1), e[:, k_wrist]
+            else:
+                eb, ew = None, np.linalg.norm(pred - wrist_positions(w.skeleton, w.truth), axis=1)
+            for j, f in enumerate(hframes):
+                if w.n_pred >= f:
+                    w_h[j].append(float(ew[f - 1]))
+                    if eb is not None:
+                        b_h[j].append(float(eb[f - 1]))
+        wrist[name] = w_h
+        if kind == "state":
+            body[name] = b_h
+        else:
+            wrist_only.append(name)
+    res: dict = {"horizons_ms": list(HORIZONS_MS), "n_windows": len(windows), "units": "m", "set": "reaching",
+                 "fps": fps, "n_per_horizon": n_per_h, "key_joints": list(KEY_FRAMES),
+                 "wrist_only_rows": wrist_only, "protocol": PROTOCOL,
+                 "body": {}, "body_sum": {}, "wrist": {}, "body_sem": {}, "wrist_sem": {}}
+    for name, vals in body.items():
+        m, s = _mean_sem(vals)
+        res["body"][name], res["body_sem"][name] = m, s
+        res["body_sum"][name] = [None if v is None else v * len(KEY_FRAMES) for v in m]
+    for name, vals in wrist.items():
+        res["wrist"][name], res["wrist_sem"][name] = _mean_sem(vals)
+    res["windows"] = [w.summary() for w in windows]
+    return res
+
+
+def _cell(v: float | None, s: float | None) -> str:
+    if v is None:
+        return "–"
+    return f"{v:.3f}" + (f" ± {s:.3f}" if s is not None else "")
+
+
+def markdown_reaching(res: dict, title: str) -> str:
+    """The reaching results as markdown tables, with the protocol and n per horizon in the caption."""
+    hs = res["horizons_ms"]
+    nk = len(res["key_joints"])
+    head = ["| method | " + " | ".join(str(h) for h in hs) + " |", "| --- |" + " --- |" * len(hs)]
+    n_row = "| n windows | " + " | ".join(str(n) for n in res["n_per_horizon"]) + " |"
+    lines = [f"# {title}", "", res.get("protocol", ""), "",
+             f"{res['n_windows']} windows; errors in metres at each horizon (ms) after the last observed frame; "
+             "± is the standard error over the windows that count at that horizon (n windows row). "
+             "Goal-informed wrist-only baselines (" + (", ".join(res.get("wrist_only_rows", [])) or "none")
+             + ") appear in the wrist table only: interp = straight line at constant speed from the last observed "
+             "wrist to the goal; minjerk = the same line with the minimum-jerk profile 10τ³−15τ⁴+6τ⁵.", ""]
+    for key, label in (("body", "Body: mean over the key joints"),
+                       ("body_sum", f"Body, paper-style sum over the {nk} key joints"),
+                       ("wrist", "Right wrist")):
+        lines += [f"## {label}", ""] + head + [n_row]
+        sem = res.get(key + "_sem", {})
+        for row, vals in res[key].items():
+            s = sem.get(row, [None] * len(vals))
+            lines.append(f"| {row} | " + " | ".join(_cell(v, s[i]) for i, v in enumerate(vals)) + " |")
+        lines.append("")
+    lines += ["Key joints: " + ", ".join(res["key_joints"]) + f". `body_sum` = {nk} x `body`.", ""]
+    return "\n".join(lines)

@@ -5,7 +5,8 @@ output and a residual connection, started from the last observed state ``s_{t-1}
 
     x_0 = s_{t-1}
     h_k = GRU(x_{k-1}, h_{k-1})          (k = 1..T)
-    s_k = x_{k-1} + W h_k + b            (residual: each step predicts the change of state)
+    s_k = x_{k-1} + c ⊙ (W h_k + b)      (residual: each step predicts the change of state;
+                                          c is a fixed per-DOF scale, the typical one-frame change)
     x_k = s̃_k = s_k + δ_k                (what is fed back, and what the prediction is)
 
 Everything runs on normalised states ``(s - mean) / std``; δ is in those normalised units, so
@@ -21,6 +22,8 @@ import numpy as np
 import torch
 from torch import nn
 
+from trajopt_nlp.canonical import MODES, BaseFrame
+
 
 @dataclass
 class GRUConfig:
@@ -32,6 +35,9 @@ class GRUConfig:
     fps: float = 24.0
     observed_frames: int = 24  # 1 s at 24 Hz
     predicted_frames: int = 12  # 0.5 s at 24 Hz (training horizon, as in the paper)
+    canonical: str = "yaw_translation"  # base frame the network sees; see trajopt_nlp.canonical
+    relative: bool = True  # the network sees states relative to the last observed one (normalised units)
+    residual: str = "position"  # "position": x_k = x_{k-1} + out; "velocity": x_k = 2 x_{k-1} - x_{k-2} + out
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -40,6 +46,10 @@ class GRUConfig:
         if self.fps <= 0 or round(self.fps) % 8 != 0 or abs(self.fps - round(self.fps)) > 1e-9:
             raise ValueError(
                 f"fps must be a positive multiple of 8 so that 125 ms horizons fall on frames, got {self.fps}")
+        if self.residual not in ("position", "velocity"):
+            raise ValueError(f"residual must be 'position' or 'velocity', got {self.residual!r}")
+        if self.canonical not in MODES:
+            raise ValueError(f"canonical must be one of {MODES}, got {self.canonical!r}")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -49,7 +59,7 @@ class MotionGRU(nn.Module):
     """The seq2seq GRU; see the module docstring for the equations."""
 
     def __init__(self, cfg: GRUConfig, mean: np.ndarray | None = None, std: np.ndarray | None = None,
-                 angular_mask: np.ndarray | None = None) -> None:
+                 angular_mask: np.ndarray | None = None, out_scale: np.ndarray | None = None) -> None:
         super().__init__()
         self.cfg = cfg
         d, h, nl = cfg.state_dim, cfg.hidden_size, cfg.num_layers
@@ -69,6 +79,12 @@ class MotionGRU(nn.Module):
         self.register_buffer("mean", torch.as_tensor(mean, dtype=torch.float32))
         self.register_buffer("std", torch.as_tensor(std, dtype=torch.float32))
         self.register_buffer("angular_mask", torch.as_tensor(mask))
+        # The linear output is scaled per DOF by the typical one-frame change (in normalised units), so
+        # the network outputs unit-scale velocities and the optimiser's step size fits all DOF.
+        scale = np.ones(d) if out_scale is None else np.asarray(out_scale, dtype=float)
+        if scale.shape != (d,) or not np.all(scale > 0):
+            raise ValueError(f"out_scale must be positive with shape ({d},)")
+        self.register_buffer("out_scale", torch.as_tensor(scale, dtype=torch.float32))
 
     # -- normalisation -------------------------------------------------------------------
     def normalize(self, s: torch.Tensor) -> torch.Tensor:
@@ -88,31 +104,69 @@ class MotionGRU(nn.Module):
         return h
 
     def decode(self, h: torch.Tensor, x0_n: torch.Tensor, steps: int,
-               delta_n: torch.Tensor | None = None) -> torch.Tensor:
-        """Roll the decoder ``steps`` times from ``x0_n`` [B, D]; returns s̃ [B, steps, D] (normalised)."""
+               delta_n: torch.Tensor | None = None, x_prev_n: torch.Tensor | None = None) -> torch.Tensor:
+        """Roll the decoder ``steps`` times from ``x0_n`` [B, D]; returns s̃ [B, steps, D] (network units).
+
+        With ``cfg.residual == "velocity"`` the previous state ``x_prev_n`` is needed too.
+        """
         if delta_n is not None and delta_n.shape[-2:] != (steps, self.cfg.state_dim):
             raise ValueError(f"delta must be [B, {steps}, {self.cfg.state_dim}], got {tuple(delta_n.shape)}")
+        velocity = self.cfg.residual == "velocity"
+        if velocity and x_prev_n is None:
+            raise ValueError("a velocity-residual decoder needs x_prev_n")
         hs = list(h.unbind(0))
         x = x0_n
+        xp = x_prev_n
         outs = []
         for k in range(steps):
             inp = x
             for i, cell in enumerate(self.cells):
                 hs[i] = cell(inp, hs[i])
                 inp = hs[i]
-            x = x + self.out(inp)
+            if velocity:
+                x, xp = 2 * x - xp + self.out_scale * self.out(inp), x
+            else:
+                x = x + self.out_scale * self.out(inp)
             if delta_n is not None:
                 x = x + delta_n[:, k]
             outs.append(x)
         return torch.stack(outs, dim=1)
 
-    def forward(self, observed: torch.Tensor, steps: int, delta_n: torch.Tensor | None = None) -> torch.Tensor:
-        """Predict ``steps`` states after ``observed`` [B, t, D] (raw units); returns raw [B, steps, D]."""
+    def prepare(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Encoder state, decoder start and offset for raw observed windows [B, t, D].
+
+        Returns ``(h [layers, B, H], x0 [B, D], offset [B, D], x_prev [B, D])``: the decoder runs from ``x0`` in
+        network coordinates, and a network state ``x`` is the normalised state ``x + offset``. With
+        ``cfg.relative`` the network coordinates are relative to the last observed frame (offset =
+        that frame, x0 = 0), which keeps a subject's own pose offsets out of the dynamics.
+        """
         if observed.ndim != 3 or observed.shape[-1] != self.cfg.state_dim:
             raise ValueError(f"observed must be [B, t, {self.cfg.state_dim}], got {tuple(observed.shape)}")
         obs_n = self.normalize(observed)
-        h = self.encode(obs_n)
-        return self.denormalize(self.decode(h, obs_n[:, -1], steps, delta_n))
+        offset = obs_n[:, -1] if self.cfg.relative else torch.zeros_like(obs_n[:, -1])
+        net = obs_n - offset[:, None]
+        x_prev = net[:, -2] if net.shape[1] > 1 else net[:, -1]
+        return self.encode(net), net[:, -1], offset, x_prev
+
+    def forward(self, observed: torch.Tensor, steps: int, delta_n: torch.Tensor | None = None) -> torch.Tensor:
+        """Predict ``steps`` states after ``observed`` [B, t, D] (raw units); returns raw [B, steps, D]."""
+        h, x0, offset, x_prev = self.prepare(observed)
+        return self.denormalize(self.decode(h, x0, steps, delta_n, x_prev) + offset[:, None])
+
+
+    def predict_world(self, observed: np.ndarray, steps: int) -> np.ndarray:
+        """Unconditioned prediction for world-frame windows [B, t, D] (numpy), returned in the world frame.
+
+        Each window is mapped into the canonical base frame of its last observed state, predicted,
+        and mapped back.
+        """
+        observed = np.asarray(observed, dtype=float)
+        frames = [BaseFrame.of_state(o[-1], self.cfg.canonical) for o in observed]
+        canon = np.stack([f.to_canonical(o) for f, o in zip(frames, observed, strict=True)])
+        dtype = next(self.parameters()).dtype
+        with torch.no_grad():
+            pred = self(torch.as_tensor(canon, dtype=dtype), steps).double().numpy()
+        return np.stack([f.to_world(p) for f, p in zip(frames, pred, strict=True)])
 
 
 def wrapped_error(pred: torch.Tensor, target: torch.Tensor, angular_mask: torch.Tensor) -> torch.Tensor:

@@ -14,7 +14,8 @@ exact first and second derivatives from CasADi:
   explicit (linear) function of them. The Lagrangian Hessian is then block sparse.
 
 δ lives in the model's normalised units (see :mod:`trajopt_nlp.model`); the parameters of every
-problem are ``p = [h0 (L*H), x0 (D), goal (3), λ]``, so one built NLP serves every prediction.
+problem are ``p = [h0 (L*H), x0 (D), offset (D), goal (3), λ]`` (a network state x is the
+normalised state x + offset, see :meth:`MotionGRU.prepare`), so one built NLP serves every prediction.
 """
 
 from __future__ import annotations
@@ -66,10 +67,11 @@ class GoalNLP:
         self.d, self.nh, self.T = d, nh, spec.horizon
         self.mean, self.std = ca.DM(np.asarray(mean, float)), ca.DM(np.asarray(std, float))
         self.hand = kin.frame_function(spec.frame)
-        self.np = nh + d + 4
+        self.np = nh + 2 * d + 4
         p = ca.MX.sym("p", self.np)
         self.p = p
-        h0, x0, goal, lam = p[:nh], p[nh:nh + d], p[nh + d:nh + d + 3], p[nh + d + 3]
+        h0, x0, offset = p[:nh], p[nh:nh + d], p[nh + d:nh + 2 * d]
+        goal, lam = p[nh + 2 * d:nh + 2 * d + 3], p[nh + 2 * d + 3]
         self.rollout = rollout if rollout is not None else self._make_rollout()
         if spec.formulation == "single":
             w = ca.MX.sym("delta", d * self.T)
@@ -87,7 +89,9 @@ class GoalNLP:
             s_n = xs
             cost_delta = ca.sumsqr(delta)
             g_dyn = ca.vec(hs - h_next)
-        s_t = s_n[:, -1] * self.std + self.mean
+        s_raw = (s_n + ca.repmat(offset, 1, self.T)) * ca.repmat(self.std, 1, self.T) + ca.repmat(self.mean, 1,
+                                                                                                    self.T)
+        s_t = s_raw[:, -1]
         residual = self.hand(s_t)[0] - goal
         if spec.constraint == "penalty":
             f = cost_delta + lam * ca.sumsqr(residual)
@@ -100,9 +104,15 @@ class GoalNLP:
         self.nlp = {"x": w, "p": p, "f": f, "g": ca.vertcat(*g) if g else ca.MX(0, 1)}
         self.f_grad = ca.Function("V_grad", [w, p], [f, ca.gradient(f, w)], ["w", "p"], ["V", "grad"])
         self.f = ca.Function("V", [w, p], [f], ["w", "p"], ["V"])
+        self.residual_value = ca.Function("residual_value", [w, p], [residual], ["w", "p"], ["r"])
         self.residual = ca.Function("residual", [w, p], [residual, ca.jacobian(residual, w)], ["w", "p"],
                                     ["r", "J"])
-        self.trajectory = ca.Function("trajectory", [w, p], [delta, s_n * self.std + self.mean],
+        # second-order part of the goal term: Σ_i y_i ∇²r_i v (exact, forward over reverse), for Newton methods
+        y, v = ca.MX.sym("y", 3), ca.MX.sym("v", w.numel())
+        self.residual_hess_vec = ca.Function(
+            "residual_hess_vec", [w, p, y, v], [ca.jtimes(ca.gradient(ca.dot(y, residual), w), w, v)],
+            ["w", "p", "y", "v"], ["Hv"])
+        self.trajectory = ca.Function("trajectory", [w, p], [delta, s_raw],
                                       ["w", "p"], ["delta", "states"])
 
     def _make_rollout(self) -> ca.Function:
@@ -118,8 +128,10 @@ class GoalNLP:
         return ca.Function("rollout", [h0, x0, delta], [out[:d, :]], ["h0", "x0", "delta"], ["S"])
 
     # -- parameters and initial guesses ----------------------------------------------------
-    def parameters(self, h0: np.ndarray, x0_n: np.ndarray, goal: np.ndarray, lam: float) -> np.ndarray:
-        return np.concatenate([np.ravel(h0), np.ravel(x0_n), np.ravel(goal), [float(lam)]])
+    def parameters(self, h0: np.ndarray, x0_n: np.ndarray, goal: np.ndarray, lam: float,
+                   offset: np.ndarray | None = None) -> np.ndarray:
+        offset = np.zeros(self.d) if offset is None else np.ravel(offset)
+        return np.concatenate([np.ravel(h0), np.ravel(x0_n), offset, np.ravel(goal), [float(lam)]])
 
     def initial_guess(self, p: np.ndarray) -> np.ndarray:
         """δ = 0, i.e. the unconditioned GRU prediction (feasible for the dynamics)."""

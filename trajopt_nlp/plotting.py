@@ -167,3 +167,79 @@ def plot_skeleton_frames(motion: Motion, frames: Sequence[int] | None, out: str 
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
     return out
+
+
+#: Colours of the prediction plots (as in the paper's Figure 3).
+TRUTH_COLOUR, GRU_COLOUR, OURS_COLOUR, GOAL_COLOUR = "#9a9a9a", "#1f5fd6", "#1a9a3a", "#e0a000"
+
+
+def plot_prediction(skeleton: Skeleton, observed: np.ndarray, prediction, truth: np.ndarray | None,
+                    out: str | Path, times: Sequence[float] = (0.25, 0.5, 0.75, 1.0),
+                    hand_frame: str = "right_wrist") -> Path:
+    """Panels at ``times`` after the last observed frame: ground truth grey (when known), GRU blue,
+    goal-conditioned green, the goal as a star, and the hand paths up to that time."""
+    fps = prediction.fps
+    steps = len(prediction.states)
+    idx = sorted({min(steps, max(1, int(round(t * fps)))) - 1 for t in times})
+    layers = [("GRU", GRU_COLOUR, prediction.gru_states)]
+    if prediction.goal is not None:
+        layers.append(("goal-conditioned", OURS_COLOUR, prediction.states))
+    if truth is not None:
+        layers.insert(0, ("ground truth", TRUTH_COLOUR, np.asarray(truth)[:steps]))
+    hand = prediction.hand_frame or hand_frame
+    all_pts = []
+    drawn = []
+    for name, colour, st in layers:
+        segs = skeleton_segments(skeleton, st)
+        joints, _ = skeleton_fk(skeleton, st)
+        from trajopt_nlp.kinematics.frames import FRAME_SCHEMES
+
+        kind, bone = FRAME_SCHEMES["asf"].get(hand, ("bone", "rwrist"))
+        hand_path = joints.get(bone, joints["base"])
+        drawn.append((name, colour, st, segs, hand_path))
+        all_pts += [np.concatenate([a, b]) for _, a, b in segs]
+    pts = np.concatenate(all_pts)
+    if prediction.goal is not None:
+        pts = np.concatenate([pts, prediction.goal[None]])
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    z_lo = min(0.0, float(lo[2]))
+    half = 0.5 * max(float((hi[:2] - lo[:2]).max()), float(hi[2]) - z_lo) * 1.05
+    cx, cy = 0.5 * (lo[:2] + hi[:2])
+    view = (12.0, facing_azimuth(skeleton, np.asarray(observed)[-1:]) - 70.0)
+    k = len(idx)
+    fig = Figure(figsize=(3.4 * k + 0.4, 4.8), dpi=110)
+    for p, i in enumerate(idx):
+        ax = fig.add_subplot(1, k, p + 1, projection="3d")
+        ax.set_xlim(cx - half, cx + half)
+        ax.set_ylim(cy - half, cy + half)
+        ax.set_zlim(z_lo, z_lo + 2 * half)
+        ax.set_box_aspect((1, 1, 1), zoom=1.1)
+        ax.view_init(elev=view[0], azim=view[1])
+        xx, yy = np.meshgrid([cx - half, cx + half], [cy - half, cy + half])
+        ax.plot_surface(xx, yy, np.zeros_like(xx), color="#ececec", alpha=0.5, shade=False)
+        for name, colour, _, segs, hand_path in drawn:
+            for _, a, b in segs:
+                ax.plot(*np.stack([a[i], b[i]], axis=1), color=colour, lw=2.0, alpha=0.9)
+            ax.plot(*hand_path[: i + 1].T, color=colour, lw=1.0, ls=":")
+        if prediction.goal is not None:
+            ax.scatter(*prediction.goal, marker="*", s=160, color=GOAL_COLOUR, edgecolor="black", zorder=10)
+        ax.set_title(f"t = +{(i + 1) / fps:.2f} s", fontsize=9)
+        ax.set_xticklabels([])
+        ax.set_yticklabels([])
+        ax.tick_params(labelsize=6, pad=-2)
+        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+            axis.pane.set_alpha(0.0)
+    handles = [Line2D([], [], color=c, lw=2.5, label=n) for n, c, *_ in drawn]
+    if prediction.goal is not None:
+        handles.append(Line2D([], [], marker="*", ls="", color=GOAL_COLOUR, markeredgecolor="black", markersize=12,
+                              label="goal"))
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9, frameon=False)
+    status = "" if prediction.goal is None else (
+        f"  —  {prediction.solver}: {prediction.status}, goal error {100 * prediction.goal_error:.1f} cm, "
+        f"{1e3 * prediction.wall_time_s:.0f} ms")
+    fig.suptitle(f"Predicted motion{status}", fontsize=11)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.1, top=0.88, wspace=0.06)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    return out

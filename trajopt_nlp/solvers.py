@@ -1,5 +1,11 @@
 """Solvers for :class:`~trajopt_nlp.nlp.GoalNLP` behind one call, returning one result type.
 
+* ``newton`` (default): an exact Newton–Krylov method on the single-shooting problem. Its
+  Hessian is 2I + c JᵀJ + Σ yᵢ∇²rᵢ: the first two terms (J is the exact 3 x (D T) Jacobian of the
+  hand residual) give a preconditioner that is inverted by Woodbury with a 3 x 3 solve; the last
+  (exact Hessian-vector products, CasADi forward-over-reverse) is what Gauss–Newton leaves out.
+  Preconditioned CG then needs only a few products per step, and convergence is quadratic. The
+  hard constraint is handled by an augmented Lagrangian around the same inner Newton solver.
 * ``gauss-newton``: a Gauss–Newton / SQP method on the single-shooting problem. It needs only the
   exact 3 x (D T) Jacobian of the hand residual (CasADi reverse mode, 3 directions) and solves a
   3 x 3 system per step (Woodbury), with an Armijo line search on the exact V. Stationarity is
@@ -26,7 +32,7 @@ import numpy as np
 
 from trajopt_nlp.nlp import GoalNLP
 
-SOLVERS = ("gauss-newton", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod")
+SOLVERS = ("newton", "gauss-newton", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod")
 DEFAULT_TOL = 1e-6
 GOAL_TOL = 0.01  # m: the goal counts as reached below this
 
@@ -76,13 +82,19 @@ def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, converged: 
 class GaussNewton:
     """Gauss–Newton (penalty) / Gauss–Newton SQP (hard constraint) on the single-shooting NLP."""
 
-    def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 50) -> None:
+    def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 100) -> None:
         if nlp.spec.formulation != "single":
             raise ValueError("gauss-newton works on the single-shooting formulation")
         self.nlp, self.tol, self.max_iter = nlp, tol, max_iter
-        self.hard = nlp.spec.constraint == "hard"
+        # the hard constraint: an augmented Lagrangian whose inner steps are Gauss-Newton directions
+        # (plain Gauss-Newton SQP zig-zags without converging on this problem)
+        self._al = NewtonKrylov(nlp, tol, max_iter, cg_iter=1) if nlp.spec.constraint == "hard" else None
 
     def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
+        if self._al is not None:
+            res = self._al.solve(p, w0)
+            res.solver = "gauss-newton"
+            return res
         nlp = self.nlp
         t0 = time.perf_counter()
         lam = float(p[-1])
@@ -95,17 +107,6 @@ class GaussNewton:
                 msg = "non-finite residual or Jacobian"
                 break
             jjt = jac @ jac.T
-            if self.hard:
-                # min ‖w + Δ‖² s.t. r + J Δ = 0  →  w⁺ = Jᵀ (J Jᵀ)⁻¹ (J w − r)
-                kkt = np.linalg.norm(r, np.inf)
-                nu = np.linalg.lstsq(jjt, jac @ w, rcond=None)[0]
-                stat = np.linalg.norm(w - jac.T @ nu, np.inf)
-                if kkt <= self.tol and stat <= self.tol * max(1.0, np.linalg.norm(w, np.inf)):
-                    converged, msg = True, "converged"
-                    break
-                w_new = jac.T @ np.linalg.lstsq(jjt, jac @ w - r, rcond=None)[0]
-                w = w_new
-                continue
             grad = 2.0 * (w + lam * jac.T @ r)
             if np.linalg.norm(grad, np.inf) <= self.tol:
                 converged, msg = True, "converged"
@@ -127,6 +128,105 @@ class GaussNewton:
                 break
             w = w_try
         return _finish(nlp, "gauss-newton", w, p, converged, it, t0, msg)
+
+
+class NewtonKrylov:
+    """Exact Newton with preconditioned CG (penalty), or an augmented Lagrangian around it (hard)."""
+
+    def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 50, cg_iter: int = 20) -> None:
+        if nlp.spec.formulation != "single":
+            raise ValueError("newton works on the single-shooting formulation")
+        self.nlp, self.tol, self.max_iter, self.cg_iter = nlp, tol, max_iter, cg_iter
+        self.hard = nlp.spec.constraint == "hard"
+
+    def _inner(self, w: np.ndarray, p: np.ndarray, nu: np.ndarray, mu: float, tol: float,
+               budget: int) -> tuple[np.ndarray, bool, int, str]:
+        """Minimise ‖w‖² + νᵀr + (μ/2)‖r‖² (the penalty problem is ν = 0, μ = 2λ) to ‖∇‖∞ ≤ tol."""
+        nlp = self.nlp
+        it = 0
+        for it in range(1, budget + 1):
+            r, jac = nlp.residual(w, p)
+            r, jac = np.asarray(r).ravel(), np.asarray(jac)
+            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+                return w, False, it, "non-finite residual or Jacobian"
+            y = nu + mu * r
+            grad = 2.0 * w + jac.T @ y
+            if np.linalg.norm(grad, np.inf) <= tol:
+                return w, True, it - 1, "converged"
+            small = np.linalg.inv(np.eye(len(r)) + 0.5 * mu * jac @ jac.T)
+
+            def prec(v: np.ndarray) -> np.ndarray:  # (2I + μ JᵀJ)⁻¹ v by Woodbury
+                return 0.5 * (v - 0.5 * mu * jac.T @ (small @ (jac @ v)))
+
+            def hess(v: np.ndarray) -> np.ndarray:
+                return 2.0 * v + mu * jac.T @ (jac @ v) + np.asarray(nlp.residual_hess_vec(w, p, y, v)).ravel()
+
+            step = np.zeros_like(w)
+            res = -grad
+            z = prec(res)
+            d = z.copy()
+            rz = float(res @ z)
+            g_norm = np.linalg.norm(grad)
+            eta = min(0.5, np.sqrt(g_norm))
+            for k in range(self.cg_iter):
+                hd = hess(d)
+                curv = float(d @ hd)
+                if curv <= 0:
+                    if k == 0:
+                        step = z  # negative curvature at once: fall back to the Gauss-Newton direction
+                    break
+                alpha = rz / curv
+                step += alpha * d
+                res -= alpha * hd
+                if np.linalg.norm(res) <= eta * g_norm:
+                    break
+                z = prec(res)
+                rz_new = float(res @ z)
+                d = z + (rz_new / rz) * d
+                rz = rz_new
+            v0 = float(w @ w + nu @ r + 0.5 * mu * r @ r)
+            slope = float(grad @ step)
+            if slope >= 0:  # not a descent direction (should not happen): take the preconditioned gradient
+                step = -prec(grad)
+                slope = float(grad @ step)
+            alpha = 1.0
+            while alpha > 1e-10:
+                w_try = w + alpha * step
+                r_try = np.asarray(nlp.residual_value(w_try, p)).ravel()
+                v = float(w_try @ w_try + nu @ r_try + 0.5 * mu * r_try @ r_try)
+                if np.isfinite(v) and v <= v0 + 1e-4 * alpha * slope:
+                    break
+                alpha *= 0.5
+            else:
+                return w, False, it, "line search failed"
+            w = w_try
+        return w, False, it, "max_iter reached"
+
+    def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
+        nlp = self.nlp
+        t0 = time.perf_counter()
+        w = np.zeros(nlp.w.numel()) if w0 is None else np.array(w0, dtype=float)
+        if not self.hard:
+            w, ok, it, msg = self._inner(w, p, np.zeros(3), 2.0 * float(p[-1]), self.tol, self.max_iter)
+            return _finish(nlp, "newton", w, p, ok, it, t0, msg)
+        nu, mu, total, ok, msg = np.zeros(3), 1e3, 0, False, "max_iter reached"
+        r_prev = np.inf
+        for _ in range(20):
+            w, inner_ok, it, msg = self._inner(w, p, nu, mu, self.tol, self.max_iter - total)
+            total += it
+            r = np.asarray(nlp.residual_value(w, p)).ravel()
+            nu = nu + mu * r
+            rn = np.linalg.norm(r, np.inf)
+            if inner_ok and rn <= self.tol:
+                ok, msg = True, "converged"
+                break
+            if rn > 0.25 * r_prev:
+                mu *= 10.0
+            r_prev = rn
+            if total >= self.max_iter:
+                msg = "max_iter reached"
+                break
+        return _finish(nlp, "newton", w, p, ok, total, t0, msg)
 
 
 class NlpsolSolver:
@@ -203,6 +303,8 @@ class ScipyLBFGSB:
 
 def make_solver(nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, **kw):
     """Build a solver object with ``.solve(p, w0=None) -> SolveResult`` for an NLP."""
+    if name == "newton":
+        return NewtonKrylov(nlp, tol, **kw)
     if name == "gauss-newton":
         return GaussNewton(nlp, tol, **kw)
     if name == "scipy-lbfgsb":

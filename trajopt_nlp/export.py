@@ -1,0 +1,535 @@
+"""Export the trained GRU decoder to CasADi, for NLPs over the additive inputs δ.
+
+The decoder of :class:`~trajopt_nlp.model.MotionGRU` (``model.cells``, ``model.out``; any
+``num_layers >= 1``) becomes a symbolic CasADi graph with float64 constant weights:
+
+* ``step``: ``(x_n [D], h [L*H]) -> (x_next_n [D], h_next [L*H])``, exactly ``torch.nn.GRUCell``
+  (gate rows r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``;
+  ``h' = (1 - z) * n + z * h``), stacked layer-major, then ``x_next = x + c ⊙ (W_out h_top + b_out)``
+  (c: the model's per-DOF ``out_scale``). δ is added outside: ``x̃_k = x_next + δ_k``.
+* ``rollout(T)``: ``(h0 [L*H], x0_n [D], delta_n [D x T]) -> S_n [D x T]`` (the s̃_k in network
+  coordinates: the normalised state is ``S_n + offset``, see :meth:`MotionGRU.prepare`).
+
+Variants (all exact: same equations, derivatives are CasADi AD or the exact adjoint of a
+constant linear map; they differ only in how the dense mat-vecs and their derivatives run):
+
+* ``"mx"``: MX graph, ``ca.DM`` weights, CasADi's reference dense product, ``mapaccum``.
+* ``"sx"``: the same step ``expand()``-ed to SX (scalar VM), ``mapaccum``.
+* ``"jit"``: the MX step C-generated and compiled (``"jit"``, compiler ``"shell"``, gcc
+  ``-O3 -march=native``), derivatives too (``der_options``), ``mapaccum``.
+* ``"blas"``: every ``W @ X`` is a call to a small Function using the BLASFEO kernel
+  (``ca.mtimes(..., "blasfeo")``) whose forward/reverse derivatives, for 1..8 directions, are
+  pre-seeded in its ``cache`` as the same kind of Function for ``W`` / ``Wᵀ`` applied to all
+  seeds at once (one mat-mat instead of one mat-vec per direction, and no per-call transpose of
+  the constant). Anything else (more directions, third derivatives) falls back to a
+  ``custom_jacobian`` (the constant ``W``), so every order stays exact. The rollout is unrolled
+  inline (no per-step call node: the reverse sweep of ``mapaccum`` re-runs each step's forward).
+* ``"kernel"`` (default): as ``"blas"``, but the mat-mat bodies are C kernels generated here and
+  compiled once per model with gcc ``-O3 -march=native`` (cached on disk by content hash), loaded
+  with ``ca.external``. Falls back to ``"blas"`` with a warning when no C compiler works.
+
+Measured (benchmarks/bench_export.py, D=62, T=24, 1 layer, float64, one thread, medians on this
+noisy 2-core machine; full table in benchmarks/results/export.md). V+∇V in ms, torch autograd in
+the same run in brackets:
+
+    H     mx     sx    jit   blas  kernel   (torch)   kernel: J(3xN)  Hv   GFLOP/s fwd
+    64   4.8   28.2    4.0    2.1    1.1    (14.6)            1.2    2.4   2.6
+    128 15.9   83.8   13.3    5.0    2.0    (15.7)            2.2    4.5   4.6
+    256  263    268    127   16.6    5.6    (26.2)            6.4   12.3   6.0
+    512    -      -      -    150   19.1    (89.8)           21.0   43.6   (separate run)
+
+Why: CasADi's reference dense product runs at 0.2-1.2 GFLOP/s (0.24 at H=256), its reverse
+mode transposes the constant on every call, and ``mapaccum``'s reverse re-runs each step's
+forward; "sx" pays one VM instruction per multiply-add; "jit" (MX codegen) only speeds up the
+forward (the generated ``casadi_mtimes_dense`` loop is strided). SX + jit was tried and dropped:
+18 s + 120 s of gcc at H=64 for no gain over "mx". Inline unrolling vs ``mapaccum`` for "kernel":
+V+∇V 5.6 vs 6.8 ms, Hv 12.3 vs 24.3 ms at H=256. Hence the default "kernel": 5-13x faster than
+torch for V+∇V, 3-13x for the Gauss-Newton Jacobian and 12-49x for Hessian-vector products.
+
+Trade-offs of "kernel": needs a C compiler at export time (~1 s per model with the weights
+embedded by ``.incbin``, C literals as fallback; cached on disk by content hash, see
+``$TRAJOPT_NLP_CACHE``); the step cannot be ``expand()``-ed to SX or code-generated as a whole
+(externals). Derivative requests beyond the cached ones (more than 8 reverse directions at once,
+third order) take the exact but slow ``custom_jacobian`` route. "blas" needs nothing extra and is
+the fallback; it is 2-3x slower than "kernel" (the BLASFEO product in casadi's build runs at
+~2 GFLOP/s here, the generated kernel at 6-8; numpy's OpenBLAS at ~13).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import NamedTuple
+
+import casadi as ca
+import numpy as np
+import torch
+
+from trajopt_nlp.model import MotionGRU
+
+VARIANTS = ("mx", "sx", "jit", "blas", "kernel")
+DEFAULT_VARIANT = "kernel"
+CACHED_DIRECTIONS = 8  # forward/reverse direction counts 1..8 get dedicated (mat-mat) derivatives
+JIT_FLAGS = ("-O3", "-march=native")
+
+Num = np.ndarray | ca.DM | ca.MX | ca.SX
+
+
+# -- weights ------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class GRUWeights:
+    """The decoder's parameters and normalisation as float64 numpy arrays (torch layout)."""
+
+    w_ih: tuple[np.ndarray, ...]  # per layer [3H, D or H], rows r, z, n
+    w_hh: tuple[np.ndarray, ...]  # per layer [3H, H]
+    b_ih: tuple[np.ndarray, ...]
+    b_hh: tuple[np.ndarray, ...]
+    w_out: np.ndarray  # [D, H]
+    b_out: np.ndarray  # [D]
+    out_scale: np.ndarray  # [D], c in x_next = x + c ⊙ (W_out h + b_out)
+    mean: np.ndarray  # [D]
+    std: np.ndarray  # [D]
+    velocity: bool = False  # velocity residual: x_next = 2 x - x_prev + c ⊙ (W_out h + b_out)
+
+    @classmethod
+    def from_model(cls, model: MotionGRU) -> GRUWeights:
+        def f64(t: torch.Tensor) -> np.ndarray:
+            return np.ascontiguousarray(t.detach().cpu().to(torch.float64).numpy())
+
+        cells = list(model.cells)
+        if not cells:
+            raise ValueError("model has no decoder cells")
+        scale = getattr(model, "out_scale", None)
+        scale = np.ones(model.cfg.state_dim) if scale is None else f64(scale)
+        return cls(tuple(f64(c.weight_ih) for c in cells), tuple(f64(c.weight_hh) for c in cells),
+                   tuple(f64(c.bias_ih) for c in cells), tuple(f64(c.bias_hh) for c in cells),
+                   f64(model.out.weight), f64(model.out.bias), scale, f64(model.mean), f64(model.std),
+                   getattr(model.cfg, "residual", "position") == "velocity")
+
+    @property
+    def state_dim(self) -> int:
+        return int(self.w_out.shape[0])
+
+    @property
+    def hidden_size(self) -> int:
+        return int(self.w_hh[0].shape[1])
+
+    @property
+    def num_layers(self) -> int:
+        return len(self.w_hh)
+
+    @property
+    def carry_size(self) -> int:
+        """Size of the step's recurrent vector: the GRU hidden states, plus x_prev for a velocity residual."""
+        return self.num_layers * self.hidden_size + (self.state_dim if self.velocity else 0)
+
+    def matrices(self) -> dict[str, np.ndarray]:
+        """The dense matrices the step multiplies with, by name."""
+        mats = {f"ih{i}": w for i, w in enumerate(self.w_ih)}
+        mats.update({f"hh{i}": w for i, w in enumerate(self.w_hh)})
+        mats["out"] = self.w_out
+        return mats
+
+    def digest(self) -> str:
+        h = hashlib.sha256()
+        for name, w in sorted(self.matrices().items()):
+            h.update(name.encode())
+            h.update(np.ascontiguousarray(w).tobytes())
+        return h.hexdigest()[:16]
+
+
+def _sigmoid(a: ca.MX | ca.SX) -> ca.MX | ca.SX:
+    """σ(a) as 0.5 (1 + tanh(a/2)): no exp overflow, so its derivatives stay finite for any a."""
+    return 0.5 * (1 + ca.tanh(0.5 * a))
+
+
+def _gru_step_expr(w: GRUWeights, x: ca.MX | ca.SX, h: ca.MX | ca.SX,
+                   matvec: Callable[[str, ca.MX | ca.SX], ca.MX | ca.SX]) -> tuple:
+    """Symbolic decoder step (x_n, h) -> (x_next_n, h_next); ``matvec(name, v)`` is ``W_name @ v``."""
+    H = w.hidden_size
+    LH = w.num_layers * H
+    inp, hs = x, []
+    for i in range(w.num_layers):
+        hi = h[i * H:(i + 1) * H]
+        gi = matvec(f"ih{i}", inp) + ca.DM(w.b_ih[i])
+        gh = matvec(f"hh{i}", hi) + ca.DM(w.b_hh[i])
+        r = _sigmoid(gi[:H] + gh[:H])
+        z = _sigmoid(gi[H:2 * H] + gh[H:2 * H])
+        n = ca.tanh(gi[2 * H:] + r * gh[2 * H:])  # b_hn inside the reset product, as torch
+        hi = (1 - z) * n + z * hi
+        hs.append(hi)
+        inp = hi
+    out = ca.DM(w.out_scale) * (matvec("out", inp) + ca.DM(w.b_out))
+    if w.velocity:  # the recurrent vector carries x_prev after the hidden states
+        x_prev = h[LH:]
+        return 2 * x - x_prev + out, ca.vertcat(*hs, x)
+    x_next = x + out  # torch's order of operations
+    return x_next, ca.vertcat(*hs)
+
+
+# -- linear maps with exact, cheap derivatives ------------------------------------------------
+class _C:
+    """Find a working C compiler and build shared libraries, cached on disk by content hash."""
+
+    @staticmethod
+    def compiler() -> str | None:
+        for cand in (os.environ.get("CC"), "gcc", "cc", "clang"):
+            if cand and shutil.which(cand):
+                return cand
+        return None
+
+    @staticmethod
+    def cache_dir() -> Path:
+        root = os.environ.get("TRAJOPT_NLP_CACHE") or os.path.join(
+            os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "trajopt_nlp")
+        path = Path(root) / "kernels"
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            return path
+        except OSError:
+            path = Path(tempfile.gettempdir()) / "trajopt_nlp_kernels"
+            path.mkdir(parents=True, exist_ok=True)
+            return path
+
+    @classmethod
+    def build(cls, source: str, blobs: dict[str, bytes] | None = None,
+              flags: tuple[str, ...] = JIT_FLAGS) -> Path:
+        """Compile ``source`` (``@DIR@`` = a folder holding ``blobs``) to a shared library, cached."""
+        cc = cls.compiler()
+        if cc is None:
+            raise RuntimeError("no C compiler found (set $CC)")
+        blobs = blobs or {}
+        h = hashlib.sha256("\0".join((source, cc, *flags, platform.node(), platform.machine(),
+                                       ca.__version__)).encode())
+        for name in sorted(blobs):
+            h.update(name.encode())
+            h.update(blobs[name])
+        lib = cls.cache_dir() / f"gru_{h.hexdigest()[:24]}.so"
+        if lib.is_file():
+            return lib
+        with tempfile.TemporaryDirectory() as tmp:
+            for name, data in blobs.items():
+                (Path(tmp) / name).write_bytes(data)
+            src = Path(tmp) / "k.c"
+            src.write_text(source.replace("@DIR@", tmp))
+            out = Path(tmp) / "k.so"
+            cmd = [cc, *flags, "-fPIC", "-shared", str(src), "-o", str(out)]
+            res = subprocess.run(cmd, capture_output=True, text=True)
+            if res.returncode != 0 and "-march=native" in flags:  # e.g. a compiler without it
+                cmd = [c for c in cmd if c != "-march=native"]
+                res = subprocess.run(cmd, capture_output=True, text=True)
+            if res.returncode != 0:
+                raise RuntimeError(f"C compilation failed: {' '.join(cmd)}\n{res.stderr[-2000:]}")
+            part = lib.with_suffix(f".{os.getpid()}.tmp")
+            shutil.copyfile(out, part)
+            os.replace(part, lib)  # atomic: concurrent builders never see half a file
+        return lib
+
+
+_C_HEADER = r"""
+#define casadi_int long long int
+#define EXPORT __attribute__((visibility("default")))
+/* Y[m x w] = W[m x n] X[n x w], all column-major; W's columns streamed 4 at a time. */
+/* noinline: one compiled copy for all the wrappers below (inlining them multiplies gcc's time) */
+__attribute__((noinline)) static void gemm(const double* W, casadi_int m, casadi_int n,
+                                           const double* X, casadi_int w, double* Y) {
+  casadi_int i, j, c;
+  for (i = 0; i < m * w; ++i) Y[i] = 0;
+  for (j = 0; j + 4 <= n; j += 4) {
+    const double *w0 = W + j * m, *w1 = w0 + m, *w2 = w1 + m, *w3 = w2 + m;
+    for (c = 0; c < w; ++c) {
+      const double *xc = X + c * n + j;
+      const double x0 = xc[0], x1 = xc[1], x2 = xc[2], x3 = xc[3];
+      double* yc = Y + c * m;
+      for (i = 0; i < m; ++i) yc[i] += w0[i] * x0 + w1[i] * x1 + w2[i] * x2 + w3[i] * x3;
+    }
+  }
+  for (; j < n; ++j) {
+    const double* w0 = W + j * m;
+    for (c = 0; c < w; ++c) {
+      const double x0 = X[c * n + j];
+      double* yc = Y + c * m;
+      for (i = 0; i < m; ++i) yc[i] += w0[i] * x0;
+    }
+  }
+}
+#define LINMAP(NAME, WARR, M, N, WIDTH) \
+static const casadi_int NAME##_spi[3] = {N, WIDTH, 1}; \
+static const casadi_int NAME##_spo[3] = {M, WIDTH, 1}; \
+EXPORT int NAME(const double** arg, double** res, casadi_int* iw, double* w, int mem) { \
+  casadi_int i; \
+  if (!res[0]) return 0; \
+  if (!arg[0]) { for (i = 0; i < (M) * (WIDTH); ++i) res[0][i] = 0; return 0; } \
+  gemm(WARR, M, N, arg[0], WIDTH, res[0]); return 0; } \
+EXPORT casadi_int NAME##_n_in(void) { return 1; } \
+EXPORT casadi_int NAME##_n_out(void) { return 1; } \
+EXPORT const casadi_int* NAME##_sparsity_in(casadi_int i) { return i == 0 ? NAME##_spi : 0; } \
+EXPORT const casadi_int* NAME##_sparsity_out(casadi_int i) { return i == 0 ? NAME##_spo : 0; } \
+EXPORT int NAME##_work(casadi_int* a, casadi_int* r, casadi_int* iw, casadi_int* w) { \
+  if (a) *a = 1; if (r) *r = 1; if (iw) *iw = 0; if (w) *w = 0; return 0; }
+"""
+
+
+class _LinearMaps:
+    """``X -> W X`` for the step's constant matrices, as CasADi Functions with fast exact derivatives.
+
+    Node ``(W, width, order)``: body ``W X`` (BLASFEO or a compiled C kernel); for width 1 and
+    order > 0 its ``cache`` holds ``fwd{m}`` = node ``(W, m, order-1)`` and ``adj{m}`` = node
+    ``(Wᵀ, m, order-1)`` for m = 1..CACHED_DIRECTIONS (``max_num_dir`` splits longer forward
+    batches into cached ones). Everything else goes through ``custom_jacobian`` = ``blockdiag(W)``,
+    a constant, so derivatives of any order exist and are exact.
+    """
+
+    def __init__(self, mats: dict[str, np.ndarray], backend: str, tag: str, order: int = 2) -> None:
+        if backend not in ("blas", "kernel"):
+            raise ValueError(backend)
+        self.backend, self.tag, self.order = backend, tag, order
+        self.shapes = {k: w.shape for k, w in mats.items()}
+        self._const = {}
+        for k, w in mats.items():
+            self._const[(k, False)] = ca.MX(ca.DM(w))
+            self._const[(k, True)] = ca.MX(ca.DM(np.ascontiguousarray(w.T)))
+        self._nodes: dict[tuple, ca.Function] = {}
+        self._lib: Path | None = None
+        if backend == "kernel":
+            try:  # weights embedded as binary (.incbin: gcc parses nothing), else as C literals
+                self._lib = _C.build(*self._c_source(mats, binary=True))
+            except RuntimeError:
+                self._lib = _C.build(*self._c_source(mats, binary=False))
+
+    def _c_source(self, mats: dict[str, np.ndarray], binary: bool) -> tuple[str, dict[str, bytes]]:
+        parts, blobs = [_C_HEADER], {}
+        for k, w in mats.items():
+            for trans, arr in ((False, w), (True, w.T)):
+                m, n = arr.shape
+                cname = self._cname(k, trans)
+                data = np.asarray(arr, dtype="<f8").ravel(order="F")
+                if binary:
+                    blobs[f"{cname}.bin"] = data.tobytes()
+                    parts.append(f'__asm__(".section .rodata\\n.balign 64\\n{cname}:\\n'
+                                 f'.incbin \\"@DIR@/{cname}.bin\\"\\n.previous\\n");')
+                    parts.append(f'extern const double {cname}[{m * n}] __asm__("{cname}") '
+                                 '__attribute__((visibility("hidden")));')
+                else:
+                    lits = ",".join(float(v).hex() for v in data)
+                    parts.append(f"static const double {cname}[{m * n}] = {{{lits}}};")
+                for width in range(1, CACHED_DIRECTIONS + 1):
+                    parts.append(f"LINMAP({self._fname(k, trans, width)}, {cname}, {m}, {n}, {width})")
+        return "\n".join(parts) + "\n", blobs
+
+    def _cname(self, key: str, trans: bool) -> str:
+        return f"W_{key}{'T' if trans else ''}"
+
+    def _fname(self, key: str, trans: bool, width: int) -> str:
+        return f"{self.tag}_{key}{'T' if trans else ''}_w{width}"
+
+    def _body(self, key: str, trans: bool, width: int, x: ca.MX, jac: ca.Function) -> ca.MX:
+        if self.backend == "kernel" and width <= CACHED_DIRECTIONS:
+            name = self._fname(key, trans, width)
+            ext = ca.external(name, str(self._lib))  # no derivatives of its own, so wrap it in a
+            xi = ca.MX.sym("i0", x.sparsity())       # Function that differentiates via the Jacobian
+            jac = ca.Function(f"jac_{name}_d", jac.mx_in(), jac.call(jac.mx_in()), jac.name_in(),
+                              jac.name_out())
+            opts = {"custom_jacobian": jac, "jac_penalty": 0, "enable_forward": False,
+                    "enable_reverse": False, "never_inline": True}
+            return ca.Function(f"{name}_d", [xi], [ext(xi)], ["i0"], ["o0"], opts)(x)
+        return ca.mtimes(self._const[(key, trans)], x, "blasfeo")
+
+    def node(self, key: str, trans: bool = False, width: int = 1, order: int | None = None) -> ca.Function:
+        order = self.order if order is None else order
+        if width > 1:
+            order = 0
+        nk = (key, trans, width, order)
+        if nk in self._nodes:
+            return self._nodes[nk]
+        m, n = self.shapes[key][::-1] if trans else self.shapes[key]
+        name = f"{self._fname(key, trans, width)}_o{order}"
+        x = ca.MX.sym("i0", n, width)
+        xj, oj = ca.MX.sym("i0", n, width), ca.MX.sym("out_o0", m, width)
+        blk = ca.diagcat(*([self._const[(key, trans)]] * width))
+        jac = ca.Function(f"jac_{name}", [xj, oj], [blk], ["i0", "out_o0"], ["jac_o0_i0"])
+        cache = {}
+        if order > 0:
+            for d in range(1, CACHED_DIRECTIONS + 1):
+                xi, o = ca.MX.sym("i0", n, width), ca.MX.sym("out_o0", ca.Sparsity(m, width))
+                sf = ca.MX.sym("fwd_i0", n, width * d)
+                fn = f"fwd{d}_{name}"
+                cache[fn] = ca.Function(fn, [xi, o, sf], [self.node(key, trans, width * d, order - 1)(sf)],
+                                        ["i0", "out_o0", "fwd_i0"], ["fwd_o0"])
+                sa = ca.MX.sym("adj_o0", m, width * d)
+                fn = f"adj{d}_{name}"
+                cache[fn] = ca.Function(fn, [xi, o, sa], [self.node(key, not trans, width * d, order - 1)(sa)],
+                                        ["i0", "out_o0", "adj_o0"], ["adj_i0"])
+        opts = {"cache": cache, "custom_jacobian": jac, "jac_penalty": -1,
+                "max_num_dir": CACHED_DIRECTIONS}
+        f = ca.Function(name, [x], [self._body(key, trans, width, x, jac)], ["i0"], ["o0"], opts)
+        self._nodes[nk] = f
+        return f
+
+    def __call__(self, key: str, v: ca.MX) -> ca.MX:
+        return self.node(key)(v)
+
+
+# -- the exported decoder ------------------------------------------------------------------------
+class CasadiGRU:
+    """The decoder as CasADi Functions (``step``, ``rollout(T)``) plus (de)normalisation."""
+
+    def __init__(self, weights: GRUWeights, variant: str = DEFAULT_VARIANT) -> None:
+        if variant not in VARIANTS:
+            raise ValueError(f"variant must be one of {VARIANTS}, got {variant!r}")
+        self.weights = weights
+        self.mean = weights.mean.copy()
+        self.std = weights.std.copy()
+        self._tag = f"gru{weights.digest()}"
+        self._maps: _LinearMaps | None = None
+        if variant in ("blas", "kernel"):
+            try:
+                self._maps = _LinearMaps(weights.matrices(), variant, self._tag)
+            except RuntimeError as err:
+                if variant != "kernel":
+                    raise
+                warnings.warn(f"'kernel' variant unavailable ({err}); using 'blas'", RuntimeWarning,
+                              stacklevel=2)
+                variant = "blas"
+                self._maps = _LinearMaps(weights.matrices(), variant, self._tag)
+        self.variant = variant
+        self.step = self._make_step()
+        self._rollouts: dict[tuple[int, str], ca.Function] = {}
+
+    # sizes
+    @property
+    def state_dim(self) -> int:
+        return self.weights.state_dim
+
+    @property
+    def hidden_size(self) -> int:
+        return self.weights.hidden_size
+
+    @property
+    def num_layers(self) -> int:
+        return self.weights.num_layers
+
+    def _matvec(self) -> Callable[[str, ca.MX], ca.MX]:
+        if self._maps is not None:
+            return self._maps
+        dms = {k: ca.DM(w) for k, w in self.weights.matrices().items()}
+        return lambda key, v: ca.mtimes(dms[key], v)
+
+    def _jit_opts(self) -> dict:
+        jopts = {"compiler": _C.compiler() or "gcc", "flags": list(JIT_FLAGS), "verbose": False,
+                 "directory": tempfile.gettempdir() + os.sep}
+        return {"jit": True, "compiler": "shell", "jit_options": jopts}
+
+    def _make_step(self) -> ca.Function:
+        D, LH = self.state_dim, self.weights.carry_size
+        x, h = ca.MX.sym("x_n", D), ca.MX.sym("h", LH)
+        xn, hn = _gru_step_expr(self.weights, x, h, self._matvec())
+        step = ca.Function("gru_step", [x, h], [xn, hn], ["x_n", "h"], ["x_next_n", "h_next"])
+        if self.variant == "sx":
+            step = step.expand()
+        elif self.variant == "jit":
+            opts = self._jit_opts()
+            opts["der_options"] = self._jit_opts()
+            step = ca.Function("gru_step_jit", [x, h], [xn, hn], ["x_n", "h"], ["x_next_n", "h_next"], opts)
+        return step
+
+    def rollout(self, steps: int, unroll: str | None = None) -> ca.Function:
+        """``(h0 [L*H], x0_n [D], delta_n [D x T]) -> S_n [D x T]``, with ``x̃_k = x_next + δ_k`` fed back.
+
+        ``unroll``: ``"mapaccum"`` (T calls of the step Function) or ``"inline"`` (the step's
+        expression repeated, for "mx"/"blas"/"kernel"; default for "blas"/"kernel", whose per-step
+        graph is ~30 nodes).
+        """
+        if steps < 1:
+            raise ValueError("steps must be >= 1")
+        unroll = unroll or ("inline" if self._maps is not None else "mapaccum")
+        if unroll not in ("inline", "mapaccum"):
+            raise ValueError(f"unroll must be 'inline' or 'mapaccum', got {unroll!r}")
+        if unroll == "inline" and self.variant in ("sx", "jit"):
+            raise ValueError(f"variant {self.variant!r} is a compiled step Function: use unroll='mapaccum'")
+        if (steps, unroll) in self._rollouts:
+            return self._rollouts[(steps, unroll)]
+        D, LH = self.state_dim, self.weights.carry_size
+        h0, x0, dl = ca.MX.sym("h0", LH), ca.MX.sym("x0_n", D), ca.MX.sym("delta_n", D, steps)
+        if unroll == "inline":  # the reverse sweep reuses the forward values (mapaccum re-runs them)
+            matvec = self._maps if self._maps is not None else self._matvec()
+            x, h, cols = x0, h0, []
+            for k in range(steps):
+                xn, h = _gru_step_expr(self.weights, x, h, matvec)
+                x = xn + dl[:, k]
+                cols.append(x)
+            S = ca.horzcat(*cols)
+        else:
+            xs, hs, ds = ca.MX.sym("x", D), ca.MX.sym("h", LH), ca.MX.sym("d", D)
+            xn, hn = self.step(xs, hs)
+            F = ca.Function("gru_step_delta", [xs, hs, ds], [xn + ds, hn])
+            S, _ = F.mapaccum("gru_acc", steps, [0, 1], [0, 1])(x0, h0, dl)
+        f = ca.Function(f"gru_rollout{steps}", [h0, x0, dl], [S], ["h0", "x0_n", "delta_n"], ["S_n"])
+        self._rollouts[(steps, unroll)] = f
+        return f
+
+    # normalisation: s = (s_n + offset) * std + mean, column-wise for [D x T]
+    def normalize(self, s: Num, offset_n: np.ndarray | None = None) -> Num:
+        """Raw states -> network coordinates ``(s - mean) / std - offset_n``."""
+        off = np.zeros(self.state_dim) if offset_n is None else np.ravel(offset_n)
+        return _affine(s, 1.0 / self.std, -self.mean / self.std - off)
+
+    def denormalize(self, s_n: Num, offset_n: np.ndarray | None = None) -> Num:
+        """Network coordinates -> raw states ``(s_n + offset_n) * std + mean`` (numpy or CasADi)."""
+        off = np.zeros(self.state_dim) if offset_n is None else np.ravel(offset_n)
+        return _affine(s_n, self.std, self.mean + off * self.std)
+
+
+def _affine(v: Num, scale: np.ndarray, shift: np.ndarray) -> Num:
+    """``v * scale + shift`` per row (DOF) of a [D] or [D x T] array, numpy or CasADi."""
+    if isinstance(v, np.ndarray):
+        return v * (scale if v.ndim == 1 else scale[:, None]) + (shift if v.ndim == 1 else shift[:, None])
+    T = v.shape[1]
+    return v * ca.repmat(ca.DM(scale), 1, T) + ca.repmat(ca.DM(shift), 1, T)
+
+
+def export_decoder(model: MotionGRU, variant: str = DEFAULT_VARIANT) -> CasadiGRU:
+    """Export ``model``'s decoder (float64 constants) as a :class:`CasadiGRU` of the given variant."""
+    return CasadiGRU(GRUWeights.from_model(model), variant)
+
+
+class DecoderStart(NamedTuple):
+    """The parameters of ``rollout`` for one observed window, and its coordinate offset."""
+
+    h0: np.ndarray  # [L*H], encoder's final hidden state, layer-major
+    x0_n: np.ndarray  # [D], decoder start in network coordinates
+    offset_n: np.ndarray  # [D], normalised state = network state + offset_n
+
+
+@torch.no_grad()
+def initial_state(model: MotionGRU, observed: np.ndarray) -> DecoderStart:
+    """``(h0, x0_n, offset_n)`` from raw observed states ``[t, D]``, computed with float64 torch.
+
+    Uses :meth:`MotionGRU.prepare` (``encode`` of the observed window in network coordinates);
+    models without it: ``h0 = encode(normalize(obs))``, ``x0_n`` = last normalised state, offset 0.
+    """
+    obs = np.asarray(observed, dtype=np.float64)
+    if obs.ndim != 2 or obs.shape[1] != model.cfg.state_dim:
+        raise ValueError(f"observed must be [t, {model.cfg.state_dim}], got {obs.shape}")
+    m = copy.deepcopy(model).to(torch.float64).eval()
+    obs_t = torch.from_numpy(obs)[None]
+    h, x0, off, x_prev = m.prepare(obs_t)
+    return DecoderStart(decoder_carry(m, h, x_prev)[0].numpy().copy(), x0[0].numpy().copy(),
+                        off[0].numpy().copy())
+
+
+def decoder_carry(model: MotionGRU, h: torch.Tensor, x_prev: torch.Tensor) -> torch.Tensor:
+    """The step's recurrent vector [B, carry] from encoder states [L, B, H] (and x_prev [B, D])."""
+    flat = h.permute(1, 0, 2).reshape(h.shape[1], -1)
+    if getattr(model.cfg, "residual", "position") == "velocity":
+        flat = torch.cat([flat, x_prev], dim=1)
+    return flat

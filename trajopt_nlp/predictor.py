@@ -1,0 +1,245 @@
+"""The Python API: ``Predictor.load().predict(observed, goal=..., hand="right", solver=...)``.
+
+A prediction maps the observed window into the model's canonical base frame, runs the encoder
+(torch) to get the hidden state, builds (once, then cached) the CasADi NLP of the exported decoder
+and the subject's symbolic hand kinematics, solves it, and maps everything back to the world.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from trajopt_nlp.canonical import BaseFrame
+from trajopt_nlp.checkpoint import Checkpoint, load_checkpoint
+from trajopt_nlp.data import Motion, Skeleton
+from trajopt_nlp.export import decoder_carry, export_decoder
+from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics
+from trajopt_nlp.nlp import GoalNLP, ProblemSpec
+from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SolveResult, make_solver
+
+#: Default goal weight λ (m⁻²), chosen on the validation split of the train actors (see README).
+DEFAULT_LAMBDA = 1000.0
+ALL_SOLVERS = ("newton", "gauss-newton", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod", "torch-lbfgs")
+DEFAULT_SOLVER = "newton"
+
+
+@dataclass
+class Prediction:
+    """A predicted trajectory (world frame) and how it was obtained."""
+
+    fps: float
+    states: np.ndarray  # [T, D] goal-conditioned (or the GRU's, without a goal)
+    gru_states: np.ndarray  # [T, D] the unconditioned GRU prediction
+    key_joints: dict[str, np.ndarray]  # frame -> [T, 3] positions of ``states``
+    gru_key_joints: dict[str, np.ndarray]
+    goal: np.ndarray | None = None
+    hand_frame: str | None = None
+    delta: np.ndarray | None = None  # [T, D], normalised units
+    cost: float | None = None
+    goal_error: float | None = None  # m, at the last step
+    iterations: int = 0
+    wall_time_s: float = 0.0
+    status: str = "unconditioned"
+    solver: str | None = None
+    message: str = ""
+    extra: dict = field(default_factory=dict)
+
+    @property
+    def times(self) -> np.ndarray:
+        return np.arange(1, len(self.states) + 1) / self.fps
+
+    @property
+    def success(self) -> bool:
+        return self.status in ("solved", "unconditioned")
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict (lists of floats)."""
+        def arr(x):
+            return None if x is None else np.asarray(x).tolist()
+
+        return {"fps": self.fps, "status": self.status, "solver": self.solver, "message": self.message,
+                "goal": arr(self.goal), "hand_frame": self.hand_frame, "goal_error_m": self.goal_error,
+                "cost": self.cost, "iterations": self.iterations, "wall_time_s": self.wall_time_s,
+                "times_s": self.times.tolist(), "states": arr(self.states), "gru_states": arr(self.gru_states),
+                "delta": arr(self.delta), "key_joints": {k: arr(v) for k, v in self.key_joints.items()},
+                "gru_key_joints": {k: arr(v) for k, v in self.gru_key_joints.items()}}
+
+    def summary(self) -> str:
+        lines = [f"status: {self.status}" + (f" ({self.message})" if self.message else "")]
+        if self.goal is not None:
+            end = self.key_joints[self.hand_frame][-1]
+            lines += [f"solver: {self.solver}, {self.iterations} iterations, {1e3 * self.wall_time_s:.1f} ms",
+                      f"goal ({self.hand_frame}): {np.round(self.goal, 3).tolist()} m",
+                      f"predicted {self.hand_frame} at {self.times[-1]:.2f} s: {np.round(end, 3).tolist()} m",
+                      f"goal error: {self.goal_error:.4f} m, V = {self.cost:.4g}, |delta|^2 = "
+                      f"{float(np.sum(self.delta ** 2)):.4g}"]
+            gru_end = self.gru_key_joints[self.hand_frame][-1]
+            lines.append(f"unconditioned GRU {self.hand_frame} error: {np.linalg.norm(gru_end - self.goal):.4f} m")
+        return "\n".join(lines)
+
+
+class Predictor:
+    """Goal-conditioned motion prediction with a trained GRU checkpoint."""
+
+    def __init__(self, checkpoint: Checkpoint, export_variant: str | None = None) -> None:
+
+        self.ck = checkpoint
+        self.model = checkpoint.model.double().eval()
+        self.decoder = export_decoder(self.model) if export_variant is None else export_decoder(
+            self.model, variant=export_variant)
+        self._kin: dict[int, tuple[Skeleton, KinematicModel, SymbolicKinematics]] = {}
+        self._nlp: dict[tuple, GoalNLP] = {}
+        self._solvers: dict[tuple, object] = {}
+
+    @classmethod
+    def load(cls, path: str | Path | None = None, **kw) -> Predictor:
+        """Load a checkpoint (default: the shipped model in ``models/``)."""
+        return cls(load_checkpoint(path), **kw)
+
+    @property
+    def fps(self) -> float:
+        return self.ck.fps
+
+    @property
+    def skeleton(self) -> Skeleton:
+        return self.ck.skeleton
+
+    # -- cached building blocks ------------------------------------------------------------
+    def kinematics(self, skeleton: Skeleton) -> tuple[KinematicModel, SymbolicKinematics]:
+        key = id(skeleton)
+        if key not in self._kin:
+            self.ck.check_skeleton(skeleton)
+            km = KinematicModel.from_skeleton(skeleton)
+            self._kin[key] = (skeleton, km, SymbolicKinematics(km))
+        return self._kin[key][1], self._kin[key][2]
+
+    def problem(self, skeleton: Skeleton, spec: ProblemSpec) -> GoalNLP:
+        key = (id(skeleton), spec)
+        if key not in self._nlp:
+            _, sym = self.kinematics(skeleton)
+            self._nlp[key] = GoalNLP(self.decoder.step, sym, self.model.mean.numpy(), self.model.std.numpy(), spec,
+                                     rollout=self.decoder.rollout(spec.horizon) if spec.formulation == "single"
+                                     else None)
+        return self._nlp[key]
+
+    def solver(self, skeleton: Skeleton, spec: ProblemSpec, name: str, tol: float):
+        key = (id(skeleton), spec, name, tol)
+        if key not in self._solvers:
+            if name == "torch-lbfgs":
+                from trajopt_nlp.torch_baseline import TorchLBFGS
+
+                self._solvers[key] = TorchLBFGS(self.model, skeleton, spec.frame, spec.horizon, tol)
+            else:
+                self._solvers[key] = make_solver(self.problem(skeleton, spec), name, tol)
+        return self._solvers[key]
+
+    def neutral_observation(self) -> np.ndarray:
+        """A standing-still observation made from the model itself (no data needed): the mean
+        training state in the canonical frame, held for ``observed_frames`` frames."""
+        s = self.model.mean.numpy().astype(float).copy()
+        s[0:2] = 0.0
+        return np.repeat(s[None], self.model.cfg.observed_frames, axis=0)
+
+    def default_goal(self, observed: np.ndarray, skeleton: Skeleton, hand: str = "right",
+                     horizon_s: float = 1.0) -> np.ndarray:
+        """A reachable demo goal: 0.4 m above and 0.2 m in front of where the GRU puts the hand."""
+        unc = self.predict(observed, skeleton=skeleton, horizon_s=horizon_s)
+        frame = HAND_FRAMES[hand]
+        base = BaseFrame.of_state(np.asarray(observed)[-1], "yaw_translation")
+        end_c = base.point_to_canonical(unc.key_joints[frame][-1])
+        return base.point_to_world(end_c + np.array([0.2, 0.0, 0.4]))
+
+    # -- inputs --------------------------------------------------------------------------------
+    def _observed(self, observed: Motion | np.ndarray, skeleton: Skeleton | None) -> tuple[np.ndarray, Skeleton]:
+        if isinstance(observed, Motion):
+            self.ck.check_skeleton(observed.skeleton, observed.source or "the observed motion")
+            if abs(observed.fps - self.fps) > 1e-9:
+                observed = observed.resample(self.fps)
+            states, skeleton = observed.states, observed.skeleton
+        else:
+            states = np.asarray(observed, dtype=float)
+            skeleton = skeleton or self.ck.skeleton
+            self.ck.check_skeleton(skeleton)
+        if states.ndim != 2 or states.shape[1] != self.ck.layout.dim:
+            raise ValueError(f"observed states must be [t, {self.ck.layout.dim}], got {states.shape}")
+        if len(states) < 2:
+            raise ValueError("need at least 2 observed frames")
+        if not np.all(np.isfinite(states)):
+            raise ValueError("observed states contain NaN or inf")
+        n = self.model.cfg.observed_frames
+        return states[-n:], skeleton
+
+    def key_joint_positions(self, skeleton: Skeleton, states: np.ndarray) -> dict[str, np.ndarray]:
+        km, _ = self.kinematics(skeleton)
+        frames = [f for f in KEY_FRAMES if km.has_frame(f)]
+        pos = km.frame_positions(states, frames)  # [T, F, 3]
+        return {f: pos[:, i] for i, f in enumerate(frames)}
+
+    # -- prediction ----------------------------------------------------------------------------
+    def predict(self, observed: Motion | np.ndarray, goal: tuple[float, float, float] | np.ndarray | None = None,
+                hand: str = "right", frame: str | None = None, solver: str = DEFAULT_SOLVER,
+                lam: float = DEFAULT_LAMBDA, horizon_s: float = 1.0, constraint: str = "penalty",
+                formulation: str | None = None, skeleton: Skeleton | None = None, tol: float = DEFAULT_TOL,
+                goal_tol: float = GOAL_TOL) -> Prediction:
+        """Predict ``horizon_s`` seconds after ``observed``; with a ``goal``, reach it with the hand.
+
+        ``observed`` is a :class:`Motion` (resampled to the model's fps if needed) or a state array
+        [t, D] on ``skeleton`` (default: the checkpoint's). The last ``observed_frames`` are used.
+        """
+        states, skeleton = self._observed(observed, skeleton)
+        steps = int(round(horizon_s * self.fps))
+        if steps < 1:
+            raise ValueError(f"horizon_s={horizon_s} is shorter than one frame at {self.fps} Hz")
+        base = BaseFrame.of_state(states[-1], self.model.cfg.canonical)
+        canon = base.to_canonical(states)
+        with torch.no_grad():
+            h, x0_t, off_t, xp_t = self.model.prepare(torch.as_tensor(canon)[None])
+            h0 = decoder_carry(self.model, h, xp_t)[0].numpy()
+            x0, offset = x0_t[0].numpy(), off_t[0].numpy()
+            gru_c = self.model.denormalize(self.model.decode(h, x0_t, steps, None, xp_t) + off_t[:, None])[0].numpy()
+        gru_w = base.to_world(np.concatenate([canon[-1:], gru_c]))[1:]
+        gru_kj = self.key_joint_positions(skeleton, gru_w)
+        if goal is None:
+            return Prediction(self.fps, gru_w, gru_w, gru_kj, gru_kj)
+
+        goal = np.asarray(goal, dtype=float).ravel()
+        if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+            raise ValueError(f"goal must be 3 finite numbers (x, y, z in metres), got {goal}")
+        if not (np.isfinite(lam) and lam > 0):
+            raise ValueError(f"lam must be a positive number, got {lam}")
+        if frame is None:
+            if hand not in HAND_FRAMES:
+                raise ValueError(f"hand must be one of {sorted(HAND_FRAMES)}, got {hand!r}")
+            frame = HAND_FRAMES[hand]
+        km, _ = self.kinematics(skeleton)
+        if not km.has_frame(frame):
+            raise ValueError(f"frame {frame!r} does not exist on skeleton {skeleton.name!r}")
+        if solver not in ALL_SOLVERS:
+            raise ValueError(f"unknown solver {solver!r}; choose one of {ALL_SOLVERS}")
+        if formulation is None:
+            formulation = "multiple" if solver in ("ipopt", "sqpmethod") else "single"
+        spec = ProblemSpec(steps, frame, formulation, constraint)
+        goal_c = base.point_to_canonical(goal)
+        solv = self.solver(skeleton, spec, solver, tol)
+        if solver == "torch-lbfgs":
+            if constraint != "penalty":
+                raise ValueError("torch-lbfgs solves the penalty problem only")
+            res: SolveResult = solv.solve(canon, goal_c, lam)
+        else:
+            nlp = self.problem(skeleton, spec)
+            res = solv.solve(nlp.parameters(h0, x0, goal_c, lam, offset))
+        states_w = base.to_world(np.concatenate([canon[-1:], res.states]))[1:]
+        kj = self.key_joint_positions(skeleton, states_w)
+        err = float(np.linalg.norm(kj[frame][-1] - goal)) if frame in kj else res.goal_error
+        status = res.status
+        if status == "solved" and err > goal_tol:
+            status = "goal_not_reached"
+        msg = res.message
+        if status == "goal_not_reached":
+            msg = f"best effort: the hand ends {err:.3f} m from the goal (tolerance {goal_tol} m); " + msg
+        return Prediction(self.fps, states_w, gru_w, kj, gru_kj, goal, frame, res.delta, res.cost, err,
+                          res.iterations, res.wall_time_s, status, solver, msg)
