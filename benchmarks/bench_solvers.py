@@ -17,7 +17,12 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_SOLVERS = ("gauss-newton", "scipy-lbfgsb", "ipopt-lbfgs", "ipopt", "alpaqa", "torch-lbfgs")
+DEFAULT_SOLVERS = ("gauss-newton", "newton", "scipy-lbfgsb", "ipopt-lbfgs", "alpaqa", "torch-lbfgs")
+#: Left out by default, measured: building IPOPT's exact Lagrangian Hessian for the shipped model
+#: (multiple shooting, T = 24, H = 128) had not finished after 5 minutes, with the SX-expanded step as
+#: well as with the kernel variant. tests/test_nlp.py runs exact-Hessian IPOPT on small models.
+EXCLUDED = {"ipopt": "exact-Hessian build > 300 s at H = 128, T = 24 (see the module's EXCLUDED note)",
+            "sqpmethod": "exact Hessian, same build cost as ipopt"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -135,7 +140,8 @@ def run(args: argparse.Namespace) -> int:
     evals = time_value_and_gradient(pred, nlp, p)
     out = {"n_windows": len(cases), "horizon_steps": steps, "fps": fps, "lambda": lam, "tol": tol,
            "export_variant": getattr(pred.decoder, "variant", None), "solvers": results,
-           "value_and_gradient": evals, "threads": 1}
+           "value_and_gradient": evals, "threads": 1,
+           "excluded": {k: v for k, v in EXCLUDED.items() if k not in results}}
     if "torch-lbfgs" in results:
         base = results["torch-lbfgs"]["median_ms"]
         for r in results.values():
@@ -162,6 +168,9 @@ def markdown(out: dict) -> str:
               f"(ratio {e['ratio_casadi_over_torch']:.2f}); one forward sweep is {e['flops_forward_sweep'] / 1e6:.2f} "
               "MFLOP.", "", "Times are per prediction, after a first call that builds the graphs "
               "(`first_call_s` in the JSON). A failure is any status but `solved` (goal within 1 cm).", ""]
+    for k, v in out.get("excluded", {}).items():
+        lines.append(f"- `{k}` not run: {v}.")
+    lines.append("")
     return "\n".join(lines)
 
 

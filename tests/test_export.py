@@ -302,3 +302,48 @@ def test_kernel_literal_and_binary_weights_agree() -> None:
     ys = [np.array(ca.external("lit_ih0_w3", str(lib))(x)) for lib in libs]
     assert np.array_equal(ys[0], ys[1])
     assert np.abs(ys[0] - w.w_ih[0] @ x).max() <= 1e-13
+
+
+# -- velocity residual ---------------------------------------------------------------------------
+@cache
+def velocity_model() -> MotionGRU:
+    torch.manual_seed(11)
+    rng = np.random.default_rng(11)
+    m = MotionGRU(GRUConfig(D, H, 1, residual="velocity"), mean=rng.standard_normal(D),
+                  std=rng.uniform(0.5, 2.0, D))
+    with torch.no_grad():
+        m.out.weight.normal_(0.0, 0.3)
+        m.out.bias.normal_(0.0, 0.3)
+        m.out_scale.uniform_(0.2, 2.0)
+    return m.double().eval()
+
+
+@pytest.mark.parametrize("variant", ["mx", DEFAULT_VARIANT])
+def test_velocity_residual_rollout_and_jacobian_match_torch(variant: str) -> None:
+    """The carry holds [h; x_prev]: rollout and ∂S/∂δ equal torch's decode with x_prev."""
+    m = velocity_model()
+    g = export_decoder(m, variant)
+    assert g.weights.velocity and g.weights.carry_size == H + D
+    rng = np.random.default_rng(5)
+    obs = rng.standard_normal((7, D)) * m.std.numpy() + m.mean.numpy()
+    start = initial_state(m, obs)
+    assert start.h0.shape == (H + D,)
+    dl = rng.standard_normal((D, T)) * 0.3
+    S = np.array(g.rollout(T)(start.h0, start.x0_n, dl))
+    with torch.no_grad():
+        h, x0, off, xp = m.prepare(torch.tensor(obs)[None])
+        St = m.decode(h, x0, T, torch.tensor(dl.T.copy())[None], xp)[0].numpy().T
+        # and through forward(): raw states
+        raw = m(torch.tensor(obs)[None], T, torch.tensor(dl.T.copy())[None])[0].numpy().T
+    assert np.abs(S - St).max() <= 1e-9
+    assert np.abs(g.denormalize(S, start.offset_n) - raw).max() <= 1e-9
+    De = ca.MX.sym("De", D, T)
+    jac = ca.Function("j", [De], [ca.jacobian(ca.vec(g.rollout(T)(start.h0, start.x0_n, De)), ca.vec(De))])
+    J = np.array(jac(dl))
+
+    def f(d_flat: torch.Tensor) -> torch.Tensor:
+        return m.decode(h, x0, T, d_flat.view(1, T, D), xp)[0].reshape(-1)
+
+    Jt = torch.autograd.functional.jacobian(f, torch.tensor(dl.T.copy()).reshape(-1)).numpy()
+    # casadi vec is column-major over [D x T] = row-major over [T x D]: the same ordering
+    assert np.abs(J - Jt).max() <= 1e-8

@@ -61,7 +61,7 @@ class TrainConfig:
     canonical: str = "yaw_translation"  # base frame the network sees (trajopt_nlp.canonical.MODES)
     scale_output: bool = True  # scale the decoder output by the typical one-frame change per DOF
     relative: bool = True  # the network sees states relative to the last observed frame
-    residual: str = "velocity"  # decoder residual: velocity (default, measured better) or position (Martinez)
+    residual: str = "position"  # decoder residual: position (Martinez, default) or velocity (see README)
     input_noise: float = 0.0  # std of Gaussian noise on the observed frames (normalised units)
     weight_decay: float = 0.0
     seed: int = 0

@@ -217,7 +217,7 @@ def plot_prediction(skeleton: Skeleton, observed: np.ndarray, prediction, truth:
         ax.view_init(elev=view[0], azim=view[1])
         xx, yy = np.meshgrid([cx - half, cx + half], [cy - half, cy + half])
         ax.plot_surface(xx, yy, np.zeros_like(xx), color="#ececec", alpha=0.5, shade=False)
-        for name, colour, _, segs, hand_path in drawn:
+        for _name, colour, _, segs, hand_path in drawn:
             for _, a, b in segs:
                 ax.plot(*np.stack([a[i], b[i]], axis=1), color=colour, lw=2.0, alpha=0.9)
             ax.plot(*hand_path[: i + 1].T, color=colour, lw=1.0, ls=":")

@@ -22,9 +22,9 @@ from trajopt_nlp.nlp import GoalNLP, ProblemSpec
 from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SolveResult, make_solver
 
 #: Default goal weight λ (m⁻²), chosen on the validation split of the train actors (see README).
-DEFAULT_LAMBDA = 1000.0
+DEFAULT_LAMBDA = 100.0
 ALL_SOLVERS = ("newton", "gauss-newton", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod", "torch-lbfgs")
-DEFAULT_SOLVER = "newton"
+DEFAULT_SOLVER = "gauss-newton"
 
 
 @dataclass

@@ -100,7 +100,7 @@ class GaussNewton:
         lam = float(p[-1])
         w = np.zeros(nlp.w.numel()) if w0 is None else np.array(w0, dtype=float)
         converged, msg, it = False, "max_iter reached", 0
-        for it in range(1, self.max_iter + 1):
+        for it in range(1, self.max_iter + 1):  # noqa: B007 (it is reported after the loop)
             r, jac = nlp.residual(w, p)
             r, jac = np.asarray(r).ravel(), np.asarray(jac)
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
@@ -155,10 +155,11 @@ class NewtonKrylov:
                 return w, True, it - 1, "converged"
             small = np.linalg.inv(np.eye(len(r)) + 0.5 * mu * jac @ jac.T)
 
-            def prec(v: np.ndarray) -> np.ndarray:  # (2I + μ JᵀJ)⁻¹ v by Woodbury
+            def prec(v: np.ndarray, jac: np.ndarray = jac, small: np.ndarray = small) -> np.ndarray:
+                # (2I + μ JᵀJ)⁻¹ v by Woodbury
                 return 0.5 * (v - 0.5 * mu * jac.T @ (small @ (jac @ v)))
 
-            def hess(v: np.ndarray) -> np.ndarray:
+            def hess(v: np.ndarray, jac: np.ndarray = jac, w: np.ndarray = w, y: np.ndarray = y) -> np.ndarray:
                 return 2.0 * v + mu * jac.T @ (jac @ v) + np.asarray(nlp.residual_hess_vec(w, p, y, v)).ravel()
 
             step = np.zeros_like(w)
@@ -244,10 +245,12 @@ class NlpsolSolver:
                 opts["ipopt.hessian_approximation"] = "limited-memory"
             plugin = "ipopt"
         elif name == "alpaqa":
-            opts = {"alpaqa.tolerance": tol, "alpaqa.max_iter": max_iter, "print_time": verbose}
+            opts = {"alpaqa.alm.tolerance": tol, "alpaqa.alm.dual_tolerance": tol, "alpaqa.alm.max_iter": max_iter,
+                    "print_time": verbose}
             plugin = "alpaqa"
         elif name == "sqpmethod":
-            opts = {"qpsol": "qrqp", "max_iter": max_iter, "tol_du": tol, "tol_pr": tol, "print_time": verbose,
+            opts = {"qpsol": "qrqp", "max_iter": max_iter, "max_iter_ls": 20, "tol_du": tol, "tol_pr": tol,
+                    "print_time": verbose,
                     "print_header": verbose, "print_iteration": verbose, "print_status": verbose,
                     "qpsol_options": {"print_iter": False, "print_header": False, "error_on_fail": False},
                     "error_on_fail": False}

@@ -21,7 +21,7 @@ from trajopt_nlp.dataset import TRAIN_ACTORS, default_data_root
 from trajopt_nlp.evaluate import evaluate_reaching, markdown_reaching, reaching_rows, write_results
 
 LAMBDA_GRID = (10.0, 100.0, 1000.0, 10000.0)
-ABLATION_SOLVERS = ("ipopt", "scipy-lbfgsb")
+ABLATION_SOLVERS = ("newton", "scipy-lbfgsb")  # exact-Hessian IPOPT: see benchmarks/bench_solvers.py EXCLUDED
 
 
 def ours_row(pred, lam: float, solver: str, constraint: str = "penalty", log: list | None = None):
@@ -51,7 +51,10 @@ def select_lambda(pred, data_root, grid=LAMBDA_GRID, solver: str = "gauss-newton
         wrist_end = [v for v in res["wrist"][name] if v is not None][-1]
         table[lam] = {"body_mean": float(np.mean(body)), "wrist_end": float(wrist_end)}
     ok = [lam for lam in grid if table[lam]["wrist_end"] <= 0.01]
-    best = min(ok, key=lambda lam: table[lam]["body_mean"]) if ok else min(grid, key=lambda lam: table[lam]["wrist_end"])
+    if ok:
+        best = min(ok, key=lambda lam: table[lam]["body_mean"])
+    else:
+        best = min(grid, key=lambda lam: table[lam]["wrist_end"])
     return {"lambda": best, "n_windows": len(wins), "actors": list(TRAIN_ACTORS),
             "grid": {f"{k:g}": v for k, v in table.items()}}
 

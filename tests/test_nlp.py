@@ -1,0 +1,414 @@
+"""The goal NLPs: exact derivatives (vs finite differences and torch autograd), IPOPT's own
+derivative checker, and every solver / formulation reaching the same optimum.
+
+Small random-weight GRUs (H=16) on the real 62-DOF HDM05 skeleton and a real observed window; see
+``_goal_setup``. The torch oracle (``model.decode`` + ``TorchSkeletonFK``) shares no code with the
+CasADi export or the Pinocchio-derived symbolic kinematics; the finite differences only use V.
+"""
+
+from __future__ import annotations
+
+import re
+from functools import cache
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+from _goal_setup import (
+    Problem,
+    frame_position,
+    make_model,
+    make_problem,
+    skeleton,
+    torch_cost,
+    torch_residual,
+    torch_rollout,
+)
+
+from trajopt_nlp import solvers
+from trajopt_nlp.nlp import ProblemSpec
+from trajopt_nlp.solvers import SOLVERS, make_solver
+from trajopt_nlp.torch_baseline import TorchLBFGS
+
+pytestmark = pytest.mark.data
+
+T_GRAD = 6  # horizon of the derivative tests
+T_SOLVE = 4  # horizon of the solver tests (the exact-Hessian nlpsol builds grow fast with T)
+
+
+def random_delta(n: int, seed: int = 0, scale: float = 0.2) -> np.ndarray:
+    return scale * np.random.default_rng(seed).standard_normal(n)
+
+
+def central_fd_grad(f, w: np.ndarray, h: float) -> np.ndarray:
+    g = np.empty_like(w)
+    for i in range(len(w)):
+        e = np.zeros_like(w)
+        e[i] = h
+        g[i] = (f(w + e) - f(w - e)) / (2 * h)
+    return g
+
+
+def central_fd_jac(f, w: np.ndarray, h: float) -> np.ndarray:
+    cols = []
+    for i in range(len(w)):
+        e = np.zeros_like(w)
+        e[i] = h
+        cols.append((f(w + e) - f(w - e)) / (2 * h))
+    return np.stack(cols, axis=1)
+
+
+def _f(pr: Problem):
+    return lambda w: float(pr.nlp.f(w, pr.p))
+
+
+def _grad(pr: Problem):
+    return lambda w: np.asarray(pr.nlp.f_grad(w, pr.p)[1]).ravel()
+
+
+# ============================================================================ 1. gradients
+@pytest.mark.parametrize("residual", ["position", "velocity"])
+def test_gradient_matches_finite_differences_and_torch(residual: str) -> None:
+    model = make_model(residual, horizon=T_GRAD)
+    pr = make_problem(model, T_GRAD)
+    w = random_delta(pr.nlp.w.numel())  # δ away from 0: every step of the rollout is nonlinear
+    v, g = pr.nlp.f_grad(w, pr.p)
+    v, g = float(v), np.asarray(g).ravel()
+
+    # torch autograd of the same V, written independently (δ rows = steps: CasADi's vec order)
+    d = torch.tensor(w.reshape(T_GRAD, -1), dtype=torch.float64, requires_grad=True)
+    v_t = torch_cost(model, pr.canon, pr.goal, pr.lam, pr.frame, d)
+    (g_t,) = torch.autograd.grad(v_t, d)
+    g_t = g_t.numpy().ravel()
+    assert v == pytest.approx(v_t.item(), rel=1e-12)
+    scale = np.abs(g_t).max()
+    assert scale > 1.0  # a non-trivial gradient (the goal term dominates at λ = 1000)
+    err_torch = np.abs(g - g_t).max() / scale
+    assert err_torch < 1e-10, f"CasADi vs torch gradient: {err_torch:.2e}"
+
+    # central differences of V (CasADi's value; the torch check above ties it to the model)
+    g_fd = central_fd_grad(_f(pr), w, 1e-6)
+    err_fd = np.abs(g - g_fd).max() / scale
+    assert err_fd < 1e-7, f"CasADi gradient vs central differences: {err_fd:.2e}"
+
+
+def test_gradient_multiple_shooting_matches_finite_differences() -> None:
+    """The multiple-shooting objective depends on x̃ and h through δ = x̃ − GRU(x̃, h): check ∇ w.r.t. both."""
+    model = make_model("velocity", horizon=3)
+    pr = make_problem(model, 3, "multiple")
+    w = pr.nlp.initial_guess(pr.p) + random_delta(pr.nlp.w.numel(), seed=1, scale=0.05)
+    g = _grad(pr)(w)
+    g_fd = central_fd_grad(_f(pr), w, 1e-6)
+    assert np.abs(g).max() > 1.0
+    assert np.abs(g - g_fd).max() / np.abs(g).max() < 1e-7
+
+
+@pytest.mark.parametrize("residual", ["position", "velocity"])
+def test_residual_jacobian_and_hessian_vector_product(residual: str) -> None:
+    """The Gauss-Newton / Newton building blocks: J of the hand residual and Σ yᵢ∇²rᵢ v."""
+    model = make_model(residual, horizon=T_GRAD)
+    pr = make_problem(model, T_GRAD)
+    nlp, p = pr.nlp, pr.p
+    w = random_delta(nlp.w.numel(), seed=2)
+    r, jac = nlp.residual(w, p)
+    r, jac = np.asarray(r).ravel(), np.asarray(jac)
+
+    def r_torch(dflat: torch.Tensor) -> torch.Tensor:
+        return torch_residual(model, pr.canon, pr.goal, pr.frame, dflat.view(T_GRAD, -1))
+
+    wt = torch.tensor(w, dtype=torch.float64)
+    np.testing.assert_allclose(r, r_torch(wt).detach().numpy(), atol=1e-12)
+    jac_t = torch.autograd.functional.jacobian(r_torch, wt).numpy()
+    assert np.abs(jac - jac_t).max() < 1e-10 * np.abs(jac_t).max()
+    # and the end position itself against the numpy skeleton FK of the rollout
+    np.testing.assert_allclose(r + pr.goal, frame_position(torch_rollout(model, pr.canon, w.reshape(T_GRAD, -1),
+                                                                         T_GRAD)[-1], pr.frame)[0], atol=1e-10)
+
+    if not hasattr(nlp, "residual_hess_vec"):
+        pytest.skip("GoalNLP.residual_hess_vec not present")
+    rng = np.random.default_rng(3)
+    y, v = rng.standard_normal(3), rng.standard_normal(nlp.w.numel())
+    hv = np.asarray(nlp.residual_hess_vec(w, p, y, v)).ravel()
+    h = 1e-5  # d/dε Jᵀy at w + ε v, central
+    jp = np.asarray(nlp.residual(w + h * v, p)[1])
+    jm = np.asarray(nlp.residual(w - h * v, p)[1])
+    hv_fd = (jp - jm).T @ y / (2 * h)
+    assert np.abs(hv - hv_fd).max() < 1e-6 * np.abs(hv_fd).max()
+
+
+# ============================================================================ 2. Hessians
+@pytest.mark.parametrize("residual", ["position", "velocity"])
+def test_hessian_matches_finite_differences_of_gradient(residual: str) -> None:
+    model = make_model(residual, horizon=T_SOLVE)
+    pr = make_problem(model, T_SOLVE)
+    nlp = pr.nlp
+    hess = ca.Function("H", [nlp.w, nlp.p], [ca.hessian(nlp.nlp["f"], nlp.w)[0]])
+    w = random_delta(nlp.w.numel(), seed=4)
+    hm = np.asarray(hess(w, pr.p).full())
+    np.testing.assert_allclose(hm, hm.T, atol=1e-10 * np.abs(hm).max())
+    h_fd = central_fd_jac(_grad(pr), w, 1e-5)
+    err = np.abs(hm - h_fd).max() / np.abs(hm).max()
+    assert err < 1e-6, f"Hessian vs FD of the gradient: {err:.2e}"
+    # not just the 2I of ‖δ‖²: the goal term's curvature is there
+    assert np.abs(hm - 2 * np.eye(len(w))).max() > 1.0
+
+
+def test_lagrangian_hessian_vector_product_multiple_shooting() -> None:
+    """Hard constraint, multiple shooting: ∇²(f + yᵀg) v by ca.jtimes vs FD of ∇(f + yᵀg)."""
+    model = make_model("position", horizon=T_SOLVE)
+    pr = make_problem(model, T_SOLVE, "multiple", "hard")
+    nlp = pr.nlp
+    y = ca.MX.sym("y", nlp.ng)
+    v = ca.MX.sym("v", nlp.w.numel())
+    lag = nlp.nlp["f"] + ca.dot(y, nlp.nlp["g"])
+    grad_l = ca.gradient(lag, nlp.w)
+    hv = ca.Function("Hv", [nlp.w, nlp.p, y, v], [ca.jtimes(grad_l, nlp.w, v)])
+    gl = ca.Function("gL", [nlp.w, nlp.p, y], [grad_l])
+    rng = np.random.default_rng(5)
+    w = nlp.initial_guess(pr.p) + 0.05 * rng.standard_normal(nlp.w.numel())
+    yv, vv = rng.standard_normal(nlp.ng), rng.standard_normal(nlp.w.numel())
+    got = np.asarray(hv(w, pr.p, yv, vv)).ravel()
+    h = 1e-5
+    fd = (np.asarray(gl(w + h * vv, pr.p, yv)) - np.asarray(gl(w - h * vv, pr.p, yv))).ravel() / (2 * h)
+    assert np.abs(got - fd).max() < 1e-6 * np.abs(fd).max()
+
+
+# ============================================================================ 3. IPOPT's derivative checker
+DERIV_OPTS = {
+    "ipopt.derivative_test": "second-order",
+    "ipopt.derivative_test_print_all": "no",
+    # IPOPT compares with one-sided differences, rel. error |approx - exact| / max(|approx|, tol). At
+    # λ = 1000 their bias (~ step x third derivative) plus rounding reaches ~2e-4 at the best step, so
+    # the threshold is 1e-3, not the default 1e-4 (the central differences above check to 1e-7, and
+    # the control below shows a 1 % error is still flagged)
+    "ipopt.derivative_test_tol": 1e-3,
+    "ipopt.derivative_test_perturbation": 1e-6,
+    "ipopt.point_perturbation_radius": 0.0,  # test at our point, not a random one up to 10 away
+    "ipopt.max_iter": 0,
+    "ipopt.print_level": 4,
+    "ipopt.sb": "yes",
+    "print_time": False,
+}
+
+
+def run_derivative_checker(nlp_dict: dict, x0: np.ndarray, capfd, **kw) -> tuple[list[str], str]:
+    """Run IPOPT's checker; return the flagged lines (IPOPT marks each mismatch with a leading '*')."""
+    solver = ca.nlpsol("deriv_check", "ipopt", nlp_dict, DERIV_OPTS)
+    capfd.readouterr()
+    solver(x0=x0, **kw)
+    out = capfd.readouterr()
+    text = out.out + out.err
+    assert "Starting derivative checker for first derivatives" in text, text[-2000:]
+    assert "Starting derivative checker for second derivatives" in text, text[-2000:]
+    return [ln for ln in text.splitlines() if ln.lstrip().startswith("*")], text
+
+
+class _WrongGradient(ca.Callback):
+    """f(x) = ‖x‖² with a gradient that is 1 % too large: the checker must flag it."""
+
+    def __init__(self) -> None:
+        ca.Callback.__init__(self)
+        self.construct("wrong_gradient", {"enable_fd": False})
+
+    def get_n_in(self) -> int:
+        return 1
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(3, 1)
+
+    def get_sparsity_out(self, i: int) -> ca.Sparsity:
+        return ca.Sparsity.dense(1, 1)
+
+    def eval(self, arg):
+        return [ca.sumsqr(arg[0])]
+
+    def has_jacobian(self) -> bool:
+        return True
+
+    def get_jacobian(self, name, inames, onames, opts):
+        x, o = ca.MX.sym("x", 3), ca.MX.sym("o", 1)
+        return ca.Function(name, [x, o], [2.02 * x.T], inames, onames, opts)
+
+
+def test_derivative_checker_detects_a_wrong_gradient(capfd) -> None:
+    """Control for the parsing below: a 1 % gradient error gives '*' lines and an error count."""
+    cb = _WrongGradient()
+    x = ca.MX.sym("x", 3)
+    flagged, text = run_derivative_checker({"x": x, "f": cb(x) + ca.sum1(ca.sin(x))}, np.array([1.0, -2.0, 0.5]),
+                                           capfd)
+    assert len(flagged) == 3 and all("grad_f" in ln for ln in flagged)
+    assert re.search(r"Derivative checker detected 3 error", text)
+
+
+@pytest.mark.parametrize(("formulation", "constraint", "horizon"),
+                         [("single", "penalty", 3), ("single", "hard", 3), ("multiple", "hard", 1)])
+def test_ipopt_second_order_derivative_check(formulation: str, constraint: str, horizon: int, capfd) -> None:
+    """grad_f, jac_g and the Lagrangian Hessian (objective and each constraint) pass IPOPT's checker.
+
+    (Multiple shooting checks each of its L*H + 3 constraint Hessians separately, so it runs at T=1.)
+    """
+    model = make_model("velocity", horizon=horizon)
+    pr = make_problem(model, horizon, formulation, constraint)
+    nlp = pr.nlp
+    rng = np.random.default_rng(6)
+    z = rng.standard_normal(nlp.w.numel())
+    # bounded away from 0, so that tiny entries of grad ‖δ‖² do not turn the FD bias into a large relative error
+    x0 = nlp.initial_guess(pr.p) + 0.05 * np.sign(z) * (1 + np.abs(z))
+    lbg, ubg = nlp.bounds_g()
+    flagged, text = run_derivative_checker(nlp.nlp, x0, capfd, p=pr.p, lbg=lbg, ubg=ubg,
+                                           lam_g0=rng.standard_normal(nlp.ng))
+    assert not flagged, "\n".join(flagged[:20])
+    assert "No errors detected by derivative checker" in text
+
+
+# ============================================================================ 4. solvers agree
+@cache
+def solve_problem(formulation: str, constraint: str) -> Problem:
+    return make_problem(make_model("position", horizon=T_SOLVE), T_SOLVE, formulation, constraint)
+
+
+@cache
+def built_solver(formulation: str, constraint: str, name: str, tol: float = solvers.DEFAULT_TOL):
+    return make_solver(solve_problem(formulation, constraint).nlp, name, tol)
+
+
+@cache
+def reference(constraint: str) -> tuple[solvers.SolveResult, np.ndarray]:
+    """A tight IPOPT solve of the single-shooting problem, checked to be a KKT point here.
+
+    Returns the result and, for the hard constraint, the multiplier ν of ``w = Jᵀν`` (else zeros).
+    """
+    pr = solve_problem("single", constraint)
+    res = make_solver(pr.nlp, "ipopt", 1e-10).solve(pr.p)
+    assert res.status == "solved", res
+    r, jac = pr.nlp.residual(res.w, pr.p)
+    r, jac = np.asarray(r).ravel(), np.asarray(jac)
+    if constraint == "penalty":
+        assert np.abs(_grad(pr)(res.w)).max() < 1e-9
+        return res, np.zeros(3)
+    nu = np.linalg.lstsq(jac.T, res.w, rcond=None)[0]  # stationarity of ‖w‖² + νᵀr: w ∈ range(Jᵀ)
+    assert np.abs(r).max() < 1e-10
+    assert np.abs(res.w - jac.T @ nu).max() < 1e-10
+    return res, nu
+
+
+def _natural_formulation(name: str) -> str:
+    return "multiple" if name in ("ipopt", "sqpmethod") else "single"  # as Predictor picks
+
+
+def _check_same_optimum(res: solvers.SolveResult, constraint: str, what: str) -> None:
+    """Same optimum as :func:`reference`: cost within 1e-5 relative, δ within 1e-4.
+
+    With the hard constraint a solver stops when ‖r‖∞ ≤ tol, and V moves to first order by 2νᵀr (the
+    multiplier term), so that allowance (x 1.5) is added: at tol = 1e-6 it is ~1e-5 of V here.
+    """
+    ref, nu = reference(constraint)
+    assert res.status == "solved", f"{what}: {res.status} ({res.message})"
+    allowance = 1e-5 * ref.cost + 1.5 * 2 * np.linalg.norm(nu) * res.goal_error
+    assert abs(res.cost - ref.cost) <= allowance, f"{what}: V = {res.cost!r}, reference {ref.cost!r}"
+    err = np.abs(res.delta - ref.delta).max()
+    assert err < 1e-4, f"{what}: |δ - δ_ref|_inf = {err:.2e}"
+    np.testing.assert_allclose(res.states, ref.states, atol=1e-5, err_msg=what)
+
+
+@pytest.mark.parametrize("name", [*SOLVERS, "torch-lbfgs"])
+def test_every_solver_reaches_the_same_optimum(name: str) -> None:
+    ref = reference("penalty")[0]
+    assert 0 < ref.goal_error < 0.01  # a reachable goal at λ = 1000
+    if name == "torch-lbfgs":
+        pr = solve_problem("single", "penalty")
+        res = TorchLBFGS(pr.model, skeleton(), pr.frame, T_SOLVE).solve(pr.canon, pr.goal, pr.lam)
+    else:
+        form = _natural_formulation(name)
+        pr = solve_problem(form, "penalty")
+        res = built_solver(form, "penalty", name).solve(pr.p)
+    _check_same_optimum(res, "penalty", name)
+    assert res.delta.shape == (T_SOLVE, 62) and res.states.shape == (T_SOLVE, 62)
+    assert abs(res.goal_error - ref.goal_error) < 1e-6
+
+
+@pytest.mark.parametrize("name", ["ipopt", "sqpmethod"])
+@pytest.mark.parametrize("constraint", ["penalty", "hard"])
+def test_single_and_multiple_shooting_give_the_same_optimum(name: str, constraint: str) -> None:
+    for form in ("single", "multiple"):
+        res = built_solver(form, constraint, name).solve(solve_problem(form, constraint).p)
+        _check_same_optimum(res, constraint, f"{name} {form} {constraint}")
+        if constraint == "hard":
+            assert res.goal_error < 1e-6
+
+
+@pytest.mark.parametrize("name", [n for n in SOLVERS if n != "scipy-lbfgsb"])  # scipy: unconstrained only
+def test_hard_constraint_solvers_agree(name: str) -> None:
+    form = _natural_formulation(name)
+    res = built_solver(form, "hard", name).solve(solve_problem(form, "hard").p)
+    _check_same_optimum(res, "hard", f"{name} hard")
+    assert res.goal_error < 1e-5
+
+
+def test_penalty_approaches_the_hard_constraint_as_lambda_grows() -> None:
+    """‖δ_λ − δ_hard‖ = O(1/λ), and λ ‖r_λ‖ → ‖ν‖ (the hard problem's multiplier, w = Jᵀν)."""
+    hard, nu = reference("hard")
+    pr = solve_problem("single", "penalty")
+    solver = built_solver("single", "penalty", "gauss-newton", 1e-8)
+    lams = (1e2, 1e4, 1e6)
+    dists, errs, costs = [], [], []
+    for lam in lams:
+        p = pr.p.copy()
+        p[-1] = lam
+        res = solver.solve(p)
+        assert res.status in ("solved", "goal_not_reached"), res.message  # λ = 100 misses by > 1 cm
+        dists.append(np.abs(res.delta - hard.delta).max())
+        errs.append(res.goal_error)
+        costs.append(res.cost)
+    assert dists[0] > 30 * dists[1] > 900 * dists[2]
+    assert dists[2] * lams[2] == pytest.approx(dists[1] * lams[1], rel=0.05)  # the 1/λ regime
+    assert dists[2] < 1e-4 * np.abs(hard.delta).max()
+    assert errs[2] * lams[2] == pytest.approx(np.linalg.norm(nu), rel=1e-3)
+    assert errs[1] * lams[1] == pytest.approx(np.linalg.norm(nu), rel=1e-2)
+    # V_λ increases to the hard optimum ‖δ*‖² from below
+    assert costs[0] < costs[1] < costs[2] < hard.cost
+    assert costs[2] == pytest.approx(hard.cost, rel=1e-4)
+
+
+# ============================================================================ 6. failures are reported
+@pytest.mark.parametrize("name", ["newton", "gauss-newton", "ipopt-lbfgs", "scipy-lbfgsb", "ipopt"])
+def test_iteration_limit_is_reported_not_solved(name: str) -> None:
+    if name not in SOLVERS:
+        pytest.skip(f"{name} not in solvers.SOLVERS")
+    form = _natural_formulation(name)
+    pr = solve_problem(form, "penalty")
+    res = make_solver(pr.nlp, name, max_iter=1).solve(pr.p)
+    assert res.status != "solved", f"{name} claims 'solved' after one iteration ({res.message})"
+    assert res.status in ("max_iter", "solver_failed", "goal_not_reached")
+    assert not res.success
+    assert np.isfinite(res.cost) and res.goal_error > reference("penalty")[0].goal_error
+
+
+@pytest.mark.parametrize("name", [*SOLVERS])
+def test_non_finite_parameters_give_solver_failed(name: str) -> None:
+    """A NaN in the problem data (here the encoder state) is a failure, never an exception or 'solved'."""
+    form = _natural_formulation(name)
+    pr = solve_problem(form, "penalty")
+    p = pr.p.copy()
+    p[0] = np.nan
+    res = built_solver(form, "penalty", name).solve(p)
+    assert res.status == "solver_failed", f"{name}: {res.status} ({res.message})"
+    assert not res.success
+
+
+def test_unknown_solver_and_bad_spec_raise() -> None:
+    pr = solve_problem("single", "penalty")
+    with pytest.raises(ValueError, match="unknown solver"):
+        make_solver(pr.nlp, "snopt")
+    with pytest.raises(ValueError, match="formulation"):
+        ProblemSpec(4, "right_wrist", "collocation")
+    with pytest.raises(ValueError, match="constraint"):
+        ProblemSpec(4, "right_wrist", constraint="soft")
+    with pytest.raises(ValueError, match="horizon"):
+        ProblemSpec(0, "right_wrist")
+    with pytest.raises(ValueError):
+        make_solver(solve_problem("single", "hard").nlp, "scipy-lbfgsb")  # unconstrained only
