@@ -34,6 +34,10 @@ FPS = 24.0
 N_OBS = 8  # observed frames (1/3 s)
 ASF = "hdm05/mm/HDM_mm.asf"
 CLIP = "hdm05/mm/HDM_mm_grabHighR_017_120.amc"
+#: clips whose canonical windows set the normalisation (a mix of motions, like a training set's spread)
+NORM_CLIPS = (CLIP, "hdm05/mm/HDM_mm_depositFloorR_019_120.amc",
+              "hdm05/mm/HDM_mm_jogLeftCircle4StepsRstart_011_120.amc", "hdm05/mm/HDM_mm_kickLFront1Reps_019_120.amc",
+              "hdm05/mm/HDM_mm_squat1Reps_037_120.amc", "hdm05/mm/HDM_mm_throwBasketball_010_120.amc")
 START = 20  # first observed frame of the test window in the 24 Hz clip
 SHIFT = np.array([0.10, -0.06, 0.12])  # goal = the GRU's own hand end + this (m, canonical frame): ~17 cm
 
@@ -58,11 +62,13 @@ def window(start: int = START, n: int = N_OBS) -> np.ndarray:
 
 @cache
 def normalisation(horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean, std and per-DOF output scale of the clip's canonical windows (as training/train.py)."""
-    s = clip_states()
+    """Mean, std and per-DOF output scale of canonical windows of :data:`NORM_CLIPS` (as training/train.py)."""
     length = N_OBS + horizon
-    windows = np.stack([s[i:i + length] for i in range(len(s) - length + 1)])
-    canon = canonicalize_windows(windows, N_OBS - 1, "yaw_translation")
+    windows = []
+    for rel in NORM_CLIPS:
+        s = load_motion(require_data(rel)).resample(FPS).states
+        windows += [s[i:i + length] for i in range(len(s) - length + 1)]
+    canon = canonicalize_windows(np.stack(windows), N_OBS - 1, "yaw_translation")
     flat = canon.reshape(-1, canon.shape[-1])
     mean, std = flat.mean(axis=0), np.maximum(flat.std(axis=0), 1e-2)
     d = np.diff(canon, axis=1).reshape(-1, canon.shape[-1]) / std
@@ -171,3 +177,19 @@ def rigid(states: np.ndarray, yaw: float, shift: np.ndarray) -> np.ndarray:
 
 def rigid_point(p: np.ndarray, yaw: float, shift: np.ndarray) -> np.ndarray:
     return Rotation.from_euler("z", yaw).apply(np.asarray(p, dtype=float)) + shift
+
+
+def base_frame_of(state: np.ndarray) -> tuple[float, np.ndarray]:
+    """(yaw, shift) of the canonical frame of a state, computed here: heading of the base x axis, base x-y."""
+    x_axis = Rotation.from_rotvec(state[3:6]).apply([1.0, 0.0, 0.0])
+    return float(np.arctan2(x_axis[1], x_axis[0])), np.array([state[0], state[1], 0.0])
+
+
+def assert_same_states(a: np.ndarray, b: np.ndarray, atol: float) -> None:
+    """Equal whole-body states: positions and joint DOFs elementwise, base rotations as matrices (rotvecs may wrap)."""
+    a, b = np.atleast_2d(a), np.atleast_2d(b)
+    assert a.shape == b.shape
+    np.testing.assert_allclose(a[:, 0:3], b[:, 0:3], atol=atol)
+    np.testing.assert_allclose(Rotation.from_rotvec(a[:, 3:6]).as_matrix(), Rotation.from_rotvec(b[:, 3:6]).as_matrix(),
+                               atol=atol)
+    np.testing.assert_allclose(a[:, 6:], b[:, 6:], atol=atol)

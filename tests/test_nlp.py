@@ -277,6 +277,12 @@ def built_solver(formulation: str, constraint: str, name: str, tol: float = solv
 
 
 @cache
+def solved(formulation: str, constraint: str, name: str) -> solvers.SolveResult:
+    """Each solver's default-settings solve of the shared problem, computed once per session."""
+    return built_solver(formulation, constraint, name).solve(solve_problem(formulation, constraint).p)
+
+
+@cache
 def reference(constraint: str) -> tuple[solvers.SolveResult, np.ndarray]:
     """A tight IPOPT solve of the single-shooting problem, checked to be a KKT point here.
 
@@ -323,9 +329,7 @@ def test_every_solver_reaches_the_same_optimum(name: str) -> None:
         pr = solve_problem("single", "penalty")
         res = TorchLBFGS(pr.model, skeleton(), pr.frame, T_SOLVE).solve(pr.canon, pr.goal, pr.lam)
     else:
-        form = _natural_formulation(name)
-        pr = solve_problem(form, "penalty")
-        res = built_solver(form, "penalty", name).solve(pr.p)
+        res = solved(_natural_formulation(name), "penalty", name)
     _check_same_optimum(res, "penalty", name)
     assert res.delta.shape == (T_SOLVE, 62) and res.states.shape == (T_SOLVE, 62)
     assert abs(res.goal_error - ref.goal_error) < 1e-6
@@ -335,7 +339,7 @@ def test_every_solver_reaches_the_same_optimum(name: str) -> None:
 @pytest.mark.parametrize("constraint", ["penalty", "hard"])
 def test_single_and_multiple_shooting_give_the_same_optimum(name: str, constraint: str) -> None:
     for form in ("single", "multiple"):
-        res = built_solver(form, constraint, name).solve(solve_problem(form, constraint).p)
+        res = solved(form, constraint, name)
         _check_same_optimum(res, constraint, f"{name} {form} {constraint}")
         if constraint == "hard":
             assert res.goal_error < 1e-6
@@ -343,8 +347,7 @@ def test_single_and_multiple_shooting_give_the_same_optimum(name: str, constrain
 
 @pytest.mark.parametrize("name", [n for n in SOLVERS if n != "scipy-lbfgsb"])  # scipy: unconstrained only
 def test_hard_constraint_solvers_agree(name: str) -> None:
-    form = _natural_formulation(name)
-    res = built_solver(form, "hard", name).solve(solve_problem(form, "hard").p)
+    res = solved(_natural_formulation(name), "hard", name)
     _check_same_optimum(res, "hard", f"{name} hard")
     assert res.goal_error < 1e-5
 

@@ -1,0 +1,394 @@
+"""The Python API end to end: ``Predictor.load(checkpoint).predict(...)``.
+
+A random-weight GRU (H=16) on the real HDM05 skeleton, saved with ``save_checkpoint`` and loaded
+back; the observed window is a real clip (see ``_goal_setup``). Oracles: the in-memory torch model
+(``predict_world``, ``decode`` with the returned δ), the numpy skeleton FK (not the Pinocchio /
+CasADi kinematics the predictor uses) and a rigid transform written out in ``_goal_setup``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from _data import require_data
+from _goal_setup import (
+    CLIP,
+    FPS,
+    N_OBS,
+    START,
+    assert_same_states,
+    base_frame_of,
+    clip_states,
+    frame_position,
+    make_model,
+    rigid,
+    rigid_point,
+    skeleton,
+    torch_rollout,
+    window,
+)
+
+from trajopt_nlp.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from trajopt_nlp.data import Motion, load_motion
+from trajopt_nlp.data.skeleton import Bone, Skeleton
+from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, skeleton_fk
+from trajopt_nlp.model import GRUConfig, MotionGRU
+from trajopt_nlp.predictor import ALL_SOLVERS, DEFAULT_LAMBDA, DEFAULT_SOLVER, Predictor
+from trajopt_nlp.solvers import make_solver
+
+pytestmark = pytest.mark.data
+
+T = 6  # predicted frames
+HORIZON_S = T / FPS
+SHIFT_W = np.array([0.08, 0.10, 0.09])  # goal = the GRU's own hand end + this (world frame, ~16 cm)
+YAW, MOVE = 0.9, np.array([1.3, -2.1, 0.0])  # the rigid motion of the invariance tests
+#: the default solver and the other single-shooting Newton-type ones (cheap to build)
+NEWTON_TYPE = tuple(dict.fromkeys(s for s in (DEFAULT_SOLVER, "newton", "gauss-newton") if s in ALL_SOLVERS))
+
+
+@pytest.fixture(scope="module")
+def model() -> MotionGRU:
+    return make_model("position", horizon=T)
+
+
+@pytest.fixture(scope="module")
+def ckpt_path(tmp_path_factory: pytest.TempPathFactory, model: MotionGRU):
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny_gru.pt", model, skeleton(),
+                           info={"note": "random weights, for tests"})
+
+
+@pytest.fixture(scope="module")
+def pred(ckpt_path) -> Predictor:
+    return Predictor.load(ckpt_path, export_variant="mx")
+
+
+@pytest.fixture(scope="module")
+def obs() -> np.ndarray:
+    return window()
+
+
+@pytest.fixture(scope="module")
+def unconditioned(pred: Predictor, obs: np.ndarray):
+    return pred.predict(obs, horizon_s=HORIZON_S)
+
+
+def reachable_goal(unconditioned, frame: str = "right_wrist") -> np.ndarray:
+    return unconditioned.key_joints[frame][-1] + SHIFT_W if frame in unconditioned.key_joints else None
+
+
+def fk_end(states: np.ndarray, frame: str) -> np.ndarray:
+    return frame_position(states[-1:], frame)[0]
+
+
+# ============================================================================ 7. the Prediction object
+def test_checkpoint_round_trip(ckpt_path, model: MotionGRU) -> None:
+    ck = load_checkpoint(ckpt_path)
+    assert ck.fps == FPS and ck.layout.dim == 62 and ck.info["note"].startswith("random")
+    assert ck.skeleton.same_structure(skeleton())
+    for k, v in model.state_dict().items():
+        np.testing.assert_array_equal(ck.model.state_dict()[k].double().numpy(), v.double().numpy(), err_msg=k)
+
+
+def test_unconditioned_prediction_is_the_models(unconditioned, model: MotionGRU, obs: np.ndarray) -> None:
+    p = unconditioned
+    assert p.status == "unconditioned" and p.success and p.goal is None and p.delta is None
+    assert p.states.shape == (T, 62) and p.gru_states.shape == (T, 62)
+    np.testing.assert_allclose(p.times, np.arange(1, T + 1) / FPS)
+    # the in-memory torch model on the same world-frame window (its own canonicalisation)
+    expected = model.predict_world(obs[None], T)[0]
+    assert_same_states(p.states, expected, atol=1e-10)
+    assert_same_states(p.gru_states, expected, atol=1e-10)
+    assert not np.allclose(p.states[-1], obs[-1], atol=1e-3)  # it moves
+    # key joints: every key frame, [T, 3], at the numpy-FK positions of the states
+    assert set(p.key_joints) == set(KEY_FRAMES)
+    for f, xyz in p.key_joints.items():
+        assert xyz.shape == (T, 3)
+        np.testing.assert_allclose(xyz, frame_position(p.states, f), atol=1e-9, err_msg=f)
+        np.testing.assert_allclose(p.gru_key_joints[f], xyz, atol=1e-12)
+
+
+def test_to_dict_is_json(unconditioned, pred: Predictor, obs: np.ndarray) -> None:
+    for p in (unconditioned, pred.predict(obs, goal=reachable_goal(unconditioned), horizon_s=HORIZON_S)):
+        d = json.loads(json.dumps(p.to_dict(), allow_nan=False))
+        assert d["status"] == p.status and d["fps"] == FPS
+        np.testing.assert_allclose(np.array(d["states"]), p.states, rtol=0, atol=0)
+        np.testing.assert_allclose(np.array(d["times_s"]), p.times)
+        assert set(d["key_joints"]) == set(p.key_joints)
+        assert np.array(d["key_joints"]["right_wrist"]).shape == (T, 3)
+        if p.goal is not None:
+            assert d["hand_frame"] == "right_wrist" and d["goal_error_m"] == p.goal_error
+            assert np.array(d["delta"]).shape == (T, 62)
+        assert isinstance(p.summary(), str)
+
+
+def test_goal_conditioned_states_are_the_gru_rollout_with_delta(pred: Predictor, unconditioned, model: MotionGRU,
+                                                                 obs: np.ndarray) -> None:
+    """states = decoder rolled out with the returned δ (torch), gru_states = the same with δ = 0."""
+    p = pred.predict(obs, goal=reachable_goal(unconditioned), horizon_s=HORIZON_S)
+    assert p.status == "solved", p.message
+    assert p.delta.shape == (T, 62) and np.abs(p.delta).max() > 1e-3
+    yaw, t = base_frame_of(obs[-1])
+    local = obs.copy()
+    local[:, 0:3] -= t
+    canon = rigid(local, -yaw, np.zeros(3))
+    world = rigid(torch_rollout(model, canon, p.delta, T), yaw, t)
+    assert_same_states(p.states, world, atol=1e-9)
+    assert_same_states(p.gru_states, rigid(torch_rollout(model, canon, None, T), yaw, t), atol=1e-10)
+    assert_same_states(p.gru_states, unconditioned.states, atol=1e-12)
+    # δ_k changes step k on (the first step may differ already); each step is pulled towards the goal
+    diff = np.abs(p.states - p.gru_states).max(axis=1)
+    assert np.all(diff > 0)
+    assert np.linalg.norm(p.key_joints["right_wrist"][-1] - p.gru_key_joints["right_wrist"][-1]) > 0.1
+
+
+# ============================================================================ 5. reaching the goal
+@pytest.mark.parametrize(("constraint", "solver"), [(c, s) for s in NEWTON_TYPE for c in ("hard", "penalty")]
+                         + [("penalty", "scipy-lbfgsb"), ("penalty", "torch-lbfgs")])
+def test_reachable_goal_is_reached_within_1cm(pred: Predictor, unconditioned, obs: np.ndarray, constraint: str,
+                                              solver: str) -> None:
+    goal = reachable_goal(unconditioned)
+    assert np.linalg.norm(goal - unconditioned.key_joints["right_wrist"][-1]) > 0.1
+    p = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, constraint=constraint, solver=solver)
+    assert p.status == "solved", p.message
+    assert p.success and p.solver == solver and p.hand_frame == "right_wrist"
+    end = fk_end(p.states, "right_wrist")  # numpy FK of the returned states
+    err = np.linalg.norm(end - goal)
+    assert err <= 0.01
+    assert p.goal_error == pytest.approx(err, abs=1e-9)
+    np.testing.assert_allclose(p.key_joints["right_wrist"][-1], end, atol=1e-9)
+    if constraint == "hard":
+        assert err < 1e-4
+    else:  # the default λ
+        assert err > 1e-6  # a penalty: close, not exact
+    assert p.cost == pytest.approx(float(np.sum(p.delta ** 2)) + (DEFAULT_LAMBDA * err ** 2 if constraint == "penalty"
+                                                                    else 0.0), rel=1e-6)
+
+
+def test_solvers_agree_through_the_predictor(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
+    goal = reachable_goal(unconditioned)
+    ps = {s: pred.predict(obs, goal=goal, horizon_s=HORIZON_S, solver=s)
+          for s in (*NEWTON_TYPE, "scipy-lbfgsb", "ipopt-lbfgs", "torch-lbfgs")}
+    ref = ps[DEFAULT_SOLVER]
+    for s, p in ps.items():
+        assert p.status == "solved", (s, p.message)
+        assert p.cost == pytest.approx(ref.cost, rel=1e-5), s
+        assert np.abs(p.delta - ref.delta).max() < 1e-4, s
+
+
+def test_left_hand_and_other_frames(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
+    goal = unconditioned.key_joints["left_wrist"][-1] + SHIFT_W
+    p = pred.predict(obs, goal=goal, hand="left", horizon_s=HORIZON_S, constraint="hard")
+    assert p.status == "solved" and p.hand_frame == HAND_FRAMES["left"] == "left_wrist"
+    assert np.linalg.norm(fk_end(p.states, "left_wrist") - goal) < 1e-4
+    # the right hand was not the target: it is not at the goal
+    assert np.linalg.norm(fk_end(p.states, "right_wrist") - goal) > 0.1
+
+    # any semantic frame of the model, also one outside the key joints (the right hand tip)
+    tip = fk_end(unconditioned.states, "right_hand") + SHIFT_W
+    p2 = pred.predict(obs, goal=tip, frame="right_hand", horizon_s=HORIZON_S, constraint="hard")
+    assert p2.status == "solved" and p2.hand_frame == "right_hand"
+    assert np.linalg.norm(fk_end(p2.states, "right_hand") - tip) < 1e-4
+    assert p2.goal_error < 1e-4
+
+    with pytest.raises(ValueError, match="hand"):
+        pred.predict(obs, goal=goal, hand="middle", horizon_s=HORIZON_S)
+    with pytest.raises(ValueError, match="frame"):
+        pred.predict(obs, goal=goal, frame="left_antenna", horizon_s=HORIZON_S)
+
+
+def test_default_export_variant_gives_the_same_prediction(ckpt_path, pred: Predictor, unconditioned,
+                                                          obs: np.ndarray, tmp_path, monkeypatch) -> None:
+    """The compiled default variant ('kernel', or its 'blas' fallback) vs 'mx', with the default λ."""
+    monkeypatch.setenv("TRAJOPT_NLP_CACHE", str(tmp_path))  # compiled kernels go to a per-test folder
+    default = Predictor.load(ckpt_path)
+    assert default.decoder.variant in ("kernel", "blas")
+    goal = reachable_goal(unconditioned)
+    a = default.predict(obs, goal=goal, horizon_s=HORIZON_S)
+    b = pred.predict(obs, goal=goal, horizon_s=HORIZON_S)
+    assert a.status == "solved" and a.goal_error <= 0.01
+    np.testing.assert_allclose(a.delta, b.delta, atol=1e-8)
+    assert_same_states(a.states, b.states, atol=1e-9)
+    assert_same_states(default.predict(obs, horizon_s=HORIZON_S).states, unconditioned.states, atol=1e-12)
+
+
+# ============================================================================ 8. the canonical frame
+def test_unconditioned_prediction_moves_with_the_person(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
+    moved = pred.predict(rigid(obs, YAW, MOVE), horizon_s=HORIZON_S)
+    assert_same_states(moved.states, rigid(unconditioned.states, YAW, MOVE), atol=1e-9)
+    for f in KEY_FRAMES:
+        np.testing.assert_allclose(moved.key_joints[f], rigid_point(unconditioned.key_joints[f], YAW, MOVE),
+                                   atol=1e-9, err_msg=f)
+
+
+@pytest.mark.parametrize("constraint", ["penalty", "hard"])
+def test_goal_conditioned_prediction_moves_with_the_person(pred: Predictor, unconditioned, obs: np.ndarray,
+                                                           constraint: str) -> None:
+    goal = reachable_goal(unconditioned)
+    p = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, constraint=constraint)
+    q = pred.predict(rigid(obs, YAW, MOVE), goal=rigid_point(goal, YAW, MOVE), horizon_s=HORIZON_S,
+                     constraint=constraint)
+    assert p.status == q.status == "solved"
+    np.testing.assert_allclose(q.delta, p.delta, atol=1e-7)  # δ lives in the canonical frame
+    assert_same_states(q.states, rigid(p.states, YAW, MOVE), atol=1e-7)
+    np.testing.assert_allclose(q.key_joints["right_wrist"][-1], rigid_point(p.key_joints["right_wrist"][-1], YAW,
+                                                                            MOVE), atol=1e-7)
+    assert q.goal_error == pytest.approx(p.goal_error, abs=1e-8)
+    # and not trivially: the same world goal for the moved person is a different problem
+    r = pred.predict(rigid(obs, YAW, MOVE), goal=goal, horizon_s=HORIZON_S, constraint=constraint)
+    assert np.abs(r.delta - p.delta).max() > 0.1
+
+
+# ============================================================================ 6. bad input
+@pytest.mark.parametrize("solver", [*NEWTON_TYPE, "scipy-lbfgsb"])
+def test_unreachable_goal_is_a_best_effort_not_solved(pred: Predictor, unconditioned, obs: np.ndarray,
+                                                      solver: str) -> None:
+    goal = unconditioned.key_joints["right_wrist"][-1] + np.array([50.0, 0.0, 0.0])
+    p = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, solver=solver)
+    assert p.status != "solved" and not p.success
+    assert p.status in ("goal_not_reached", "max_iter"), p.status
+    assert np.all(np.isfinite(p.states)) and np.isfinite(p.cost)
+    err = np.linalg.norm(fk_end(p.states, "right_wrist") - goal)
+    assert p.goal_error == pytest.approx(err, rel=1e-9)
+    assert 1.0 < err < 50.0  # the hand moved towards it, and stayed far
+    if p.status == "goal_not_reached":
+        assert "best effort" in p.message and f"{err:.3f}" in p.message
+    assert f"goal error: {err:.4f} m" in p.summary()
+
+
+def test_solver_failure_is_reported_not_solved(pred: Predictor, unconditioned, obs: np.ndarray, monkeypatch) -> None:
+    """An iteration limit of 1 (forced into the predictor's solver cache) is reported as such."""
+    goal = reachable_goal(unconditioned)
+    real = pred.solver
+
+    def one_iteration(skeleton, spec, name, tol):
+        return make_solver(pred.problem(skeleton, spec), name, tol, max_iter=1)
+
+    monkeypatch.setattr(pred, "solver", one_iteration)
+    for solver in (*NEWTON_TYPE, "ipopt-lbfgs"):
+        p = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, solver=solver)
+        assert p.status in ("max_iter", "solver_failed", "goal_not_reached"), (solver, p.status)
+        assert p.status != "solved" and not p.success, solver
+        assert np.all(np.isfinite(p.states)) and p.goal_error == pytest.approx(
+            np.linalg.norm(fk_end(p.states, "right_wrist") - goal), rel=1e-9)
+    monkeypatch.setattr(pred, "solver", real)
+    assert pred.predict(obs, goal=goal, horizon_s=HORIZON_S).status == "solved"
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_input_raises(pred: Predictor, unconditioned, obs: np.ndarray, bad: float) -> None:
+    o = obs.copy()
+    o[3, 17] = bad
+    with pytest.raises(ValueError, match="NaN or inf"):
+        pred.predict(o, horizon_s=HORIZON_S)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        pred.predict(o, goal=reachable_goal(unconditioned), horizon_s=HORIZON_S)
+    g = reachable_goal(unconditioned).copy()
+    g[1] = bad
+    with pytest.raises(ValueError, match="goal"):
+        pred.predict(obs, goal=g, horizon_s=HORIZON_S)
+
+
+def test_bad_shapes_and_options_raise(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
+    goal = reachable_goal(unconditioned)
+    with pytest.raises(ValueError, match="62"):
+        pred.predict(obs[:, :61], horizon_s=HORIZON_S)
+    with pytest.raises(ValueError, match="62"):
+        pred.predict(np.concatenate([obs, obs[:, :1]], axis=1), horizon_s=HORIZON_S)
+    with pytest.raises(ValueError):
+        pred.predict(obs[-1], horizon_s=HORIZON_S)  # one state, not a window
+    with pytest.raises(ValueError, match="frames"):
+        pred.predict(obs[-1:], horizon_s=HORIZON_S)
+    with pytest.raises(ValueError, match="goal"):
+        pred.predict(obs, goal=goal[:2], horizon_s=HORIZON_S)
+    with pytest.raises(ValueError, match="unknown solver"):
+        pred.predict(obs, goal=goal, horizon_s=HORIZON_S, solver="snopt")
+    with pytest.raises(ValueError, match="lam"):
+        pred.predict(obs, goal=goal, horizon_s=HORIZON_S, lam=0.0)
+    with pytest.raises(ValueError, match="lam"):
+        pred.predict(obs, goal=goal, horizon_s=HORIZON_S, lam=math.nan)
+    with pytest.raises(ValueError, match="horizon"):
+        pred.predict(obs, horizon_s=0.01)
+    with pytest.raises(ValueError, match="constraint"):
+        pred.predict(obs, goal=goal, horizon_s=HORIZON_S, constraint="soft")
+    with pytest.raises(ValueError, match="penalty"):
+        pred.predict(obs, goal=goal, horizon_s=HORIZON_S, solver="torch-lbfgs", constraint="hard")
+
+
+def _without_bone(sk: Skeleton, name: str) -> Skeleton:
+    bones = tuple(b for b in sk.bones if b.name != name and b.parent != name)
+    return Skeleton(sk.name + f"_no_{name}", bones, sk.source)
+
+
+def test_skeleton_mismatch_raises_checkpoint_error(pred: Predictor, obs: np.ndarray, tmp_path) -> None:
+    sk = skeleton()
+    leaf = next(b for b in sk.bones if b.dofs and not any(c.parent == b.name for c in sk.bones))
+    fewer = _without_bone(sk, leaf.name)  # one bone (and its DOF) less
+    assert fewer.layout().dim < 62
+    with pytest.raises(CheckpointError):
+        pred.predict(obs[:, :fewer.layout().dim], skeleton=fewer, horizon_s=HORIZON_S)
+    with pytest.raises(CheckpointError):
+        pred.predict(obs, skeleton=fewer, horizon_s=HORIZON_S)
+    # same layout (names, DOF, order), different hierarchy: a bone re-parented
+    i = next(i for i, b in enumerate(sk.bones) if b.parent is not None and sk.bone(b.parent).parent is not None)
+    b = sk.bones[i]
+    moved = Skeleton(sk.name + "_reparented", sk.bones[:i] + (replace(b, parent=sk.bone(b.parent).parent),)
+                     + sk.bones[i + 1:], sk.source)
+    assert moved.layout().to_dict() == sk.layout().to_dict()
+    with pytest.raises(CheckpointError, match="hierarchy"):
+        pred.predict(obs, skeleton=moved, horizon_s=HORIZON_S)
+    # a Motion on the wrong skeleton
+    motion = Motion(fewer, FPS, obs[:, :fewer.layout().dim], source="mismatched clip")
+    with pytest.raises(CheckpointError):
+        pred.predict(motion, horizon_s=HORIZON_S)
+    # the checkpoint writer refuses a model / skeleton dimension mismatch
+    tiny = Skeleton("tiny", (Bone("hip", None, np.zeros(3), dofs=("x", "y", "z")),))
+    m = MotionGRU(GRUConfig(62, 8, 1))
+    with pytest.raises(CheckpointError):
+        save_checkpoint(tmp_path / "never_written.pt", m, tiny)
+    assert not (tmp_path / "never_written.pt").exists()
+
+
+def test_corrupt_checkpoint_raises(tmp_path) -> None:
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError):
+        Predictor.load(bad)
+    with pytest.raises(FileNotFoundError):
+        Predictor.load(tmp_path / "missing.pt")
+
+
+def test_other_subject_bone_lengths_and_motion_input(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
+    """Another subject (same bones, 10 % longer): same GRU states, its own kinematics for key joints and goal."""
+    sk = skeleton()
+    tall = Skeleton("tall", tuple(replace(b, offset=1.1 * np.asarray(b.offset),
+                                          end_offset=None if b.end_offset is None else 1.1 * np.asarray(b.end_offset))
+                                  for b in sk.bones), sk.source)
+    p = pred.predict(obs, skeleton=tall, horizon_s=HORIZON_S)
+    assert_same_states(p.states, unconditioned.states, atol=1e-12)
+
+    def wrist(states: np.ndarray) -> np.ndarray:
+        return skeleton_fk(tall, states)[0]["rwrist"]
+
+    np.testing.assert_allclose(p.key_joints["right_wrist"], wrist(p.states), atol=1e-9)
+    assert np.abs(p.key_joints["right_wrist"] - unconditioned.key_joints["right_wrist"]).max() > 0.01
+    goal = p.key_joints["right_wrist"][-1] + SHIFT_W
+    q = pred.predict(obs, goal=goal, skeleton=tall, horizon_s=HORIZON_S, constraint="hard")
+    assert q.status == "solved"
+    np.testing.assert_allclose(wrist(q.states)[-1], goal, atol=1e-4)
+
+
+def test_motion_input_is_resampled(pred: Predictor, unconditioned) -> None:
+    """A 120 Hz Motion whose 24 Hz frames are the test window gives the same prediction as the state array."""
+    raw = load_motion(require_data(CLIP))
+    assert raw.fps == 120.0
+    r = int(raw.fps / FPS)
+    m = raw.window(START * r, (START + N_OBS - 1) * r + 1)  # ends on the window's last frame
+    p = pred.predict(m, horizon_s=HORIZON_S)
+    assert_same_states(p.states, unconditioned.states, atol=1e-9)
+    # and a longer history is cut to the model's observed_frames
+    longer = pred.predict(clip_states()[:START + N_OBS], horizon_s=HORIZON_S)
+    assert_same_states(longer.states, unconditioned.states, atol=1e-12)
