@@ -97,3 +97,19 @@ def test_python_dash_m(tmp_path: Path) -> None:
                        capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert r.stderr.count("\n") == 1 and str(bad) in r.stderr and "Traceback" not in r.stderr
+
+
+def test_predict_main_job_runs_on_the_shipped_model(tmp_path, capsys) -> None:
+    """The README's main-job command: no data needed, a PNG and a solved reach."""
+    import json
+
+    from trajopt_nlp.cli import main
+
+    out, js = tmp_path / "p.png", tmp_path / "p.json"
+    assert main(["predict", "--out", str(out), "--json", str(js)]) == 0
+    text = capsys.readouterr().out
+    assert "status: solved" in text and "neutral standing pose" in text
+    assert out.stat().st_size > 20000
+    res = json.loads(js.read_text())
+    assert res["status"] == "solved" and res["goal_error_m"] <= 0.01
+    assert len(res["states"]) == 24 and set(res["key_joints"]) >= {"right_wrist", "base"}

@@ -77,7 +77,8 @@ def unconditioned(pred: Predictor, obs: np.ndarray):
 
 
 def reachable_goal(unconditioned, frame: str = "right_wrist") -> np.ndarray:
-    return unconditioned.key_joints[frame][-1] + SHIFT_W if frame in unconditioned.key_joints else None
+    """The GRU's own end position of ``frame`` moved by :data:`SHIFT_W`."""
+    return unconditioned.key_joints[frame][-1] + SHIFT_W
 
 
 def fk_end(states: np.ndarray, frame: str) -> np.ndarray:
@@ -139,7 +140,13 @@ def test_goal_conditioned_states_are_the_gru_rollout_with_delta(pred: Predictor,
     assert_same_states(p.states, world, atol=1e-9)
     assert_same_states(p.gru_states, rigid(torch_rollout(model, canon, None, T), yaw, t), atol=1e-10)
     assert_same_states(p.gru_states, unconditioned.states, atol=1e-12)
-    # δ_k changes step k on (the first step may differ already); each step is pulled towards the goal
+    # δ_k acts from step k on (so the first step may differ already): δ cut after step k leaves 1..k as they are
+    k = 2
+    cut = p.delta.copy()
+    cut[k:] = 0.0
+    partial = rigid(torch_rollout(model, canon, cut, T), yaw, t)
+    assert_same_states(partial[:k], p.states[:k], atol=1e-9)
+    assert np.abs(partial[k:] - p.states[k:]).max() > 1e-3
     diff = np.abs(p.states - p.gru_states).max(axis=1)
     assert np.all(diff > 0)
     assert np.linalg.norm(p.key_joints["right_wrist"][-1] - p.gru_key_joints["right_wrist"][-1]) > 0.1
@@ -180,7 +187,7 @@ def test_solvers_agree_through_the_predictor(pred: Predictor, unconditioned, obs
 
 
 def test_left_hand_and_other_frames(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
-    goal = unconditioned.key_joints["left_wrist"][-1] + SHIFT_W
+    goal = reachable_goal(unconditioned, "left_wrist")
     p = pred.predict(obs, goal=goal, hand="left", horizon_s=HORIZON_S, constraint="hard")
     assert p.status == "solved" and p.hand_frame == HAND_FRAMES["left"] == "left_wrist"
     assert np.linalg.norm(fk_end(p.states, "left_wrist") - goal) < 1e-4
@@ -249,14 +256,21 @@ def test_unreachable_goal_is_a_best_effort_not_solved(pred: Predictor, unconditi
     goal = unconditioned.key_joints["right_wrist"][-1] + np.array([50.0, 0.0, 0.0])
     p = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, solver=solver)
     assert p.status != "solved" and not p.success
-    assert p.status in ("goal_not_reached", "max_iter"), p.status
+    assert p.status == "goal_unreachable", p.status
+    assert "best effort" in p.message and "plausible" in p.message
     assert np.all(np.isfinite(p.states)) and np.isfinite(p.cost)
     err = np.linalg.norm(fk_end(p.states, "right_wrist") - goal)
     assert p.goal_error == pytest.approx(err, rel=1e-9)
     assert 1.0 < err < 50.0  # the hand moved towards it, and stayed far
-    if p.status == "goal_not_reached":
-        assert "best effort" in p.message and f"{err:.3f}" in p.message
+    assert f"{err:.3f}" in p.message
     assert f"goal error: {err:.4f} m" in p.summary()
+
+
+def test_unreachable_goal_with_the_hard_constraint_is_flagged(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
+    """The hard constraint can be satisfied by an absurd motion; the plausibility check still says so."""
+    goal = unconditioned.key_joints["right_wrist"][-1] + np.array([50.0, 0.0, 0.0])
+    p = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, constraint="hard", solver="newton")
+    assert p.status == "goal_unreachable" and not p.success
 
 
 def test_solver_failure_is_reported_not_solved(pred: Predictor, unconditioned, obs: np.ndarray, monkeypatch) -> None:

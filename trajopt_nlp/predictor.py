@@ -25,6 +25,8 @@ from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SolveResult, make_solver
 DEFAULT_LAMBDA = 100.0
 ALL_SOLVERS = ("newton", "gauss-newton", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod", "torch-lbfgs")
 DEFAULT_SOLVER = "gauss-newton"
+#: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
+MAX_BASE_SPEED = 2.0  # m/s
 
 
 @dataclass
@@ -137,6 +139,12 @@ class Predictor:
                 self._solvers[key] = make_solver(self.problem(skeleton, spec), name, tol)
         return self._solvers[key]
 
+    def plausible_reach(self, skeleton: Skeleton, horizon_s: float) -> float:
+        """How far (m) a hand can plausibly travel in ``horizon_s``: twice the arm (upper arm + forearm of
+        the ASF skeleton, else 0.6 m) plus walking at :data:`MAX_BASE_SPEED`."""
+        arm = sum(b.length for b in skeleton.bones if b.name in ("rhumerus", "rradius")) or 0.6
+        return 2.0 * arm + MAX_BASE_SPEED * horizon_s
+
     def neutral_observation(self) -> np.ndarray:
         """A standing-still observation made from the model itself (no data needed): the mean
         training state in the canonical frame, held for ``observed_frames`` frames."""
@@ -221,7 +229,9 @@ class Predictor:
         if solver not in ALL_SOLVERS:
             raise ValueError(f"unknown solver {solver!r}; choose one of {ALL_SOLVERS}")
         if formulation is None:
-            formulation = "multiple" if solver in ("ipopt", "sqpmethod") else "single"
+            # IPOPT's exact Hessian is sparse only with multiple shooting; sqpmethod finds a wrong local
+            # minimum there (tests/test_nlp.py), so it stays on single shooting
+            formulation = "multiple" if solver == "ipopt" else "single"
         spec = ProblemSpec(steps, frame, formulation, constraint)
         goal_c = base.point_to_canonical(goal)
         solv = self.solver(skeleton, spec, solver, tol)
@@ -241,5 +251,13 @@ class Predictor:
         msg = res.message
         if status == "goal_not_reached":
             msg = f"best effort: the hand ends {err:.3f} m from the goal (tolerance {goal_tol} m); " + msg
+        reach = self.plausible_reach(skeleton, horizon_s)
+        dist = float(np.linalg.norm(goal - km.frame_positions(states[-1:], [frame])[0, 0]))
+        if dist > reach:
+            # reaching it needs an implausible motion even if the optimiser "solves" it (hard constraint)
+            status = "goal_unreachable"
+            msg = (f"the goal is {dist:.2f} m from the hand, more than a plausible {reach:.2f} m in {horizon_s:g} s "
+                   f"(arm span + {MAX_BASE_SPEED} m/s of walking); best effort returned, hand ends {err:.3f} m "
+                   f"from the goal; solver: {res.status}, {msg}")
         return Prediction(self.fps, states_w, gru_w, kj, gru_kj, goal, frame, res.delta, res.cost, err,
                           res.iterations, res.wall_time_s, status, solver, msg)

@@ -69,10 +69,12 @@ def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, converged: 
     finite = np.all(np.isfinite(w)) and np.isfinite(cost)
     if not finite:
         status = "solver_failed"
-    elif not converged:
-        status = "max_iter" if "iter" in message.lower() else "solver_failed"
     elif goal_err > goal_tol:
+        # best effort: the solver may have converged to, or stopped at, a point away from the goal
         status = "goal_not_reached"
+    elif not converged:
+        status = "max_iter" if message.lower().startswith("max_iter") or "maximum_iterations" in message.lower() \
+            else "solver_failed"
     else:
         status = "solved"
     return SolveResult(solver, status, w, np.asarray(delta).T, np.asarray(states).T, cost, goal_err, iters, wall,
