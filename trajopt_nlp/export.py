@@ -7,6 +7,9 @@ The decoder of :class:`~trajopt_nlp.model.MotionGRU` (``model.cells``, ``model.o
   (gate rows r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``;
   ``h' = (1 - z) * n + z * h``), stacked layer-major, then ``x_next = x + c ⊙ (W_out h_top + b_out)``
   (c: the model's per-DOF ``out_scale``). δ is added outside: ``x̃_k = x_next + δ_k``.
+* With a velocity-residual model (``cfg.residual == "velocity"``) the recurrent vector ``h`` is
+  ``[hidden states; x_prev]`` (size :attr:`GRUWeights.carry_size`) and
+  ``x_next = 2 x - x_prev + c ⊙ (W_out h_top + b_out)``.
 * ``rollout(T)``: ``(h0 [L*H], x0_n [D], delta_n [D x T]) -> S_n [D x T]`` (the s̃_k in network
   coordinates: the normalised state is ``S_n + offset``, see :meth:`MotionGRU.prepare`).
 

@@ -19,7 +19,7 @@
 
 All stop at the same first-order accuracy (``tol`` on ‖∇V‖∞ for the penalty problem, on the KKT
 residual for constrained ones), so timings compare like with like. A solver that fails, or ends
-away from the goal, says so in ``status``; the best iterate is still returned.
+away from the goal, says so in ``status``; its last iterate is still returned (best effort).
 """
 
 from __future__ import annotations

@@ -16,14 +16,11 @@ from pathlib import Path
 import numpy as np
 
 from trajopt_nlp.data.errors import MotionFileError
-from trajopt_nlp.data.motion import Motion
+from trajopt_nlp.data.motion import Motion, motion_from_euler
 from trajopt_nlp.data.skeleton import Bone, Skeleton
 from trajopt_nlp.rotations import (
     Y_UP_TO_Z_UP,
-    continuous_angles,
     euler_to_matrix,
-    make_rotvec_continuous,
-    matrix_to_rotvec,
 )
 
 INCH = 0.0254
@@ -379,21 +376,5 @@ def _frames_to_motion(sk: AsfSkeleton, values: dict[str, np.ndarray], fps: float
     m_root = euler_to_matrix(root[:, rot_cols] * sk.to_radians, rot_order)
     c = sk.root_axis
     r_world = Y_UP_TO_Z_UP @ c @ m_root @ c.T @ Y_UP_TO_Z_UP.T
-    parts = {"base.translation": translation @ Y_UP_TO_Z_UP.T}
-    # all exp-maps (base and 3-DOF bones) are made continuous in one vectorised pass
-    names3 = ["base.rotation"]
-    rv = [matrix_to_rotvec(r_world)]
-    for b in sk.skeleton.bones:
-        if not b.dofs:
-            continue
-        vals = values[b.name] * sk.to_radians  # file dof order
-        if len(b.dofs) == 3:
-            names3.append(b.name)
-            rv.append(matrix_to_rotvec(euler_to_matrix(vals, b.dofs)))
-        else:
-            parts[b.name] = continuous_angles(vals)
-    rv_all = make_rotvec_continuous(np.stack(rv, axis=1))
-    for k, name in enumerate(names3):
-        parts[name] = rv_all[:, k]
-    layout = sk.skeleton.layout()
-    return Motion(sk.skeleton, fps, layout.pack(parts), source)
+    euler = {b.name: values[b.name] * sk.to_radians for b in sk.skeleton.bones if b.dofs}  # file dof order
+    return motion_from_euler(sk.skeleton, fps, translation @ Y_UP_TO_Z_UP.T, r_world, euler, source)

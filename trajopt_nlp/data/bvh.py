@@ -34,14 +34,11 @@ from pathlib import Path
 import numpy as np
 
 from trajopt_nlp.data.errors import MotionFileError
-from trajopt_nlp.data.motion import Motion
+from trajopt_nlp.data.motion import Motion, motion_from_euler
 from trajopt_nlp.data.skeleton import Bone, Skeleton
 from trajopt_nlp.rotations import (
     Y_UP_TO_Z_UP,
-    continuous_angles,
     euler_to_matrix,
-    make_rotvec_continuous,
-    matrix_to_rotvec,
 )
 
 log = logging.getLogger(__name__)
@@ -393,23 +390,12 @@ def _to_motion(bvh: BvhFile, scale: float, frames: slice = slice(None)) -> Motio
             rot_axes.append(axis)
     # R = R(c0) R(c1) ... (intrinsic, listed order) == extrinsic chain over the reversed list
     m_root = euler_to_matrix(np.deg2rad(values[:, rot_cols[::-1]]), "".join(rot_axes[::-1]))
-    parts = {"base.translation": trans * scale @ y.T}
-    names3 = ["base.rotation"]
-    rv = [matrix_to_rotvec(y @ m_root @ y.T)]
+    euler = {}
     for j, col, bone in zip(bvh.joints[1:], cols[1:], bones, strict=True):
-        if not bone.dofs:
-            continue
-        rcols = [k for c, k in zip(j.channels, col, strict=True) if _CHANNELS[c][1] == "rotation"][::-1]
-        ang = np.deg2rad(values[:, rcols])  # in bone.dofs (extrinsic) order
-        if len(bone.dofs) == 3:
-            names3.append(bone.name)
-            rv.append(matrix_to_rotvec(euler_to_matrix(ang, bone.dofs)))
-        else:
-            parts[bone.name] = continuous_angles(ang)
-    rv_all = make_rotvec_continuous(np.stack(rv, axis=1))
-    for k, name in enumerate(names3):
-        parts[name] = rv_all[:, k]
-    return Motion(skeleton, bvh.fps, skeleton.layout().pack(parts), bvh.path)
+        if bone.dofs:
+            rcols = [k for c, k in zip(j.channels, col, strict=True) if _CHANNELS[c][1] == "rotation"][::-1]
+            euler[bone.name] = np.deg2rad(values[:, rcols])  # in bone.dofs (extrinsic) order
+    return motion_from_euler(skeleton, bvh.fps, trans * scale @ y.T, y @ m_root @ y.T, euler, bvh.path)
 
 
 def read_bvh(path: str | Path, units: str | float = "auto") -> Motion:

@@ -91,3 +91,32 @@ def resample_states(layout: StateLayout, states: np.ndarray, fps_in: float, fps_
         else:
             out[:, b.slice] = np.stack([np.interp(t_out, t_in, x[:, j]) for j in range(b.size)], axis=1)
     return out
+
+
+def motion_from_euler(skeleton: Skeleton, fps: float, base_translation: np.ndarray, base_rotation: np.ndarray,
+                      euler: dict[str, np.ndarray], source: str = "") -> Motion:
+    """The one place loader output becomes states.
+
+    ``base_translation`` [N, 3] (world, m), ``base_rotation`` [N, 3, 3] (world), ``euler[bone]``
+    [N, k] radians in ``Bone.dofs`` (extrinsic) order. 3-DOF bones become exp-maps, 1-/2-DOF bones
+    keep their angles (first frame wrapped, then unwrapped); all exp-maps are made continuous in
+    one vectorised pass.
+    """
+    from trajopt_nlp.rotations import continuous_angles, euler_to_matrix, matrix_to_rotvec
+
+    parts = {"base.translation": np.asarray(base_translation, dtype=float)}
+    names3 = ["base.rotation"]
+    rv = [matrix_to_rotvec(base_rotation)]
+    for b in skeleton.bones:
+        if not b.dofs:
+            continue
+        vals = euler[b.name]
+        if len(b.dofs) == 3:
+            names3.append(b.name)
+            rv.append(matrix_to_rotvec(euler_to_matrix(vals, b.dofs)))
+        else:
+            parts[b.name] = continuous_angles(vals)
+    rv_all = make_rotvec_continuous(np.stack(rv, axis=1))
+    for k, name in enumerate(names3):
+        parts[name] = rv_all[:, k]
+    return Motion(skeleton, fps, skeleton.layout().pack(parts), source)
