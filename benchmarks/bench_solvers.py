@@ -17,12 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_SOLVERS = ("gauss-newton", "newton", "scipy-lbfgsb", "ipopt-lbfgs", "alpaqa", "torch-lbfgs")
+DEFAULT_SOLVERS = ("gauss-newton", "newton", "scipy-lbfgsb", "ipopt-lbfgs", "torch-lbfgs")
 #: Left out by default, measured: building IPOPT's exact Lagrangian Hessian for the shipped model
 #: (multiple shooting, T = 24, H = 128) had not finished after 5 minutes, with the SX-expanded step as
 #: well as with the kernel variant. tests/test_nlp.py runs exact-Hessian IPOPT on small models.
 EXCLUDED = {"ipopt": "exact-Hessian build > 300 s at H = 128, T = 24 (see the module's EXCLUDED note)",
-            "sqpmethod": "exact Hessian, same build cost as ipopt"}
+            "sqpmethod": "exact Hessian, same build cost as ipopt",
+            "alpaqa": "PANOC needed > 5 min for the 24 benchmark windows (stopped); tested on small models"}
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -30,7 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--markdown", type=Path, default=Path("benchmarks/results/solvers.md"))
     p.add_argument("--model", type=Path, default=None, help="checkpoint (default: the shipped model)")
     p.add_argument("--data", type=Path, default=None, help="HDM05 folder (default ../shared/data/hdm05)")
-    p.add_argument("--windows", type=int, default=24, help="number of test windows (>= 20)")
+    p.add_argument("--windows", type=int, default=20, help="number of test windows (>= 20)")
     p.add_argument("--solvers", nargs="*", default=list(DEFAULT_SOLVERS))
     p.add_argument("--lam", type=float, default=None, help="goal weight (default: the predictor's)")
     p.add_argument("--tol", type=float, default=None, help="first-order tolerance shared by all solvers")
