@@ -164,8 +164,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     else:
         from trajopt_nlp.data import load_motion
 
-        motion = load_motion(args.file, asf=args.asf).resample(fps) if args.file.suffix.lower() == ".amc" else \
-            load_motion(args.file).resample(fps)
+        motion = load_motion(args.file, asf=args.asf).resample(fps)
         start = args.start if args.start is not None else min(n_obs / fps, max(2 / fps, motion.duration - args.horizon))
         k = int(round(start * fps))
         if not 2 <= k < len(motion):

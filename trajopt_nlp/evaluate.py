@@ -17,8 +17,8 @@ import numpy as np
 from trajopt_nlp.checkpoint import Checkpoint
 from trajopt_nlp.data import Motion
 from trajopt_nlp.dataset import TEST_ACTORS, hdm05_clips, load_resampled
-from trajopt_nlp.kinematics.frames import FRAME_SCHEMES, KEY_FRAMES
-from trajopt_nlp.kinematics.skeleton_fk import skeleton_fk
+from trajopt_nlp.kinematics.frames import KEY_FRAMES
+from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
 
 if TYPE_CHECKING:
     from trajopt_nlp.reaching import ReachWindow
@@ -38,18 +38,8 @@ def horizon_frames(fps: float) -> list[int]:
 
 
 def key_joint_positions(motion_or_skeleton, states: np.ndarray, frames: tuple[str, ...] = KEY_FRAMES) -> np.ndarray:
-    """World positions [N, K, 3] of semantic frames (default the key joints) on an ASF skeleton.
-
-    Uses the numeric skeleton FK (tested equal to Pinocchio) and the ``asf`` frame table.
-    """
-    sk = getattr(motion_or_skeleton, "skeleton", motion_or_skeleton)
-    joints, tips = skeleton_fk(sk, states)
-    table = FRAME_SCHEMES["asf"]
-    out = []
-    for f in frames:
-        kind, name = table[f]
-        out.append(joints["base"] if kind == "joint" else (joints[name] if kind == "bone" else tips[name]))
-    return np.stack(out, axis=1)
+    """World positions [N, K, 3] of the key joints (numeric skeleton FK, tested equal to Pinocchio)."""
+    return semantic_positions(getattr(motion_or_skeleton, "skeleton", motion_or_skeleton), states, frames)
 
 
 def zero_velocity(observed: np.ndarray, steps: int) -> np.ndarray:
@@ -87,14 +77,10 @@ def summarise(errors: dict[str, list[np.ndarray]], hframes: list[int]) -> dict:
     out: dict = {"body": {}, "body_sum": {}, "wrist": {}, "body_sem": {}, "wrist_sem": {}}
     for row, errs in errors.items():
         e = np.stack(errs)[:, idx, :]  # [W, H, K]
-        body = e.mean(axis=2)  # [W, H]
-        wrist = e[:, :, wrist_k]
-        n = len(e)
-        out["body"][row] = body.mean(axis=0).tolist()
-        out["body_sum"][row] = (body.mean(axis=0) * e.shape[2]).tolist()
-        out["wrist"][row] = wrist.mean(axis=0).tolist()
-        out["body_sem"][row] = (body.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(len(idx))).tolist()
-        out["wrist_sem"][row] = (wrist.std(axis=0, ddof=1) / np.sqrt(n) if n > 1 else np.zeros(len(idx))).tolist()
+        body, wrist = e.mean(axis=2).T, e[:, :, wrist_k].T  # [H, W]
+        out["body"][row], out["body_sem"][row] = _mean_sem(body.tolist())
+        out["body_sum"][row] = [v * e.shape[2] for v in out["body"][row]]
+        out["wrist"][row], out["wrist_sem"][row] = _mean_sem(wrist.tolist())
     return out
 
 

@@ -16,7 +16,7 @@ from matplotlib.lines import Line2D
 
 from trajopt_nlp.data.motion import Motion
 from trajopt_nlp.data.skeleton import Skeleton
-from trajopt_nlp.kinematics.skeleton_fk import skeleton_fk
+from trajopt_nlp.kinematics.skeleton_fk import semantic_positions, skeleton_fk
 
 #: Colour per body group (right arm and left arm must stay distinct).
 GROUP_COLOURS = {
@@ -191,11 +191,7 @@ def plot_prediction(skeleton: Skeleton, observed: np.ndarray, prediction, truth:
     drawn = []
     for name, colour, st in layers:
         segs = skeleton_segments(skeleton, st)
-        joints, _ = skeleton_fk(skeleton, st)
-        from trajopt_nlp.kinematics.frames import FRAME_SCHEMES
-
-        kind, bone = FRAME_SCHEMES["asf"].get(hand, ("bone", "rwrist"))
-        hand_path = joints.get(bone, joints["base"])
+        hand_path = semantic_positions(skeleton, st, (hand,))[:, 0]
         drawn.append((name, colour, st, segs, hand_path))
         all_pts += [np.concatenate([a, b]) for _, a, b in segs]
     pts = np.concatenate(all_pts)

@@ -82,8 +82,7 @@ from scipy.ndimage import uniform_filter1d
 
 from trajopt_nlp.data import Motion, Skeleton, load_motion
 from trajopt_nlp.dataset import REACH_CLASSES, TEST_ACTORS, ClipInfo, hdm05_clips
-from trajopt_nlp.kinematics.frames import FRAME_SCHEMES
-from trajopt_nlp.kinematics.skeleton_fk import skeleton_fk
+from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
 
 #: +1: the reach goes up (arrival near max height); -1: down (near min height).
 REACH_DIRECTION = {"grabHighR": 1, "depositFloorR": -1}
@@ -115,11 +114,7 @@ PROTOCOL = (
 
 def wrist_positions(skeleton: Skeleton, states: np.ndarray, frame: str = "right_wrist") -> np.ndarray:
     """World positions [N, 3] of a semantic frame (default the right wrist) by the numeric skeleton FK."""
-    kind, name = FRAME_SCHEMES["asf"][frame]
-    joints, tips = skeleton_fk(skeleton, states)
-    if kind == "joint":
-        return joints["base"]
-    return joints[name] if kind == "bone" else tips[name]
+    return semantic_positions(skeleton, states, (frame,))[:, 0]
 
 
 def wrist_speed(wrist: np.ndarray, fps: float, smooth: int = SPEED_SMOOTH_FRAMES) -> np.ndarray:

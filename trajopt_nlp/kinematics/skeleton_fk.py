@@ -49,3 +49,21 @@ def skeleton_fk(skeleton: Skeleton, states: np.ndarray) -> tuple[dict[str, np.nd
         end = np.zeros(3) if b.end_offset is None else np.asarray(b.end_offset)
         tips[b.name] = joints[b.name] + np.einsum("nij,j->ni", glob[b.name], end)
     return joints, tips
+
+
+def semantic_positions(skeleton: Skeleton, states: np.ndarray, frames: tuple[str, ...] | list[str]) -> np.ndarray:
+    """World positions [N, F, 3] of semantic frames (``right_wrist``, ...) on an ASF-named skeleton.
+
+    The one numeric lookup of :data:`~trajopt_nlp.kinematics.frames.FRAME_SCHEMES` ``["asf"]``.
+    """
+    from trajopt_nlp.kinematics.frames import FRAME_SCHEMES
+
+    joints, tips = skeleton_fk(skeleton, states)
+    table = FRAME_SCHEMES["asf"]
+    out = []
+    for f in frames:
+        if f not in table:
+            raise KeyError(f"no semantic frame {f!r} in the ASF frame table")
+        kind, name = table[f]
+        out.append(joints["base"] if kind == "joint" else (joints[name] if kind == "bone" else tips[name]))
+    return np.stack(out, axis=1)
