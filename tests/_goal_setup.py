@@ -84,6 +84,8 @@ def make_model(residual: str = "position", hidden: int = 16, horizon: int = 6, s
     m = MotionGRU(cfg, mean, std, skeleton().layout().angular_mask(), scale)
     with torch.no_grad():  # a drifting, not a standing-still, prediction
         m.out.bias.normal_(0.0, 0.2)
+        if residual == "damped":  # a different α per DOF
+            m.damping_logit.normal_(1.0, 1.0)
     return m.double().eval()
 
 

@@ -306,24 +306,31 @@ def test_kernel_literal_and_binary_weights_agree() -> None:
 
 # -- velocity residual ---------------------------------------------------------------------------
 @cache
-def velocity_model() -> MotionGRU:
+def velocity_model(residual: str = "velocity") -> MotionGRU:
     torch.manual_seed(11)
     rng = np.random.default_rng(11)
-    m = MotionGRU(GRUConfig(D, H, 1, residual="velocity"), mean=rng.standard_normal(D),
+    m = MotionGRU(GRUConfig(D, H, 1, residual=residual), mean=rng.standard_normal(D),
                   std=rng.uniform(0.5, 2.0, D))
     with torch.no_grad():
         m.out.weight.normal_(0.0, 0.3)
         m.out.bias.normal_(0.0, 0.3)
         m.out_scale.uniform_(0.2, 2.0)
+        if residual == "damped":
+            m.damping_logit.normal_(1.0, 1.0)
     return m.double().eval()
 
 
+@pytest.mark.parametrize("residual", ["velocity", "damped"])
 @pytest.mark.parametrize("variant", ["mx", DEFAULT_VARIANT])
-def test_velocity_residual_rollout_and_jacobian_match_torch(variant: str) -> None:
-    """The carry holds [h; x_prev]: rollout and ∂S/∂δ equal torch's decode with x_prev."""
-    m = velocity_model()
+def test_velocity_residual_rollout_and_jacobian_match_torch(variant: str, residual: str) -> None:
+    """The carry holds [h; x_prev]: rollout and ∂S/∂δ equal torch's decode with x_prev (α = 1 or learned)."""
+    m = velocity_model(residual)
     g = export_decoder(m, variant)
     assert g.weights.velocity and g.weights.carry_size == H + D
+    alpha = m.damping().detach().numpy()
+    assert np.array_equal(g.weights.damping, alpha)
+    if residual == "damped":
+        assert alpha.min() < 0.6 and alpha.max() < 1.0 and alpha.max() - alpha.min() > 0.3
     rng = np.random.default_rng(5)
     obs = rng.standard_normal((7, D)) * m.std.numpy() + m.mean.numpy()
     start = initial_state(m, obs)

@@ -387,3 +387,24 @@ def test_hdm05_plausible(actor):
     height = p[0, 0, 2] - p[0, 1:, 2].min()  # first frame: standing before the reach
     assert 1.5 <= height <= 2.0
     assert abs(p[:, 1:, 2].min()) <= 0.1  # the feet touch the floor (z = 0) during the clip
+
+
+def test_torch_fk_matches_numpy_fk_for_every_semantic_frame(mm_clip):
+    """TorchSkeletonFK (training's position loss, torch baseline) against the numpy skeleton FK."""
+    import torch
+
+    from trajopt_nlp.kinematics.frames import FRAME_SCHEMES
+    from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
+    from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
+
+    skeleton, clip_states = mm_clip
+    frames = tuple(FRAME_SCHEMES["asf"])
+    rng = np.random.default_rng(4)
+    states = clip_states[::10] + rng.normal(scale=0.3, size=clip_states[::10].shape)
+    fk = TorchSkeletonFK(skeleton)
+    got = fk.positions(torch.as_tensor(states), frames).numpy()
+    expected = semantic_positions(skeleton, states, frames)
+    assert got.shape == expected.shape == (len(states), len(frames), 3)
+    assert np.abs(got - expected).max() < 1e-12
+    one = fk.position(torch.as_tensor(states), "left_ankle").numpy()
+    assert np.array_equal(one, got[:, frames.index("left_ankle")])

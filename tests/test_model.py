@@ -19,12 +19,13 @@ def tiny_skeleton() -> Skeleton:
     ))
 
 
-def make_model(d: int = 10, h: int = 16, layers: int = 1, seed: int = 0) -> MotionGRU:
+def make_model(d: int = 10, h: int = 16, layers: int = 1, seed: int = 0, **cfg) -> MotionGRU:
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     mask = np.zeros(d, dtype=bool)
     mask[3:] = True
-    return MotionGRU(GRUConfig(d, h, layers), rng.normal(size=d), rng.uniform(0.5, 2.0, size=d), mask).double()
+    return MotionGRU(GRUConfig(d, h, layers, **cfg), rng.normal(size=d), rng.uniform(0.5, 2.0, size=d),
+                     mask).double()
 
 
 def test_shapes_and_config_validation():
@@ -54,6 +55,28 @@ def test_residual_connection_matches_hand_computation():
         m.out.weight.zero_()
         m.out.bias.zero_()
     torch.testing.assert_close(m(obs, 4), obs[:, -1:].expand(-1, 4, -1))
+
+
+@pytest.mark.parametrize("relative", [True, False])
+def test_damped_residual_is_damped_velocity_extrapolation(relative: bool):
+    """With zero output weights a damped model extrapolates the last velocity with factor α per frame."""
+    m = make_model(residual="damped", damping_init=0.8, relative=relative)
+    alpha = m.damping()
+    torch.testing.assert_close(alpha, torch.full((10,), 0.8, dtype=torch.float64))
+    assert m.damping_logit.requires_grad  # learned with the rest
+    with torch.no_grad():
+        m.out.weight.zero_()
+        m.out.bias.zero_()
+    obs = torch.randn(2, 6, 10, dtype=torch.float64)
+    v = obs[:, -1] - obs[:, -2]
+    steps = torch.arange(1, 5, dtype=torch.float64)
+    # in normalised units the steps are v, α v, α² v, ... (the first step continues v in full)
+    expected = obs[:, -1:] + (0.8 ** (steps - 1)).cumsum(0)[None, :, None] * v[:, None]
+    torch.testing.assert_close(m(obs, 4), expected)
+    with pytest.raises(ValueError, match="damping_init"):
+        GRUConfig(10, residual="damped", damping_init=1.0)
+    with pytest.raises(ValueError, match="residual must be"):
+        GRUConfig(10, residual="accel")
 
 
 def test_delta_changes_later_steps_only():

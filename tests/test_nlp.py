@@ -68,7 +68,7 @@ def _grad(pr: Problem):
 
 
 # ============================================================================ 1. gradients
-@pytest.mark.parametrize("residual", ["position", "velocity"])
+@pytest.mark.parametrize("residual", ["position", "velocity", "damped"])
 def test_gradient_matches_finite_differences_and_torch(residual: str) -> None:
     model = make_model(residual, horizon=T_GRAD)
     pr = make_problem(model, T_GRAD)
@@ -104,7 +104,7 @@ def test_gradient_multiple_shooting_matches_finite_differences() -> None:
     assert np.abs(g - g_fd).max() / np.abs(g).max() < 1e-7
 
 
-@pytest.mark.parametrize("residual", ["position", "velocity"])
+@pytest.mark.parametrize("residual", ["position", "velocity", "damped"])
 def test_residual_jacobian_and_hessian_vector_product(residual: str) -> None:
     """The Gauss-Newton / Newton building blocks: J of the hand residual and Σ yᵢ∇²rᵢ v."""
     model = make_model(residual, horizon=T_GRAD)

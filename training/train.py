@@ -2,12 +2,20 @@
 
 Run as ``trajopt-nlp train --out models/hdm05_gru.pt`` or ``python -m training.train --out ...``.
 
-Recipe (documented defaults): 1 s observed + 0.5 s predicted windows at 24 Hz, sliding by one
-frame, every 120→24 Hz decimation phase used; a random yaw and horizontal shift of each whole
-window; normalisation from the (augmented) training windows only; sampling-based loss (the
-decoder is fed its own outputs) with the 2π wrap-around error on angles; Adam, lr 0.005, batch
-16 (the paper's values), gradient-norm clipping at 5 (Martinez et al.), lr halved when the
-validation loss stalls, early stopping on a validation split of clips of the train actors.
+Recipe (the defaults; each choice was measured, see the README's model section):
+
+* data: 1 s observed + 1 s predicted windows at 24 Hz, sliding by one frame; every 120→24 Hz
+  decimation phase; tempo augmentation (clips replayed at 0.8x, 1x, 1.2x); a random yaw and
+  horizontal shift of each whole window, then the canonical base frame of the last observed one;
+  normalisation from the (augmented) training windows only;
+* model: damped-velocity residual (α learned per DOF), dropout 0.3 on the decoder's start state
+  and the output layer's input;
+* loss: sampling-based (the decoder is fed its own outputs), the 2π wrap-around angle error plus
+  20 x the key-joint position error (torch forward kinematics of the reference skeleton), each
+  step divided by the better baseline's error there, so that no horizon is neglected;
+* optimiser: Adam, lr 0.001 (the paper: 0.005), batch 16 (the paper's), gradient-norm clipping at
+  5 (Martinez et al.), lr halved when the validation loss stalls, early stopping on a validation
+  split of clips of the train actors.
 """
 
 from __future__ import annotations
@@ -35,7 +43,11 @@ from trajopt_nlp.dataset import (
     random_base_transform,
     sliding_windows,
 )
-from trajopt_nlp.model import GRUConfig, MotionGRU, wrapped_mse
+from trajopt_nlp.kinematics.frames import KEY_FRAMES
+from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
+from trajopt_nlp.model import RESIDUALS, GRUConfig, MotionGRU, wrapped_error
+
+STEP_WEIGHTINGS = ("uniform", "zerovel", "baseline")
 
 
 @dataclass
@@ -46,7 +58,7 @@ class TrainConfig:
     val_fraction: float = 0.15
     fps: float = 24.0
     observed_frames: int = 24
-    predicted_frames: int = 12
+    predicted_frames: int = 24  # 1 s (the paper trains on 0.5 s; measured worse beyond it, see README)
     hidden_size: int = 128
     num_layers: int = 1
     batch_size: int = 16
@@ -61,11 +73,17 @@ class TrainConfig:
     canonical: str = "yaw_translation"  # base frame the network sees (trajopt_nlp.canonical.MODES)
     scale_output: bool = True  # scale the decoder output by the typical one-frame change per DOF
     relative: bool = True  # the network sees states relative to the last observed frame
-    residual: str = "position"  # decoder residual: position (Martinez, default) or velocity (see README)
+    residual: str = "damped"  # decoder residual: position (Martinez), velocity or damped (see README)
+    damping_init: float = 0.85  # initial per-frame α of the damped residual
+    step_weighting: str = "baseline"  # per-step loss normaliser: "uniform", "zerovel" or "baseline" (step_weights)
+    position_loss: float = 20.0  # weight of the key-joint position MSE (m², torch FK) added to the angle loss
+    correction_penalty: float = 0.0  # μ of μ·mean((W h + b)²): pulls the decoder toward its residual prior
+    dropout: float = 0.3  # on the decoder start state and the output layer's input (training only)
+    speeds: tuple[float, ...] = (0.8, 1.0, 1.2)  # tempo augmentation of the training clips (1.0: none)
     input_noise: float = 0.0  # std of Gaussian noise on the observed frames (normalised units)
     weight_decay: float = 0.0
     seed: int = 0
-    threads: int = 2
+    threads: int = 1  # batch-16 GRU steps are too small to gain from more
     extra: dict = field(default_factory=dict)
 
 
@@ -103,14 +121,75 @@ def output_scale(windows: np.ndarray, std: np.ndarray, floor: float = 1e-3) -> n
     return np.maximum(np.sqrt((d ** 2).mean(axis=0)), floor)
 
 
-def evaluate_loss(model: MotionGRU, windows: torch.Tensor, cfg: TrainConfig, batch: int = 512) -> float:
+def step_weights(windows: np.ndarray, observed: int, angular_mask: np.ndarray, mode: str,
+                 fk: TorchSkeletonFK | None = None, max_windows: int = 4000) -> np.ndarray:
+    """Per-step loss weights [T] that sum to T.
+
+    ``"uniform"``: all ones (the plain sampling-based loss). ``"zerovel"``: each predicted step's error
+    is divided by the mean squared error of zero-velocity at that step (training windows), so short
+    horizons, where errors are small, count as much as long ones. ``"baseline"``: divided by the
+    smaller of the zero- and constant-velocity errors there (the better baseline at each step).
+    Errors are wrapped state errors, or key-joint position errors when ``fk`` is given (on a seeded
+    subset of at most ``max_windows`` windows).
+    """
+    t = windows.shape[1] - observed
+    if mode == "uniform":
+        return np.ones(t)
+    if mode not in STEP_WEIGHTINGS:
+        raise ValueError(f"step_weighting must be one of {STEP_WEIGHTINGS}, got {mode!r}")
+    if len(windows) > max_windows:
+        windows = windows[np.random.default_rng(0).choice(len(windows), max_windows, replace=False)]
+    w_t = torch.as_tensor(windows)
+    future, last = w_t[:, observed:], w_t[:, observed - 1:observed]
+    mask = torch.as_tensor(angular_mask)
+
+    def mse(pred: torch.Tensor) -> np.ndarray:
+        if fk is None:
+            return wrapped_error(pred, future, mask).pow(2).mean(dim=(0, 2)).numpy()
+        err = fk.positions(pred, KEY_FRAMES) - fk.positions(future, KEY_FRAMES)
+        return err.pow(2).sum(-1).mean(dim=(0, 2)).numpy()
+
+    with torch.no_grad():
+        err = mse(last.expand_as(future))
+        if mode == "baseline":
+            v = last - w_t[:, observed - 2:observed - 1]
+            err = np.minimum(err, mse(last + torch.arange(1, t + 1, dtype=v.dtype)[None, :, None] * v))
+    w = 1.0 / np.maximum(err, 1e-12)
+    return w * t / w.sum()
+
+
+def weighted_loss(pred: torch.Tensor, target: torch.Tensor, angular_mask: torch.Tensor,
+                  weights: torch.Tensor) -> torch.Tensor:
+    """Wrapped MSE with per-step weights (``weights`` [T], mean 1: uniform weights give ``wrapped_mse``)."""
+    return (wrapped_error(pred, target, angular_mask).pow(2).mean(dim=(0, 2)) * weights).mean()
+
+
+def position_mse(fk: TorchSkeletonFK, pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+    """Step-weighted mean squared error (m²) of the key joints' positions (the evaluation's joints)."""
+    with torch.no_grad():
+        p_true = fk.positions(target, KEY_FRAMES)
+    return ((fk.positions(pred, KEY_FRAMES) - p_true).pow(2).sum(-1).mean(dim=(0, 2)) * weights).mean()
+
+
+def prediction_loss(model: MotionGRU, pred: torch.Tensor, target: torch.Tensor, weights: torch.Tensor,
+                    fk: TorchSkeletonFK, cfg: TrainConfig) -> torch.Tensor:
+    """The training objective without regularisers: step-weighted wrapped angle MSE + position MSE."""
+    loss = weighted_loss(pred, target, model.angular_mask, weights)
+    if cfg.position_loss > 0:
+        loss = loss + cfg.position_loss * position_mse(fk, pred, target, weights)
+    return loss
+
+
+def evaluate_loss(model: MotionGRU, windows: torch.Tensor, cfg: TrainConfig, weights: torch.Tensor,
+                  fk: TorchSkeletonFK, batch: int = 512) -> float:
+    """:func:`prediction_loss` over validation windows (what early stopping watches)."""
     model.eval()
     tot, n = 0.0, 0
     with torch.no_grad():
         for i in range(0, len(windows), batch):
             w = windows[i:i + batch]
             pred = model(w[:, :cfg.observed_frames], cfg.predicted_frames)
-            tot += wrapped_mse(pred, w[:, cfg.observed_frames:], model.angular_mask).item() * len(w)
+            tot += prediction_loss(model, pred, w[:, cfg.observed_frames:], weights, fk, cfg).item() * len(w)
             n += len(w)
     model.train()
     return tot / n
@@ -127,7 +206,7 @@ def plot_curves(history: dict, path: Path) -> None:
     ax.plot(history["iter"], history["val"], label="validation")
     ax.set_yscale("log")
     ax.set_xlabel("iteration")
-    ax.set_ylabel("wrapped MSE (m², rad²)")
+    ax.set_ylabel("loss: step-weighted angle + position MSE")
     ax.set_title("GRU training on HDM05 (train actors)")
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
@@ -151,7 +230,7 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     clips = hdm05_clips(cfg.data, cfg.actors, cfg.classes)
     train_clips, val_clips = split_clips(clips, cfg.val_fraction, cfg.seed)
     length = cfg.observed_frames + cfg.predicted_frames
-    train_m = load_resampled(train_clips, cfg.fps, phases=True)
+    train_m = load_resampled(train_clips, cfg.fps, phases=True, speeds=tuple(cfg.speeds))
     val_m = load_resampled(val_clips, cfg.fps, phases=False)
     train_w = sliding_windows(train_m, length)
     ref = cfg.observed_frames - 1
@@ -171,8 +250,13 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     mcfg = GRUConfig(state_dim=layout.dim, hidden_size=cfg.hidden_size, num_layers=cfg.num_layers, fps=cfg.fps,
                      observed_frames=cfg.observed_frames, predicted_frames=cfg.predicted_frames,
                      canonical=cfg.canonical, relative=cfg.relative,
-                     residual=cfg.residual)
+                     residual=cfg.residual, damping_init=cfg.damping_init, dropout=cfg.dropout)
     model = MotionGRU(mcfg, mean, std, layout.angular_mask(), out_scale)
+    fk = TorchSkeletonFK(ref_skeleton, torch.float32)
+    weights = torch.as_tensor(step_weights(canon_train, cfg.observed_frames, layout.angular_mask(),
+                                           cfg.step_weighting,
+                                           TorchSkeletonFK(ref_skeleton) if cfg.position_loss > 0 else None),
+                              dtype=torch.float32)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     val_t = torch.as_tensor(val_w, dtype=torch.float32)
     history: dict[str, list] = {"iter": [], "train": [], "val": [], "lr": [], "minutes": []}
@@ -188,15 +272,19 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
         obs = batch[:, :cfg.observed_frames]
         if cfg.input_noise > 0:
             obs = obs + cfg.input_noise * model.std * torch.randn_like(obs)
-        pred = model(obs, cfg.predicted_frames)
-        loss = wrapped_mse(pred, batch[:, cfg.observed_frames:], model.angular_mask)
+        h, x0, offset, x_prev = model.prepare(obs)
+        pred_n, corr = model.decode(h, x0, cfg.predicted_frames, None, x_prev, return_corrections=True)
+        pred = model.denormalize(pred_n + offset[:, None])
+        loss = prediction_loss(model, pred, batch[:, cfg.observed_frames:], weights, fk, cfg)
+        if cfg.correction_penalty > 0:
+            loss = loss + cfg.correction_penalty * corr.pow(2).mean()
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         opt.step()
         running.append(loss.item())
         if it % cfg.eval_every == 0 or it == cfg.max_iters:
-            val = evaluate_loss(model, val_t, cfg)
+            val = evaluate_loss(model, val_t, cfg, weights, fk)
             minutes = (time.time() - t_start) / 60
             history["iter"].append(it)
             history["train"].append(float(np.mean(running)))
@@ -266,8 +354,19 @@ def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentP
     p.add_argument("--lr-patience", type=int, default=d.lr_patience)
     p.add_argument("--no-scale-output", action="store_true", help="plain Martinez output layer (no per-DOF scale)")
     p.add_argument("--absolute", action="store_true", help="the network sees absolute (not relative) states")
+    p.add_argument("--step-weighting", choices=STEP_WEIGHTINGS, default=d.step_weighting,
+                   help="per-step loss weights: uniform, or normalised by zero-velocity's (or the better "
+                        "baseline's) error at each step")
+    p.add_argument("--position-loss", type=float, default=d.position_loss,
+                   help="weight of the key-joint position loss (forward kinematics) beside the angle loss")
+    p.add_argument("--correction-penalty", type=float, default=d.correction_penalty,
+                   help="weight of the squared decoder corrections (shrinks the GRU toward its residual prior)")
+    p.add_argument("--dropout", type=float, default=d.dropout)
+    p.add_argument("--speeds", type=float, nargs="+", default=list(d.speeds),
+                   help="tempo augmentation: replay training clips at these speed factors (e.g. 0.8 1 1.2)")
     p.add_argument("--input-noise", type=float, default=d.input_noise)
-    p.add_argument("--residual", choices=("position", "velocity"), default=d.residual)
+    p.add_argument("--residual", choices=RESIDUALS, default=d.residual)
+    p.add_argument("--damping-init", type=float, default=d.damping_init)
     p.add_argument("--weight-decay", type=float, default=d.weight_decay)
     p.add_argument("--seed", type=int, default=d.seed)
     p.add_argument("--threads", type=int, default=d.threads)
@@ -284,6 +383,9 @@ def run(args: argparse.Namespace) -> int:
                       canonical=args.canonical, lr_patience=args.lr_patience,
                       scale_output=not args.no_scale_output, relative=not args.absolute,
                       input_noise=args.input_noise, weight_decay=args.weight_decay, residual=args.residual,
+                      damping_init=args.damping_init, step_weighting=args.step_weighting,
+                      speeds=tuple(args.speeds), dropout=args.dropout,
+                      correction_penalty=args.correction_penalty, position_loss=args.position_loss,
                       threads=args.threads)
     info = train(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     print(f"saved {args.out}: best validation loss {info['best_val']:.5g} at iteration {info['best_iter']} "

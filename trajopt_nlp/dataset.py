@@ -51,19 +51,30 @@ def hdm05_clips(root: str | Path, actors: tuple[str, ...] | list[str],
     return out
 
 
-def load_resampled(clips: list[ClipInfo], fps: float, phases: bool = False) -> list[Motion]:
-    """Load clips and resample to ``fps``. With ``phases``, integer decimation keeps every phase
-    (120 → 24 Hz gives 5 sequences per clip), a free 5x data augmentation with exact frames."""
+def load_resampled(clips: list[ClipInfo], fps: float, phases: bool = False,
+                   speeds: tuple[float, ...] = (1.0,)) -> list[Motion]:
+    """Load clips and resample to ``fps``.
+
+    With ``phases``, integer decimation keeps every phase (120 → 24 Hz gives 5 sequences per clip),
+    a free 5x data augmentation with exact frames. ``speeds`` replays each clip faster (> 1) or
+    slower (< 1) before resampling, a tempo augmentation (1.2 at 120 → 24 Hz keeps every 6th frame).
+    """
+    if not speeds or any(not (0.25 <= v <= 4.0) for v in speeds):
+        raise ValueError(f"speeds must be factors in [0.25, 4], got {speeds}")
     out = []
     for c in clips:
         m = load_motion(c.path)
-        ratio = m.fps / fps
-        if phases and abs(ratio - round(ratio)) < 1e-9 and round(ratio) > 1:
-            k = int(round(ratio))
-            out += [Motion(m.skeleton, fps, m.states[i::k], f"{c.path}#phase{i}") for i in range(k)
-                    if len(m.states[i::k]) > 1]
-        else:
-            out.append(m.resample(fps))
+        for speed in speeds:
+            fast = m if speed == 1.0 else Motion(m.skeleton, m.fps * speed, m.states, m.source)
+            tag = "" if speed == 1.0 else f"#speed{speed:g}"
+            ratio = fast.fps / fps
+            if phases and abs(ratio - round(ratio)) < 1e-9 and round(ratio) > 1:
+                k = int(round(ratio))
+                out += [Motion(m.skeleton, fps, fast.states[i::k], f"{c.path}{tag}#phase{i}") for i in range(k)
+                        if len(fast.states[i::k]) > 1]
+            else:
+                r = fast.resample(fps)
+                out.append(Motion(r.skeleton, fps, r.states, f"{c.path}{tag}"))
     return out
 
 

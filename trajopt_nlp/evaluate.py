@@ -84,6 +84,26 @@ def summarise(errors: dict[str, list[np.ndarray]], hframes: list[int]) -> dict:
     return out
 
 
+def paired_margin(errors: dict[str, list[np.ndarray]], hframes: list[int], row: str = "gru",
+                  baselines: tuple[str, ...] = ("zerovel", "constvel")) -> dict:
+    """Per horizon, ``row`` minus the better baseline there (lower mean), paired over the same windows.
+
+    Negative means ``row`` is better; the standard error is of the per-window differences, which
+    is much smaller than the unpaired ones in the tables (the windows' difficulty cancels).
+    """
+    idx = [f - 1 for f in hframes]
+    wrist_k = list(KEY_FRAMES).index(WRIST)
+    out: dict = {}
+    for key, pick in (("body", lambda e: e.mean(axis=2)), ("wrist", lambda e: e[:, :, wrist_k])):
+        own = pick(np.stack(errors[row])[:, idx, :])  # [W, H]
+        base = {b: pick(np.stack(errors[b])[:, idx, :]) for b in baselines}
+        best = [min(baselines, key=lambda b: base[b][:, h].mean()) for h in range(len(idx))]
+        diff = np.stack([own[:, h] - base[b][:, h] for h, b in enumerate(best)], axis=1)
+        mean, sem = _mean_sem(diff.T.tolist())
+        out[key] = {"against": best, "mean": mean, "sem": sem}
+    return out
+
+
 def evaluate_all(ck: Checkpoint, data_root: str | Path, observed_s: float = 1.0, predicted_s: float = 1.0,
                  stride_s: float = 0.5, actors: tuple[str, ...] = TEST_ACTORS) -> dict:
     """Zero-velocity, constant-velocity and GRU errors on all clips of the test actors."""
@@ -110,6 +130,7 @@ def evaluate_all(ck: Checkpoint, data_root: str | Path, observed_s: float = 1.0,
            "actors": list(actors), "fps": fps, "observed_s": observed_s, "predicted_s": predicted_s,
            "stride_s": stride_s, "key_joints": list(KEY_FRAMES)}
     res.update(summarise(rows, hframes))
+    res["gru_minus_best_baseline"] = paired_margin(rows, hframes)
     return res
 
 
@@ -131,6 +152,16 @@ def markdown_table(res: dict, title: str) -> str:
     lines += ["Key joints: " + ", ".join(res["key_joints"]) + ". `body` is their mean distance, averaged over "
               "windows; the paper's Table I sums the per-joint mean distances, which is `body_sum` "
               f"= {len(res['key_joints'])} x `body`.", ""]
+    margin = res.get("gru_minus_best_baseline")
+    if margin:
+        lines += ["## GRU minus the better baseline, paired over windows (mm; negative: the GRU is better)", "",
+                  "| | " + " | ".join(str(h) for h in hs) + " |", "| --- |" + " --- |" * len(hs)]
+        for key in ("body", "wrist"):
+            m = margin[key]
+            cells = [f"{1e3 * v:+.1f} ± {1e3 * e:.1f} ({b})" for v, e, b in zip(m["mean"], m["sem"], m["against"],
+                                                                              strict=True)]
+            lines.append(f"| {key} | " + " | ".join(cells) + " |")
+        lines.append("")
     return "\n".join(lines)
 
 

@@ -7,9 +7,10 @@ The decoder of :class:`~trajopt_nlp.model.MotionGRU` (``model.cells``, ``model.o
   (gate rows r, z, n; ``n = tanh(W_in x + b_in + r * (W_hn h + b_hn))``;
   ``h' = (1 - z) * n + z * h``), stacked layer-major, then ``x_next = x + c ⊙ (W_out h_top + b_out)``
   (c: the model's per-DOF ``out_scale``). δ is added outside: ``x̃_k = x_next + δ_k``.
-* With a velocity-residual model (``cfg.residual == "velocity"``) the recurrent vector ``h`` is
-  ``[hidden states; x_prev]`` (size :attr:`GRUWeights.carry_size`) and
-  ``x_next = 2 x - x_prev + c ⊙ (W_out h_top + b_out)``.
+* With a velocity-residual model (``cfg.residual`` ``"velocity"`` or ``"damped"``) the recurrent
+  vector ``h`` is ``[hidden states; x_prev]`` (size :attr:`GRUWeights.carry_size`) and
+  ``x_next = x + α ⊙ (x - x_prev) + c ⊙ (W_out h_top + b_out)`` (α = 1 for ``"velocity"``, the
+  learned per-DOF damping for ``"damped"``).
 * ``rollout(T)``: ``(h0 [L*H], x0_n [D], delta_n [D x T]) -> S_n [D x T]`` (the s̃_k in network
   coordinates: the normalised state is ``S_n + offset``, see :meth:`MotionGRU.prepare`).
 
@@ -101,7 +102,12 @@ class GRUWeights:
     out_scale: np.ndarray  # [D], c in x_next = x + c ⊙ (W_out h + b_out)
     mean: np.ndarray  # [D]
     std: np.ndarray  # [D]
-    velocity: bool = False  # velocity residual: x_next = 2 x - x_prev + c ⊙ (W_out h + b_out)
+    damping: np.ndarray | None = None  # [D] α of a velocity residual: x_next = x + α ⊙ (x - x_prev) + c ⊙ (...)
+
+    @property
+    def velocity(self) -> bool:
+        """Whether the step carries x_prev (velocity or damped residual)."""
+        return self.damping is not None
 
     @classmethod
     def from_model(cls, model: MotionGRU) -> GRUWeights:
@@ -113,10 +119,11 @@ class GRUWeights:
             raise ValueError("model has no decoder cells")
         scale = getattr(model, "out_scale", None)
         scale = np.ones(model.cfg.state_dim) if scale is None else f64(scale)
+        alpha = model.damping() if hasattr(model, "damping") else None
         return cls(tuple(f64(c.weight_ih) for c in cells), tuple(f64(c.weight_hh) for c in cells),
                    tuple(f64(c.bias_ih) for c in cells), tuple(f64(c.bias_hh) for c in cells),
                    f64(model.out.weight), f64(model.out.bias), scale, f64(model.mean), f64(model.std),
-                   getattr(model.cfg, "residual", "position") == "velocity")
+                   None if alpha is None else f64(alpha))
 
     @property
     def state_dim(self) -> int:
@@ -174,7 +181,7 @@ def _gru_step_expr(w: GRUWeights, x: ca.MX | ca.SX, h: ca.MX | ca.SX,
     out = ca.DM(w.out_scale) * (matvec("out", inp) + ca.DM(w.b_out))
     if w.velocity:  # the recurrent vector carries x_prev after the hidden states
         x_prev = h[LH:]
-        return 2 * x - x_prev + out, ca.vertcat(*hs, x)
+        return x + ca.DM(w.damping) * (x - x_prev) + out, ca.vertcat(*hs, x)
     x_next = x + out  # torch's order of operations
     return x_next, ca.vertcat(*hs)
 
@@ -533,6 +540,6 @@ def initial_state(model: MotionGRU, observed: np.ndarray) -> DecoderStart:
 def decoder_carry(model: MotionGRU, h: torch.Tensor, x_prev: torch.Tensor) -> torch.Tensor:
     """The step's recurrent vector [B, carry] from encoder states [L, B, H] (and x_prev [B, D])."""
     flat = h.permute(1, 0, 2).reshape(h.shape[1], -1)
-    if getattr(model.cfg, "residual", "position") == "velocity":
+    if getattr(model.cfg, "residual", "position") != "position":
         flat = torch.cat([flat, x_prev], dim=1)
     return flat

@@ -7,6 +7,10 @@ output and a residual connection, started from the last observed state ``s_{t-1}
     h_k = GRU(x_{k-1}, h_{k-1})          (k = 1..T)
     s_k = x_{k-1} + c ⊙ (W h_k + b)      (residual: each step predicts the change of state;
                                           c is a fixed per-DOF scale, the typical one-frame change)
+    (or, with a velocity residual, s_k = x_{k-1} + α ⊙ (x_{k-1} - x_{k-2}) + c ⊙ (W h_k + b):
+     the last velocity, damped per DOF by α ∈ (0, 1) ("damped", α learned) or α = 1 ("velocity");
+     a damped decoder starts from x_{-1} = x_0 - v / α, v the last observed velocity, so that
+     without corrections it moves by v, α v, α² v, ...)
     x_k = s̃_k = s_k + δ_k                (what is fed back, and what the prediction is)
 
 Everything runs on normalised states ``(s - mean) / std``; δ is in those normalised units, so
@@ -24,6 +28,8 @@ from torch import nn
 
 from trajopt_nlp.canonical import MODES, BaseFrame
 
+RESIDUALS = ("position", "velocity", "damped")
+
 
 @dataclass
 class GRUConfig:
@@ -37,7 +43,10 @@ class GRUConfig:
     predicted_frames: int = 12  # 0.5 s at 24 Hz (training horizon, as in the paper)
     canonical: str = "yaw_translation"  # base frame the network sees; see trajopt_nlp.canonical
     relative: bool = True  # the network sees states relative to the last observed one (normalised units)
-    residual: str = "position"  # "position": x_k = x_{k-1} + out; "velocity": x_k = 2 x_{k-1} - x_{k-2} + out
+    residual: str = "position"  # "position": x_k = x_{k-1} + out; "velocity": x_k = 2 x_{k-1} - x_{k-2} + out;
+    # "damped": x_k = x_{k-1} + α ⊙ (x_{k-1} - x_{k-2}) + out, α = sigmoid(learned per-DOF logit)
+    damping_init: float = 0.85  # initial α of a "damped" residual (per 1/fps frame)
+    dropout: float = 0.0  # training only: dropout on the decoder's start state and on the output layer's input
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -46,8 +55,12 @@ class GRUConfig:
         if self.fps <= 0 or round(self.fps) % 8 != 0 or abs(self.fps - round(self.fps)) > 1e-9:
             raise ValueError(
                 f"fps must be a positive multiple of 8 so that 125 ms horizons fall on frames, got {self.fps}")
-        if self.residual not in ("position", "velocity"):
-            raise ValueError(f"residual must be 'position' or 'velocity', got {self.residual!r}")
+        if self.residual not in RESIDUALS:
+            raise ValueError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"dropout must lie in [0, 1), got {self.dropout}")
+        if not 0.0 < self.damping_init < 1.0:
+            raise ValueError(f"damping_init must lie in (0, 1), got {self.damping_init}")
         if self.canonical not in MODES:
             raise ValueError(f"canonical must be one of {MODES}, got {self.canonical!r}")
 
@@ -66,6 +79,7 @@ class MotionGRU(nn.Module):
         self.encoder = nn.GRU(d, h, nl, batch_first=True)
         self.cells = nn.ModuleList([nn.GRUCell(d if i == 0 else h, h) for i in range(nl)])
         self.out = nn.Linear(h, d)
+        self.drop = nn.Dropout(cfg.dropout)  # identity in eval mode, so exports and predictions ignore it
         with torch.no_grad():  # start near the zero-velocity solution, as residual models like
             self.out.weight.mul_(0.1)
             self.out.bias.zero_()
@@ -85,6 +99,22 @@ class MotionGRU(nn.Module):
         if scale.shape != (d,) or not np.all(scale > 0):
             raise ValueError(f"out_scale must be positive with shape ({d},)")
         self.register_buffer("out_scale", torch.as_tensor(scale, dtype=torch.float32))
+        if cfg.residual == "damped":  # α = sigmoid(logit) per DOF, learned with the rest
+            a = cfg.damping_init
+            self.damping_logit = nn.Parameter(torch.full((d,), float(np.log(a / (1 - a)))))
+
+    @property
+    def uses_velocity(self) -> bool:
+        """Whether the decoder residual needs the previous state (velocity or damped residual)."""
+        return self.cfg.residual != "position"
+
+    def damping(self) -> torch.Tensor | None:
+        """The per-DOF α of the velocity term (ones for "velocity"), or None for a position residual."""
+        if self.cfg.residual == "damped":
+            return torch.sigmoid(self.damping_logit)
+        if self.cfg.residual == "velocity":
+            return torch.ones_like(self.out_scale)
+        return None
 
     # -- normalisation -------------------------------------------------------------------
     def normalize(self, s: torch.Tensor) -> torch.Tensor:
@@ -104,32 +134,39 @@ class MotionGRU(nn.Module):
         return h
 
     def decode(self, h: torch.Tensor, x0_n: torch.Tensor, steps: int,
-               delta_n: torch.Tensor | None = None, x_prev_n: torch.Tensor | None = None) -> torch.Tensor:
+               delta_n: torch.Tensor | None = None, x_prev_n: torch.Tensor | None = None,
+               return_corrections: bool = False) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
         """Roll the decoder ``steps`` times from ``x0_n`` [B, D]; returns s̃ [B, steps, D] (network units).
 
-        With ``cfg.residual == "velocity"`` the previous state ``x_prev_n`` is needed too.
+        With a velocity or damped residual the previous state ``x_prev_n`` is needed too. With
+        ``return_corrections`` it also returns the linear outputs ``W h_k + b`` [B, steps, D] (the
+        learned change beyond the residual, in units of ``out_scale``; training can penalise them).
         """
         if delta_n is not None and delta_n.shape[-2:] != (steps, self.cfg.state_dim):
             raise ValueError(f"delta must be [B, {steps}, {self.cfg.state_dim}], got {tuple(delta_n.shape)}")
-        velocity = self.cfg.residual == "velocity"
-        if velocity and x_prev_n is None:
+        alpha = self.damping()
+        if alpha is not None and x_prev_n is None:
             raise ValueError("a velocity-residual decoder needs x_prev_n")
-        hs = list(h.unbind(0))
+        hs = list(self.drop(h).unbind(0))
         x = x0_n
         xp = x_prev_n
-        outs = []
+        outs, corrs = [], []
         for k in range(steps):
             inp = x
             for i, cell in enumerate(self.cells):
                 hs[i] = cell(inp, hs[i])
                 inp = hs[i]
-            if velocity:
-                x, xp = 2 * x - xp + self.out_scale * self.out(inp), x
+            corr = self.out(self.drop(inp))
+            if alpha is not None:
+                x, xp = x + alpha * (x - xp) + self.out_scale * corr, x
             else:
-                x = x + self.out_scale * self.out(inp)
+                x = x + self.out_scale * corr
             if delta_n is not None:
                 x = x + delta_n[:, k]
             outs.append(x)
+            corrs.append(corr)
+        if return_corrections:
+            return torch.stack(outs, dim=1), torch.stack(corrs, dim=1)
         return torch.stack(outs, dim=1)
 
     def prepare(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -145,8 +182,13 @@ class MotionGRU(nn.Module):
         obs_n = self.normalize(observed)
         offset = obs_n[:, -1] if self.cfg.relative else torch.zeros_like(obs_n[:, -1])
         net = obs_n - offset[:, None]
-        x_prev = net[:, -2] if net.shape[1] > 1 else net[:, -1]
-        return self.encode(net), net[:, -1], offset, x_prev
+        x0 = net[:, -1]
+        x_prev = net[:, -2] if net.shape[1] > 1 else x0
+        if self.cfg.residual == "damped":
+            # the first step continues the last observed velocity v in full, later ones damp it:
+            # x_1 = x_0 + v, x_2 = x_1 + α v, ...; i.e. the carry starts at x_0 - v / α
+            x_prev = x0 - (x0 - x_prev) / self.damping()
+        return self.encode(net), x0, offset, x_prev
 
     def forward(self, observed: torch.Tensor, steps: int, delta_n: torch.Tensor | None = None) -> torch.Tensor:
         """Predict ``steps`` states after ``observed`` [B, t, D] (raw units); returns raw [B, steps, D]."""

@@ -21,7 +21,7 @@ from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, Symb
 from trajopt_nlp.nlp import GoalNLP, ProblemSpec
 from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SolveResult, make_solver
 
-#: Default goal weight λ (m⁻²), chosen on the validation split of the train actors (see README).
+#: Default goal weight λ (m⁻²), chosen on the train actors' reaches by table1.select_lambda (see README).
 DEFAULT_LAMBDA = 100.0
 ALL_SOLVERS = ("newton", "gauss-newton", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod", "torch-lbfgs")
 DEFAULT_SOLVER = "gauss-newton"

@@ -36,27 +36,31 @@ def ours_row(pred, lam: float, solver: str, constraint: str = "penalty", log: li
     return row
 
 
+#: A λ must bring every train reach this close to its goal (a tenth of the predictor's goal tolerance).
+LAMBDA_GOAL_MARGIN = 1e-3  # m
+
+
 def select_lambda(pred, data_root, grid=LAMBDA_GRID, solver: str = "gauss-newton") -> dict:
-    """λ with the lowest mean body error over the horizons on the train actors' reaching windows,
-    among those whose wrist error at the last horizon is ≤ 1 cm (fallback: the lowest wrist error)."""
+    """The smallest λ (the prediction closest to the GRU's) that brings *every* reaching window of the
+    train actors within :data:`LAMBDA_GOAL_MARGIN` of its goal; fallback: the lowest worst-case goal
+    error. The mean body error over the horizons is reported for each λ too."""
     from trajopt_nlp.reaching import reaches, reaching_windows
 
     wins = reaching_windows(data_root, pred.fps, shifted=False, reach_list=reaches(data_root, TRAIN_ACTORS))
-    rows = {f"lam_{lam:g}": ours_row(pred, lam, solver) for lam in grid}
+    logs: dict[float, list] = {lam: [] for lam in grid}
+    rows = {f"lam_{lam:g}": ours_row(pred, lam, solver, log=logs[lam]) for lam in grid}
     res = evaluate_reaching(wins, rows)
     table = {}
     for lam in grid:
         name = f"lam_{lam:g}"
         body = [v for v in res["body"][name] if v is not None]
         wrist_end = [v for v in res["wrist"][name] if v is not None][-1]
-        table[lam] = {"body_mean": float(np.mean(body)), "wrist_end": float(wrist_end)}
-    ok = [lam for lam in grid if table[lam]["wrist_end"] <= 0.01]
-    if ok:
-        best = min(ok, key=lambda lam: table[lam]["body_mean"])
-    else:
-        best = min(grid, key=lambda lam: table[lam]["wrist_end"])
-    return {"lambda": best, "n_windows": len(wins), "actors": list(TRAIN_ACTORS),
-            "grid": {f"{k:g}": v for k, v in table.items()}}
+        table[lam] = {"body_mean": float(np.mean(body)), "wrist_end": float(wrist_end),
+                      "goal_error_max": float(max(e["goal_error_m"] for e in logs[lam]))}
+    ok = [lam for lam in grid if table[lam]["goal_error_max"] <= LAMBDA_GOAL_MARGIN]
+    best = min(ok) if ok else min(grid, key=lambda lam: table[lam]["goal_error_max"])
+    return {"lambda": best, "rule": f"smallest λ with every window's goal error <= {LAMBDA_GOAL_MARGIN} m",
+            "n_windows": len(wins), "actors": list(TRAIN_ACTORS), "grid": {f"{k:g}": v for k, v in table.items()}}
 
 
 def reaching_table(ck: Checkpoint, data_root, lam: float | None = None, solver: str = "gauss-newton",

@@ -54,36 +54,45 @@ class TorchSkeletonFK:
         self._end = {b.name: torch.as_tensor(np.zeros(3) if b.end_offset is None else np.asarray(b.end_offset),
                                              dtype=dtype) for b in skeleton.bones}
 
-    def _chain(self, bone: str) -> list:
-        chain = []
-        b = self.skeleton.bone(bone)
-        while True:
-            chain.append(b)
-            if b.parent is None:
-                break
-            b = self.skeleton.bone(b.parent)
-        return chain[::-1]
+    def positions(self, states: torch.Tensor, frames: tuple[str, ...] | list[str]) -> torch.Tensor:
+        """Positions [..., F, 3] of several frames, each bone's transform computed once (shared chains)."""
+        cache: dict[str, tuple[torch.Tensor, torch.Tensor]] = {}  # bone -> (joint position, rotation after it)
+
+        def joint(name: str) -> tuple[torch.Tensor, torch.Tensor]:
+            if name not in cache:
+                b = self.skeleton.bone(name)
+                if b.parent is None:
+                    p_par, r_par = states[..., 0:3], rotvec_to_matrix(states[..., 3:6])
+                else:
+                    p_par, r_par = joint(b.parent)
+                p = p_par + (r_par @ self._offset[name].unsqueeze(-1)).squeeze(-1)
+                cache[name] = (p, r_par @ self._local(b, states) if b.dofs else r_par)
+            return cache[name]
+
+        out = []
+        for f in frames:
+            kind, name = FRAME_SCHEMES["asf"][f]
+            if kind == "joint":
+                out.append(states[..., 0:3])
+            elif kind == "bone":
+                out.append(joint(name)[0])
+            else:
+                p, r = joint(name)
+                out.append(p + (r @ self._end[name].unsqueeze(-1)).squeeze(-1))
+        return torch.stack(out, dim=-2)
+
+    def _local(self, b, states: torch.Tensor) -> torch.Tensor:
+        """A bone's rotation in its parent's frame: C M(dofs) Cᵀ (C the ASF axis pre-rotation)."""
+        v = states[..., self.layout.block(b.name).slice]
+        if len(b.dofs) == 3:
+            m = rotvec_to_matrix(v)
+        else:
+            m = _elementary(b.dofs[0], v[..., 0])
+            for i in range(1, len(b.dofs)):
+                m = _elementary(b.dofs[i], v[..., i]) @ m
+        c = self._axis[b.name]
+        return c @ m @ c.T
 
     def position(self, states: torch.Tensor, frame: str = "right_wrist") -> torch.Tensor:
-        kind, name = FRAME_SCHEMES["asf"][frame]
-        t = states[..., 0:3]
-        if kind == "joint":
-            return t
-        r = rotvec_to_matrix(states[..., 3:6])
-        p = t
-        for b in self._chain(name):
-            p = p + (r @ self._offset[b.name].unsqueeze(-1)).squeeze(-1)
-            if b.name == name and kind == "bone":
-                return p
-            if b.dofs:
-                blk = self.layout.block(b.name)
-                v = states[..., blk.slice]
-                if len(b.dofs) == 3:
-                    m = rotvec_to_matrix(v)
-                else:
-                    m = _elementary(b.dofs[0], v[..., 0])
-                    for i in range(1, len(b.dofs)):
-                        m = _elementary(b.dofs[i], v[..., i]) @ m
-                c = self._axis[b.name]
-                r = r @ (c @ m @ c.T)
-        return p + (r @ self._end[name].unsqueeze(-1)).squeeze(-1)
+        """Position [..., 3] of one semantic frame."""
+        return self.positions(states, (frame,))[..., 0, :]

@@ -1,0 +1,130 @@
+"""Training recipe pieces: per-step weights, the position loss, tempo augmentation, dropout, corrections."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from _data import require_data
+
+from training.train import TrainConfig, position_mse, step_weights, train, weighted_loss
+from trajopt_nlp.checkpoint import load_checkpoint
+from trajopt_nlp.dataset import hdm05_clips, load_resampled
+from trajopt_nlp.kinematics.frames import KEY_FRAMES
+from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
+from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
+from trajopt_nlp.model import GRUConfig, MotionGRU, wrapped_mse
+
+
+def _windows(seed: int = 0, n: int = 40, t: int = 10, d: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Random-walk windows (errors of zero-velocity grow with the step) and an angular mask."""
+    rng = np.random.default_rng(seed)
+    w = np.cumsum(rng.normal(scale=0.05, size=(n, t, d)), axis=1)
+    mask = np.zeros(d, dtype=bool)
+    mask[3:] = True
+    return w, mask
+
+
+def test_step_weights_uniform_and_zero_velocity_normalised() -> None:
+    w, mask = _windows()
+    np.testing.assert_array_equal(step_weights(w, 4, mask, "uniform"), np.ones(6))
+    zw = step_weights(w, 4, mask, "zerovel")
+    assert zw.shape == (6,) and zw.sum() == pytest.approx(6.0)
+    assert np.all(np.diff(zw) < 0)  # zero-velocity errors grow, so later steps weigh less
+    # weight x zero-velocity MSE is the same at every step
+    mse = ((w[:, 4:] - w[:, 3:4]) ** 2).mean(axis=(0, 2))
+    np.testing.assert_allclose(zw * mse, np.full(6, (zw * mse)[0]), rtol=1e-12)
+    with pytest.raises(ValueError, match="step_weighting"):
+        step_weights(w, 4, mask, "linear")
+
+
+def test_weighted_loss_with_uniform_weights_is_wrapped_mse() -> None:
+    rng = np.random.default_rng(1)
+    pred, target = (torch.as_tensor(rng.normal(scale=3.0, size=(5, 6, 8))) for _ in range(2))
+    mask = torch.as_tensor(_windows()[1])
+    torch.testing.assert_close(weighted_loss(pred, target, mask, torch.ones(6, dtype=torch.float64)),
+                               wrapped_mse(pred, target, mask))
+    # a weight on one step only counts that step
+    one = torch.zeros(6, dtype=torch.float64)
+    one[2] = 6.0
+    torch.testing.assert_close(weighted_loss(pred, target, mask, one),
+                               wrapped_mse(pred[:, 2:3], target[:, 2:3], mask))
+
+
+def test_position_loss_matches_numpy_kinematics() -> None:
+    """The training position loss equals the key-joint MSE computed with the numpy skeleton FK."""
+    root = require_data("hdm05")
+    m = load_resampled(hdm05_clips(root, ("bd",), ("grabHighR",))[:1], 24.0)[0]
+    target = m.states[10:16][None]
+    rng = np.random.default_rng(2)
+    pred = target + rng.normal(scale=0.05, size=target.shape)
+    weights = torch.as_tensor(rng.uniform(0.5, 1.5, size=6))
+    fk = TorchSkeletonFK(m.skeleton, torch.float64)
+    got = position_mse(fk, torch.as_tensor(pred), torch.as_tensor(target), weights).item()
+    err = semantic_positions(m.skeleton, pred[0], KEY_FRAMES) - semantic_positions(m.skeleton, target[0], KEY_FRAMES)
+    expected = float(((err ** 2).sum(-1).mean(-1) * weights.numpy()).mean())
+    assert got == pytest.approx(expected, rel=1e-10)
+    assert position_mse(fk, torch.as_tensor(target), torch.as_tensor(target), weights).item() == 0.0
+
+
+def test_tempo_augmentation_keeps_exact_frames() -> None:
+    root = require_data("hdm05")
+    clip = hdm05_clips(root, ("bd",), ("grabHighR",))[:1]
+    raw = load_resampled(clip, 120.0)[0].states
+    plain = load_resampled(clip, 24.0, phases=True)
+    fast = load_resampled(clip, 24.0, phases=True, speeds=(1.2,))
+    slow = load_resampled(clip, 24.0, phases=True, speeds=(0.8,))
+    assert len(plain) == 5 and len(fast) == 6 and len(slow) == 4  # 120 Hz replayed at 1.2x: every 6th frame
+    np.testing.assert_array_equal(fast[1].states, raw[1::6])
+    np.testing.assert_array_equal(slow[0].states, raw[0::4])
+    assert all(f.fps == 24.0 for f in fast + slow) and "#speed1.2" in fast[0].source
+    # a non-integer ratio resamples (slerp) instead of decimating; 1.1x is ~9 % shorter
+    odd = load_resampled(clip, 24.0, speeds=(1.1,))[0]
+    assert abs(len(odd) - len(plain[0]) / 1.1) <= 1.5
+    with pytest.raises(ValueError, match="speeds"):
+        load_resampled(clip, 24.0, speeds=(0.0,))
+
+
+def test_dropout_is_training_only_and_corrections_rebuild_the_rollout() -> None:
+    torch.manual_seed(0)
+    d = 6
+    m = MotionGRU(GRUConfig(d, 16, residual="damped", dropout=0.5)).double()
+    obs = torch.randn(3, 5, d, dtype=torch.float64)
+    m.eval()
+    torch.testing.assert_close(m(obs, 4), m(obs, 4))
+    plain = MotionGRU(GRUConfig(d, 16, residual="damped")).double()
+    plain.load_state_dict(m.state_dict())
+    torch.testing.assert_close(plain.eval()(obs, 4), m(obs, 4))  # eval: dropout is the identity
+    m.train()
+    torch.manual_seed(1)
+    assert not torch.allclose(m(obs, 4), plain(obs, 4))
+    # the returned corrections are what the decoder adds beyond its damped-velocity prior
+    m.eval()
+    h, x0, _, xp = m.prepare(obs)
+    s, corr = m.decode(h, x0, 4, None, xp, return_corrections=True)
+    alpha = m.damping()
+    prev, cur = xp, x0
+    for k in range(4):
+        nxt = cur + alpha * (cur - prev) + m.out_scale * corr[:, k]
+        torch.testing.assert_close(s[:, k], nxt)
+        prev, cur = cur, nxt
+    with pytest.raises(ValueError, match="dropout"):
+        GRUConfig(d, dropout=1.0)
+
+
+def test_tiny_training_run_with_the_full_recipe(tmp_path) -> None:
+    """Damped residual, zero-velocity step weights, position loss, tempo augmentation, dropout, penalty."""
+    root = require_data("hdm05")
+    cfg = TrainConfig(data=str(root), actors=("bd",), classes=("grabHighR",), hidden_size=16, max_iters=160,
+                      eval_every=40, patience=10, seed=3, observed_frames=12, predicted_frames=6,
+                      residual="damped", step_weighting="zerovel", position_loss=1.0, speeds=(0.8, 1.0, 1.2),
+                      dropout=0.2, correction_penalty=0.01)
+    info = train(cfg, tmp_path / "tiny.pt", progress=False)
+    hist = info["history"]
+    assert hist["train"][-1] < hist["train"][0]
+    assert info["best_val"] <= hist["val"][0]
+    ck = load_checkpoint(tmp_path / "tiny.pt")
+    assert ck.model.cfg.residual == "damped" and ck.model.cfg.dropout == 0.2
+    assert ck.info["train_config"]["speeds"] == [0.8, 1.0, 1.2]
+    alpha = ck.model.damping().detach().numpy()
+    assert np.all((alpha > 0) & (alpha < 1)) and not np.allclose(alpha, 0.85)  # α was learned
