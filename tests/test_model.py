@@ -162,7 +162,7 @@ def test_tiny_training_run_loss_goes_down(tmp_path):
     info = train(cfg, tmp_path / "tiny.pt", progress=False)
     hist = info["history"]
     assert hist["train"][-1] < hist["train"][0]
-    assert info["best_val"] <= hist["val"][0]
+    assert info["best_val"] == min(hist["val"]) < hist["val"][0]  # validation improved, best one kept
     assert (tmp_path / "tiny.loss.png").stat().st_size > 5000
     ck = load_checkpoint(tmp_path / "tiny.pt")
     assert ck.info["train_config"]["actors"] == ["bd"]

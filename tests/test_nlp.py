@@ -125,8 +125,6 @@ def test_residual_jacobian_and_hessian_vector_product(residual: str) -> None:
     np.testing.assert_allclose(r + pr.goal, frame_position(torch_rollout(model, pr.canon, w.reshape(T_GRAD, -1),
                                                                          T_GRAD)[-1], pr.frame)[0], atol=1e-10)
 
-    if not hasattr(nlp, "residual_hess_vec"):
-        pytest.skip("GoalNLP.residual_hess_vec not present")
     rng = np.random.default_rng(3)
     y, v = rng.standard_normal(3), rng.standard_normal(nlp.w.numel())
     hv = np.asarray(nlp.residual_hess_vec(w, p, y, v)).ravel()
@@ -344,6 +342,7 @@ def test_single_and_multiple_shooting_give_the_same_optimum(name: str, constrain
         # runs sqpmethod on single shooting; this is that known limitation, kept visible here
         res = solved("multiple", constraint, name)
         ref, _ = reference(constraint)
+        assert res.status == "solved", res.message
         assert res.cost > ref.cost * (1 + 1e-3), "sqpmethod multiple shooting now finds the global optimum"
         return
     for form in ("single", "multiple"):
@@ -388,8 +387,7 @@ def test_penalty_approaches_the_hard_constraint_as_lambda_grows() -> None:
 # ============================================================================ 6. failures are reported
 @pytest.mark.parametrize("name", ["newton", "gauss-newton", "ipopt-lbfgs", "scipy-lbfgsb", "ipopt"])
 def test_iteration_limit_is_reported_not_solved(name: str) -> None:
-    if name not in SOLVERS:
-        pytest.skip(f"{name} not in solvers.SOLVERS")
+    assert name in SOLVERS
     form = _natural_formulation(name)
     pr = solve_problem(form, "penalty")
     res = make_solver(pr.nlp, name, max_iter=1).solve(pr.p)

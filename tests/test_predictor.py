@@ -175,6 +175,30 @@ def test_reachable_goal_is_reached_within_1cm(pred: Predictor, unconditioned, ob
                                                                     else 0.0), rel=1e-6)
 
 
+def test_goal_tolerance_decides_the_goal_status_both_ways(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
+    """A tolerance above the achieved error reports solved, one below it goal_not_reached (not just one way)."""
+    goal = reachable_goal(unconditioned)
+    p = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, lam=1.0)  # a weak goal weight: a visible miss
+    assert 1e-3 < p.goal_error
+    loose = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, lam=1.0, goal_tol=2 * p.goal_error)
+    tight = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, lam=1.0, goal_tol=0.5 * p.goal_error)
+    assert loose.status == "solved", loose.message
+    assert tight.status == "goal_not_reached" and f"tolerance {0.5 * p.goal_error}" in tight.message
+    np.testing.assert_array_equal(loose.states, tight.states)
+
+
+def test_solve_status_rule() -> None:
+    from trajopt_nlp.solvers import solve_status
+
+    assert solve_status(False, True, False, 0.0) == "solver_failed"
+    assert solve_status(True, True, False, 0.02) == "goal_not_reached"
+    assert solve_status(True, False, True, 0.02) == "goal_not_reached"  # the goal is reported first
+    assert solve_status(True, False, True, 0.001) == "max_iter"
+    assert solve_status(True, False, False, 0.001) == "solver_failed"
+    assert solve_status(True, True, False, 0.001) == "solved"
+    assert solve_status(True, True, False, 0.02, goal_tol=0.05) == "solved"
+
+
 def test_solvers_agree_through_the_predictor(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
     goal = reachable_goal(unconditioned)
     ps = {s: pred.predict(obs, goal=goal, horizon_s=HORIZON_S, solver=s)

@@ -122,7 +122,7 @@ def test_tiny_training_run_with_the_full_recipe(tmp_path) -> None:
     info = train(cfg, tmp_path / "tiny.pt", progress=False)
     hist = info["history"]
     assert hist["train"][-1] < hist["train"][0]
-    assert info["best_val"] <= hist["val"][0]
+    assert info["best_val"] == min(hist["val"]) < hist["val"][0]  # validation improved, best one kept
     ck = load_checkpoint(tmp_path / "tiny.pt")
     assert ck.model.cfg.residual == "damped" and ck.model.cfg.dropout == 0.2
     assert ck.info["train_config"]["speeds"] == [0.8, 1.0, 1.2]

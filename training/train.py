@@ -6,7 +6,9 @@ Recipe (the defaults; each choice was measured, see the README's model section):
 
 * data: 1 s observed + 1 s predicted windows at 24 Hz, sliding by one frame; every 120→24 Hz
   decimation phase; tempo augmentation (clips replayed at 0.8x, 1x, 1.2x); a random yaw and
-  horizontal shift of each whole window, then the canonical base frame of the last observed one;
+  horizontal shift of each whole window, then the canonical base frame of the last observed one
+  (with the default ``yaw_translation`` frame the canonicalisation removes that yaw and shift
+  again, so the random transform only matters for the ``none`` and ``translation`` frames);
   normalisation from the (augmented) training windows only;
 * model: damped-velocity residual (α learned per DOF), dropout 0.3 on the decoder's start state
   and the output layer's input;

@@ -103,11 +103,6 @@ class MotionGRU(nn.Module):
             a = cfg.damping_init
             self.damping_logit = nn.Parameter(torch.full((d,), float(np.log(a / (1 - a)))))
 
-    @property
-    def uses_velocity(self) -> bool:
-        """Whether the decoder residual needs the previous state (velocity or damped residual)."""
-        return self.cfg.residual != "position"
-
     def damping(self) -> torch.Tensor | None:
         """The per-DOF α of the velocity term (ones for "velocity"), or None for a position residual."""
         if self.cfg.residual == "damped":
@@ -194,7 +189,6 @@ class MotionGRU(nn.Module):
         """Predict ``steps`` states after ``observed`` [B, t, D] (raw units); returns raw [B, steps, D]."""
         h, x0, offset, x_prev = self.prepare(observed)
         return self.denormalize(self.decode(h, x0, steps, delta_n, x_prev) + offset[:, None])
-
 
     def predict_world(self, observed: np.ndarray, steps: int) -> np.ndarray:
         """Unconditioned prediction for world-frame windows [B, t, D] (numpy), returned in the world frame.

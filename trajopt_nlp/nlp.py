@@ -72,8 +72,8 @@ class GoalNLP:
         self.p = p
         h0, x0, offset = p[:nh], p[nh:nh + d], p[nh + d:nh + 2 * d]
         goal, lam = p[nh + 2 * d:nh + 2 * d + 3], p[nh + 2 * d + 3]
-        self.rollout = rollout if rollout is not None else self._make_rollout()
         if spec.formulation == "single":
+            self.rollout = rollout if rollout is not None else self._make_rollout()
             w = ca.MX.sym("delta", d * self.T)
             delta = ca.reshape(w, d, self.T)
             s_n = self.rollout(h0, x0, delta)

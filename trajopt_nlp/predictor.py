@@ -19,11 +19,11 @@ from trajopt_nlp.data import Motion, Skeleton
 from trajopt_nlp.export import decoder_carry, export_decoder
 from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics
 from trajopt_nlp.nlp import GoalNLP, ProblemSpec
-from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SolveResult, make_solver
+from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SOLVERS, SolveResult, make_solver
 
 #: Default goal weight λ (m⁻²), chosen on the train actors' reaches by table1.select_lambda (see README).
 DEFAULT_LAMBDA = 100.0
-ALL_SOLVERS = ("newton", "gauss-newton", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod", "torch-lbfgs")
+ALL_SOLVERS = (*SOLVERS, "torch-lbfgs")
 DEFAULT_SOLVER = "gauss-newton"
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
 MAX_BASE_SPEED = 2.0  # m/s
@@ -245,9 +245,7 @@ class Predictor:
         states_w = base.to_world(np.concatenate([canon[-1:], res.states]))[1:]
         kj = self.key_joint_positions(skeleton, states_w)
         err = float(np.linalg.norm(kj[frame][-1] - goal)) if frame in kj else res.goal_error
-        status = res.status
-        if status == "solved" and err > goal_tol:
-            status = "goal_not_reached"
+        status = res.status_at(err, goal_tol)
         msg = res.message
         if status == "goal_not_reached":
             msg = f"best effort: the hand ends {err:.3f} m from the goal (tolerance {goal_tol} m); " + msg

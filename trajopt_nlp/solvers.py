@@ -1,15 +1,16 @@
 """Solvers for :class:`~trajopt_nlp.nlp.GoalNLP` behind one call, returning one result type.
 
-* ``newton`` (default): an exact Newton–Krylov method on the single-shooting problem. Its
+* ``newton``: an exact Newton–Krylov method on the single-shooting problem. Its
   Hessian is 2I + c JᵀJ + Σ yᵢ∇²rᵢ: the first two terms (J is the exact 3 x (D T) Jacobian of the
   hand residual) give a preconditioner that is inverted by Woodbury with a 3 x 3 solve; the last
   (exact Hessian-vector products, CasADi forward-over-reverse) is what Gauss–Newton leaves out.
   Preconditioned CG then needs only a few products per step, and convergence is quadratic. The
   hard constraint is handled by an augmented Lagrangian around the same inner Newton solver.
-* ``gauss-newton``: a Gauss–Newton / SQP method on the single-shooting problem. It needs only the
-  exact 3 x (D T) Jacobian of the hand residual (CasADi reverse mode, 3 directions) and solves a
-  3 x 3 system per step (Woodbury), with an Armijo line search on the exact V. Stationarity is
-  checked with the exact gradient, so it converges to the same optimum as the others.
+* ``gauss-newton`` (the predictor's default): a Gauss–Newton / SQP method on the single-shooting
+  problem. It needs only the exact 3 x (D T) Jacobian of the hand residual (CasADi reverse mode,
+  3 directions) and solves a 3 x 3 system per step (Woodbury), with an Armijo line search on the
+  exact V. Stationarity is checked with the exact gradient, so it converges to the same optimum
+  as the others.
 * ``ipopt``: IPOPT with the exact Hessian of the Lagrangian (default on the multiple-shooting
   formulation, where that Hessian is block sparse).
 * ``ipopt-lbfgs``: IPOPT with its limited-memory quasi-Newton Hessian.
@@ -52,33 +53,44 @@ class SolveResult:
     wall_time_s: float
     message: str = ""
     extra: dict = field(default_factory=dict)
+    converged: bool = False  # the solver's own convergence test passed
+    max_iter_hit: bool = False  # it stopped at its iteration limit
+
+    def status_at(self, goal_error: float, goal_tol: float = GOAL_TOL) -> str:
+        """The status this result has for a hand ``goal_error`` m from the goal, at tolerance ``goal_tol``."""
+        finite = bool(np.all(np.isfinite(self.w)) and np.isfinite(self.cost))
+        return solve_status(finite, self.converged, self.max_iter_hit, goal_error, goal_tol)
 
     @property
     def success(self) -> bool:
         return self.status == "solved"
 
 
+def solve_status(finite: bool, converged: bool, max_iter_hit: bool, goal_error: float,
+                 goal_tol: float = GOAL_TOL) -> str:
+    """One status rule for every solver: failure, then the goal, then convergence."""
+    if not finite:
+        return "solver_failed"
+    if goal_error > goal_tol:
+        # best effort: the solver may have converged to, or stopped at, a point away from the goal
+        return "goal_not_reached"
+    if not converged:
+        return "max_iter" if max_iter_hit else "solver_failed"
+    return "solved"
+
+
 def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, converged: bool, iters: int, t0: float,
-            message: str, goal_tol: float = GOAL_TOL) -> SolveResult:
+            message: str) -> SolveResult:
     wall = time.perf_counter() - t0
     w = np.asarray(w, dtype=float).ravel()
     delta, states = nlp.trajectory(w, p)
-    r, _ = nlp.residual(w, p)
     cost = float(nlp.f(w, p))
-    goal_err = float(np.linalg.norm(np.asarray(r)))
-    finite = np.all(np.isfinite(w)) and np.isfinite(cost)
-    if not finite:
-        status = "solver_failed"
-    elif goal_err > goal_tol:
-        # best effort: the solver may have converged to, or stopped at, a point away from the goal
-        status = "goal_not_reached"
-    elif not converged:
-        status = "max_iter" if message.lower().startswith("max_iter") or "maximum_iterations" in message.lower() \
-            else "solver_failed"
-    else:
-        status = "solved"
-    return SolveResult(solver, status, w, np.asarray(delta).T, np.asarray(states).T, cost, goal_err, iters, wall,
-                       message)
+    goal_err = float(np.linalg.norm(np.asarray(nlp.residual_value(w, p))))
+    max_iter_hit = message.lower().startswith("max_iter") or "maximum_iterations" in message.lower()
+    res = SolveResult(solver, "", w, np.asarray(delta).T, np.asarray(states).T, cost, goal_err, iters, wall,
+                      message, converged=bool(converged), max_iter_hit=bool(max_iter_hit))
+    res.status = res.status_at(goal_err)
+    return res
 
 
 class GaussNewton:
@@ -88,8 +100,9 @@ class GaussNewton:
         if nlp.spec.formulation != "single":
             raise ValueError("gauss-newton works on the single-shooting formulation")
         self.nlp, self.tol, self.max_iter = nlp, tol, max_iter
-        # the hard constraint: an augmented Lagrangian whose inner steps are Gauss-Newton directions
-        # (plain Gauss-Newton SQP zig-zags without converging on this problem)
+        # the hard constraint: an augmented Lagrangian whose inner step is one preconditioned CG
+        # iteration, i.e. the Gauss-Newton direction with its length from the exact curvature (one
+        # Hessian-vector product per step); plain Gauss-Newton SQP zig-zags without converging here
         self._al = NewtonKrylov(nlp, tol, max_iter, cg_iter=1) if nlp.spec.constraint == "hard" else None
 
     def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:

@@ -15,7 +15,7 @@ import torch
 from trajopt_nlp.data.skeleton import Skeleton
 from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
 from trajopt_nlp.model import MotionGRU
-from trajopt_nlp.solvers import GOAL_TOL, SolveResult
+from trajopt_nlp.solvers import SolveResult
 
 
 class TorchLBFGS:
@@ -62,13 +62,9 @@ class TorchLBFGS:
         gmax = float(grad.abs().max())
         wall = time.perf_counter() - t0
         err = float(r.norm())
-        converged = gmax <= self.tol * 10 and np.isfinite(v)
-        if not np.isfinite(v):
-            status = "solver_failed"
-        elif not converged:
-            status = "max_iter" if iters >= self.max_iter else "solver_failed"
-        else:
-            status = "goal_not_reached" if err > GOAL_TOL else "solved"
+        converged = bool(gmax <= self.tol * 10 and np.isfinite(v))
         d = delta.detach()[0].numpy()
-        return SolveResult("torch-lbfgs", status, d.ravel(), d,
-                           states.numpy(), v, err, iters, wall, f"final |grad|_inf {gmax:.2e}")
+        res = SolveResult("torch-lbfgs", "", d.ravel(), d, states.numpy(), v, err, iters, wall,
+                          f"final |grad|_inf {gmax:.2e}", converged=converged, max_iter_hit=iters >= self.max_iter)
+        res.status = res.status_at(err)
+        return res
