@@ -27,6 +27,7 @@ from trajopt_nlp.data.skeleton import Skeleton
 from trajopt_nlp.export import CasadiGRU, export_decoder, initial_state
 from trajopt_nlp.kinematics import FRAME_SCHEMES, KinematicModel, SymbolicKinematics, skeleton_fk
 from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
+from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.model import GRUConfig, MotionGRU
 from trajopt_nlp.nlp import GoalNLP, ProblemSpec
 
@@ -122,12 +123,13 @@ def gru_end(model: MotionGRU, canon: np.ndarray, horizon: int, frame: str) -> np
 
 def make_problem(model: MotionGRU, horizon: int, formulation: str = "single", constraint: str = "penalty",
                  frame: str = "right_wrist", lam: float = 1000.0, shift: np.ndarray = SHIFT,
-                 variant: str = "mx", start: int = START) -> Problem:
+                 variant: str = "mx", start: int = START, metric: DeltaMetric | None = None) -> Problem:
     canon = BaseFrame.of_state(window(start)[-1], "yaw_translation").to_canonical(window(start))
     dec = exported(model, variant)
+    metric = metric or DeltaMetric.identity(model.cfg.state_dim)
     nlp = GoalNLP(dec.step, kinematics()[1], model.mean.numpy(), model.std.numpy(),
-                  ProblemSpec(horizon, frame, formulation, constraint),
-                  rollout=dec.rollout(horizon) if formulation == "single" else None)
+                  ProblemSpec(horizon, frame, formulation, constraint, metric.name, metric.ramp),
+                  rollout=dec.rollout(horizon) if formulation == "single" else None, metric=metric)
     goal = gru_end(model, canon, horizon, frame) + np.asarray(shift, dtype=float)
     st = initial_state(model, canon)
     return Problem(nlp, nlp.parameters(st.h0, st.x0_n, goal, lam, st.offset_n), canon, goal, lam, frame, model)
@@ -154,10 +156,13 @@ def torch_residual(model: MotionGRU, canon: np.ndarray, goal: np.ndarray, frame:
 
 
 def torch_cost(model: MotionGRU, canon: np.ndarray, goal: np.ndarray, lam: float, frame: str,
-               delta: torch.Tensor) -> torch.Tensor:
-    """V(δ) = ‖δ‖² + λ‖φ(s̃_T(δ)) − p*‖² in plain torch."""
+               delta: torch.Tensor, factors: np.ndarray | None = None) -> torch.Tensor:
+    """V = ‖z‖² + λ‖φ(s̃_T(δ)) − p*‖² in plain torch, δ_k = F_k z_k (``factors`` [T, D, D]; default I)."""
+    z = delta
+    if factors is not None:
+        delta = torch.einsum("kij,kj->ki", torch.as_tensor(factors, dtype=torch.float64), z)
     r = torch_residual(model, canon, goal, frame, delta)
-    return (delta ** 2).sum() + lam * (r ** 2).sum()
+    return (z ** 2).sum() + lam * (r ** 2).sum()
 
 
 def torch_rollout(model: MotionGRU, canon: np.ndarray, delta: np.ndarray | None, steps: int) -> np.ndarray:

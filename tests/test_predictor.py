@@ -37,8 +37,9 @@ from trajopt_nlp.data import Motion, load_motion
 from trajopt_nlp.data.skeleton import Bone, Skeleton
 from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, skeleton_fk
 from trajopt_nlp.model import GRUConfig, MotionGRU
-from trajopt_nlp.predictor import ALL_SOLVERS, DEFAULT_LAMBDA, DEFAULT_SOLVER, Predictor
+from trajopt_nlp.predictor import ALL_SOLVERS, DEFAULT_LAMBDA, DEFAULT_METRIC, DEFAULT_RAMP, DEFAULT_SOLVER, Predictor
 from trajopt_nlp.solvers import make_solver
+from trajopt_nlp.stats import training_statistics
 
 pytestmark = pytest.mark.data
 
@@ -57,8 +58,11 @@ def model() -> MotionGRU:
 
 @pytest.fixture(scope="module")
 def ckpt_path(tmp_path_factory: pytest.TempPathFactory, model: MotionGRU):
+    # with its training statistics (from the test clip), so the default δ metric applies
+    motions = [Motion(skeleton(), FPS, clip_states(), "clip")]
+    noise, stats = training_statistics(model, motions, "test clip")
     return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny_gru.pt", model, skeleton(),
-                           info={"note": "random weights, for tests"})
+                           info={"note": "random weights, for tests"}, noise=noise, stats=stats)
 
 
 @pytest.fixture(scope="module")
@@ -171,8 +175,10 @@ def test_reachable_goal_is_reached_within_1cm(pred: Predictor, unconditioned, ob
         assert err < 1e-4
     else:  # the default λ
         assert err > 1e-6  # a penalty: close, not exact
-    assert p.cost == pytest.approx(float(np.sum(p.delta ** 2)) + (DEFAULT_LAMBDA * err ** 2 if constraint == "penalty"
-                                                                    else 0.0), rel=1e-6)
+    metric = pred.metric(pred.default_metric, DEFAULT_RAMP)  # V = ‖δ‖² in the default metric + λ‖r‖²
+    assert pred.default_metric == DEFAULT_METRIC != "identity"
+    assert p.cost == pytest.approx(metric.cost(p.delta) + (DEFAULT_LAMBDA * err ** 2 if constraint == "penalty"
+                                                           else 0.0), rel=1e-6)
 
 
 def test_goal_tolerance_decides_the_goal_status_both_ways(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
@@ -285,7 +291,7 @@ def test_unreachable_goal_is_a_best_effort_not_solved(pred: Predictor, unconditi
     assert np.all(np.isfinite(p.states)) and np.isfinite(p.cost)
     err = np.linalg.norm(fk_end(p.states, "right_wrist") - goal)
     assert p.goal_error == pytest.approx(err, rel=1e-9)
-    assert 1.0 < err < 50.0  # the hand moved towards it, and stayed far
+    assert err < 50.0  # the hand moved towards it (how far depends on λ; the status flags it either way)
     assert f"{err:.3f}" in p.message
     assert f"goal error: {err:.4f} m" in p.summary()
 

@@ -48,6 +48,7 @@ from trajopt_nlp.dataset import (
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
 from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
 from trajopt_nlp.model import RESIDUALS, GRUConfig, MotionGRU, wrapped_error
+from trajopt_nlp.stats import training_statistics
 
 STEP_WEIGHTINGS = ("uniform", "zerovel", "baseline")
 
@@ -326,7 +327,10 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
         "history": history,
         "data_licence": "HDM05, CC BY-SA 3.0 (Müller et al., Tech. Rep. CG-2007-2, Universität Bonn, 2007)",
     }
-    save_checkpoint(out, model, ref_skeleton, info, overwrite=overwrite)
+    # the δ metric's process noise and the plausibility ranges, on the training clips (trajopt_nlp.stats)
+    noise, stats = training_statistics(model.eval(), load_resampled(train_clips, cfg.fps, phases=True),
+                                       f"{len(train_clips)} training clips, every decimation phase")
+    save_checkpoint(out, model, ref_skeleton, info, overwrite=overwrite, noise=noise, stats=stats)
     plot_curves(history, out.with_suffix(".loss.png"))
     out.with_suffix(".history.json").write_text(json.dumps(info, indent=1))
     return info

@@ -13,7 +13,9 @@ import numpy as np
 import torch
 
 from trajopt_nlp.data.skeleton import Skeleton, StateLayout
+from trajopt_nlp.metric import NOISE_KEY, ProcessNoise
 from trajopt_nlp.model import GRUConfig, MotionGRU
+from trajopt_nlp.plausibility import STATS_KEY, PlausibilityStats
 
 FORMAT = "trajopt-nlp-gru/1"
 MODEL_NAME = "hdm05_gru.pt"
@@ -43,6 +45,8 @@ class Checkpoint:
     layout: StateLayout
     skeleton: Skeleton
     info: dict = field(default_factory=dict)
+    noise: ProcessNoise | None = None  # the decoder's residual covariance (trajopt_nlp.metric)
+    stats: PlausibilityStats | None = None  # training DOF ranges and speeds (trajopt_nlp.plausibility)
 
     @property
     def fps(self) -> float:
@@ -67,7 +71,8 @@ class Checkpoint:
 
 
 def save_checkpoint(path: str | Path, model: MotionGRU, skeleton: Skeleton, info: dict | None = None,
-                    overwrite: bool = False) -> Path:
+                    overwrite: bool = False, noise: ProcessNoise | None = None,
+                    stats: PlausibilityStats | None = None) -> Path:
     """Write a checkpoint; refuses to overwrite an existing file unless ``overwrite``."""
     path = Path(path)
     if path.exists() and not overwrite:
@@ -85,6 +90,15 @@ def save_checkpoint(path: str | Path, model: MotionGRU, skeleton: Skeleton, info
         "skeleton": skeleton.to_dict(),
         "info": info or {},
     }
+    if noise is not None:
+        if noise.dim != model.cfg.state_dim:
+            raise CheckpointError(f"process noise dimension {noise.dim} != model state_dim {model.cfg.state_dim}")
+        payload[NOISE_KEY] = noise.to_dict()
+    if stats is not None:
+        if stats.dim != model.cfg.state_dim:
+            raise CheckpointError(f"plausibility statistics dimension {stats.dim} != model state_dim "
+                                  f"{model.cfg.state_dim}")
+        payload[STATS_KEY] = stats.to_dict()
     tmp = path.with_suffix(path.suffix + ".tmp")
     torch.save(payload, tmp)
     tmp.replace(path)
@@ -110,11 +124,17 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
         model = MotionGRU(cfg, sd["mean"].numpy(), sd["std"].numpy(), sd["angular_mask"].numpy(),
                           sd["out_scale"].numpy())
         model.load_state_dict(sd)
-    except (KeyError, TypeError, RuntimeError) as e:
+        noise = ProcessNoise.from_dict(payload[NOISE_KEY]) if NOISE_KEY in payload else None
+        stats = PlausibilityStats.from_dict(payload[STATS_KEY]) if STATS_KEY in payload else None
+    except (KeyError, TypeError, RuntimeError, ValueError) as e:
         raise CheckpointError(f"{path}: inconsistent checkpoint ({type(e).__name__}: {e})") from e
     if skeleton.layout().to_dict() != layout.to_dict() or layout.dim != cfg.state_dim:
         raise CheckpointError(f"{path}: stored skeleton, layout and model dimension disagree")
+    for part in (noise, stats):
+        if part is not None and part.dim != cfg.state_dim:
+            raise CheckpointError(f"{path}: {type(part).__name__} of dimension {part.dim} != model state_dim "
+                                  f"{cfg.state_dim}")
     if not np.array_equal(layout.angular_mask(), sd["angular_mask"].numpy()):
         raise CheckpointError(f"{path}: angular mask does not match the state layout")
     model.eval()
-    return Checkpoint(model, layout, skeleton, payload.get("info", {}))
+    return Checkpoint(model, layout, skeleton, payload.get("info", {}), noise, stats)

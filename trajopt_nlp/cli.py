@@ -140,6 +140,10 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--solver", default="gauss-newton")
     p.add_argument("--lam", type=float, default=None, help="goal weight λ (default: the predictor's)")
     p.add_argument("--constraint", choices=("penalty", "hard"), default="penalty")
+    p.add_argument("--metric", default=None,
+                   help="metric of ‖δ‖²: identity, diagonal or learned (default: the predictor's, chosen on the "
+                        "train actors' reaches)")
+    p.add_argument("--ramp", type=float, default=None, help="time profile γ of the δ metric (default: the predictor's)")
     p.add_argument("--horizon", type=float, default=1.0, help="seconds to predict")
     p.add_argument("--out", type=Path, default=Path("prediction.png"), help="PNG to write")
     p.add_argument("--json", type=Path, default=None, help="write the prediction as JSON")
@@ -185,7 +189,7 @@ def _run_predict(args: argparse.Namespace) -> int:
             goal = pred.default_goal(observed, skeleton, args.hand, args.horizon)
     result = pred.predict(observed, goal=goal, hand=args.hand, solver=args.solver, skeleton=skeleton,
                           lam=DEFAULT_LAMBDA if args.lam is None else args.lam, constraint=args.constraint,
-                          horizon_s=args.horizon)
+                          horizon_s=args.horizon, metric=args.metric, ramp=args.ramp)
     print(f"observed: {source}")
     print(result.summary())
     from trajopt_nlp.plotting import plot_prediction

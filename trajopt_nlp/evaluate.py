@@ -19,12 +19,18 @@ from trajopt_nlp.data import Motion
 from trajopt_nlp.dataset import TEST_ACTORS, hdm05_clips, load_resampled
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
 from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
+from trajopt_nlp.plausibility import PlausibilityStats
+from trajopt_nlp.plausibility import summarise as summarise_plausibility
 
 if TYPE_CHECKING:
     from trajopt_nlp.reaching import ReachWindow
 
 HORIZONS_MS = (125, 250, 375, 500, 625, 750, 875, 1000)
 WRIST = "right_wrist"
+PLAUSIBILITY_RULE = ("out_of_range_frac: fraction of predicted frames with any DOF (base height, joints) outside its "
+                     "0.5-99.5 percentile over the train actors; max_speed_ratio: largest |ds/dt| of a DOF over its "
+                     "99.5-percentile training speed (largest over windows; median_max_speed_ratio: median over "
+                     "windows); 'truth' is the ground truth of the same windows")
 
 Predictor = Callable[[np.ndarray, int], np.ndarray]  # (observed [t, D], steps) -> predicted [steps, D]
 
@@ -207,14 +213,16 @@ def _mean_sem(values: list[list[float]]) -> tuple[list[float | None], list[float
 
 
 def evaluate_reaching(windows: list, rows: dict[str, ReachRow | list[np.ndarray]],
-                      fps: float | None = None) -> dict:
+                      fps: float | None = None, stats: PlausibilityStats | None = None) -> dict:
     """Body and right-wrist errors per horizon on the reaching windows (:mod:`trajopt_nlp.reaching`).
 
     ``rows[name]`` is a callable ``window -> array`` or a list of arrays (one per window, same order).
     An array [t_pred, D] is a state prediction (body and wrist tables); an array [t_pred, 3] is a
     wrist-only prediction (interp, minjerk: wrist table only). Horizons count from the last observed
     frame; a window counts at a horizon only if its prediction covers it (``n_per_horizon``).
-    Same JSON shape as :func:`evaluate_all`, plus ``n_per_horizon``, ``wrist_only_rows`` and ``windows``.
+    Same JSON shape as :func:`evaluate_all`, plus ``n_per_horizon``, ``wrist_only_rows`` and ``windows``;
+    with ``stats`` also ``plausibility: {row: {"out_of_range_frac", "max_speed_ratio", ...}}`` for every
+    state row and the ground truth (:mod:`trajopt_nlp.plausibility`).
     """
     from trajopt_nlp.reaching import PROTOCOL, wrist_positions
 
@@ -229,6 +237,7 @@ def evaluate_reaching(windows: list, rows: dict[str, ReachRow | list[np.ndarray]
     body: dict[str, list[list[float]]] = {}
     wrist: dict[str, list[list[float]]] = {}
     wrist_only: list[str] = []
+    plaus: dict[str, list] = {"truth": [(w.observed[-1], w.truth, fps) for w in windows]}
     for name, row in rows.items():
         if not callable(row) and len(row) != len(windows):
             raise ValueError(f"row {name!r}: {len(row)} predictions for {len(windows)} windows")
@@ -246,6 +255,7 @@ def evaluate_reaching(windows: list, rows: dict[str, ReachRow | list[np.ndarray]
                 raise ValueError(f"row {name!r} mixes state and wrist-only predictions")
             kind = this
             if this == "state":
+                plaus.setdefault(name, []).append((w.observed[-1], pred, fps))
                 e = position_errors(w.skeleton, pred, w.truth)  # [t_pred, K]
                 eb, ew = e.mean(axis=1), e[:, k_wrist]
             else:
@@ -270,6 +280,9 @@ def evaluate_reaching(windows: list, rows: dict[str, ReachRow | list[np.ndarray]
         res["body_sum"][name] = [None if v is None else v * len(KEY_FRAMES) for v in m]
     for name, vals in wrist.items():
         res["wrist"][name], res["wrist_sem"][name] = _mean_sem(vals)
+    if stats is not None:
+        res["plausibility"] = {name: summarise_plausibility(stats, items) for name, items in plaus.items()}
+        res["plausibility_rule"] = PLAUSIBILITY_RULE
     res["windows"] = [w.summary() for w in windows]
     return res
 
@@ -302,4 +315,11 @@ def markdown_reaching(res: dict, title: str) -> str:
             lines.append(f"| {row} | " + " | ".join(_cell(v, s[i]) for i, v in enumerate(vals)) + " |")
         lines.append("")
     lines += ["Key joints: " + ", ".join(res["key_joints"]) + f". `body_sum` = {nk} x `body`.", ""]
+    if "plausibility" in res:
+        lines += ["## Plausibility", "", res.get("plausibility_rule", ""), "",
+                  "| row | out_of_range_frac | max_speed_ratio | median_max_speed_ratio |", "| --- | --- | --- | --- |"]
+        for row, v in res["plausibility"].items():
+            lines.append(f"| {row} | {v['out_of_range_frac']:.3f} | {v['max_speed_ratio']:.2f} | "
+                         f"{v['median_max_speed_ratio']:.2f} |")
+        lines.append("")
     return "\n".join(lines)

@@ -143,19 +143,11 @@ class MotionGRU(nn.Module):
         if alpha is not None and x_prev_n is None:
             raise ValueError("a velocity-residual decoder needs x_prev_n")
         hs = list(self.drop(h).unbind(0))
-        x = x0_n
-        xp = x_prev_n
+        x, xp = x0_n, x_prev_n
         outs, corrs = [], []
         for k in range(steps):
-            inp = x
-            for i, cell in enumerate(self.cells):
-                hs[i] = cell(inp, hs[i])
-                inp = hs[i]
-            corr = self.out(self.drop(inp))
-            if alpha is not None:
-                x, xp = x + alpha * (x - xp) + self.out_scale * corr, x
-            else:
-                x = x + self.out_scale * corr
+            x_next, hs, corr = self._step(x, xp, hs, alpha)
+            x, xp = x_next, x
             if delta_n is not None:
                 x = x + delta_n[:, k]
             outs.append(x)
@@ -163,6 +155,36 @@ class MotionGRU(nn.Module):
         if return_corrections:
             return torch.stack(outs, dim=1), torch.stack(corrs, dim=1)
         return torch.stack(outs, dim=1)
+
+    def _step(self, x: torch.Tensor, xp: torch.Tensor | None, hs: list[torch.Tensor],
+              alpha: torch.Tensor | None) -> tuple[torch.Tensor, list[torch.Tensor], torch.Tensor]:
+        """One decoder step without δ: ``(x_next, hidden states, correction W h + b)``."""
+        hs = list(hs)
+        inp = x
+        for i, cell in enumerate(self.cells):
+            hs[i] = cell(inp, hs[i])
+            inp = hs[i]
+        corr = self.out(self.drop(inp))
+        if alpha is not None:
+            return x + alpha * (x - xp) + self.out_scale * corr, hs, corr
+        return x + self.out_scale * corr, hs, corr
+
+    def process_residuals(self, h: torch.Tensor, x0_n: torch.Tensor, targets_n: torch.Tensor,
+                          x_prev_n: torch.Tensor | None = None) -> torch.Tensor:
+        """The δ_k [B, T, D] that make the decoder reproduce ``targets_n`` [B, T, D] exactly (teacher forcing).
+
+        Each step is run from the true previous states, so δ_k = x_k − f(x_{k-1}, h_{k-1}) is the
+        model's one-step residual: the process noise of the additive-δ model, in network units.
+        """
+        alpha = self.damping()
+        hs = list(h.unbind(0))
+        x, xp = x0_n, x_prev_n
+        out = []
+        for k in range(targets_n.shape[1]):
+            x_next, hs, _ = self._step(x, xp, hs, alpha)
+            out.append(targets_n[:, k] - x_next)
+            x, xp = targets_n[:, k], x
+        return torch.stack(out, dim=1)
 
     def prepare(self, observed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
         """Encoder state, decoder start and offset for raw observed windows [B, t, D].

@@ -13,7 +13,9 @@ exact first and second derivatives from CasADi:
   constraint h_k = GRU(x̃_{k-1}, h_{k-1}) per step, and δ_k = x̃_k − x̃_{k-1} − W h_k − b is an
   explicit (linear) function of them. The Lagrangian Hessian is then block sparse.
 
-δ lives in the model's normalised units (see :mod:`trajopt_nlp.model`); the parameters of every
+δ lives in the model's normalised units (see :mod:`trajopt_nlp.model`) and ‖δ‖² is measured in a
+selectable metric (:mod:`trajopt_nlp.metric`): δ_k = L_k z_k, and the single-shooting variables are
+the white z, so the cost is ‖z‖² + λ‖r‖² for every metric. The parameters of every
 problem are ``p = [h0 (L*H), x0 (D), offset (D), goal (3), λ]`` (a network state x is the
 normalised state x + offset, see :meth:`MotionGRU.prepare`), so one built NLP serves every prediction.
 """
@@ -26,6 +28,7 @@ import casadi as ca
 import numpy as np
 
 from trajopt_nlp.kinematics import SymbolicKinematics
+from trajopt_nlp.metric import METRICS, DeltaMetric
 
 FORMULATIONS = ("single", "multiple")
 CONSTRAINTS = ("penalty", "hard")
@@ -37,8 +40,12 @@ class ProblemSpec:
     frame: str
     formulation: str = "single"
     constraint: str = "penalty"
+    metric: str = "identity"  # the name of the DeltaMetric the problem is built with
+    ramp: float = 0.0  # and its time profile γ
 
     def __post_init__(self) -> None:
+        if self.metric not in METRICS:
+            raise ValueError(f"metric must be one of {METRICS}, got {self.metric!r}")
         if self.formulation not in FORMULATIONS:
             raise ValueError(f"formulation must be one of {FORMULATIONS}, got {self.formulation!r}")
         if self.constraint not in CONSTRAINTS:
@@ -52,11 +59,12 @@ class GoalNLP:
 
     ``step`` is the exported GRU decoder step ``(x_n[D], h[L*H]) -> (x_next_n[D], h_next[L*H])``
     (residual included, δ not); ``mean``/``std`` de-normalise states for the kinematics.
+    ``metric`` (default: identity) must carry the name and ramp of ``spec``.
     Everything is built once here; solving only changes the parameter vector.
     """
 
     def __init__(self, step: ca.Function, kin: SymbolicKinematics, mean: np.ndarray, std: np.ndarray,
-                 spec: ProblemSpec, rollout: ca.Function | None = None) -> None:
+                 spec: ProblemSpec, rollout: ca.Function | None = None, metric: DeltaMetric | None = None) -> None:
         self.spec = spec
         self.step = step
         self.kin = kin
@@ -65,6 +73,11 @@ class GoalNLP:
         if kin.dim != d:
             raise ValueError(f"kinematics has state dimension {kin.dim}, the model {d}")
         self.d, self.nh, self.T = d, nh, spec.horizon
+        metric = DeltaMetric.identity(d) if metric is None else metric
+        if (metric.name, metric.ramp, metric.dim) != (spec.metric, spec.ramp, d):
+            raise ValueError(f"metric {metric.name!r} (ramp {metric.ramp}, dim {metric.dim}) does not match the "
+                             f"spec's {spec.metric!r} (ramp {spec.ramp}, dim {d})")
+        self.metric = metric
         self.mean, self.std = ca.DM(np.asarray(mean, float)), ca.DM(np.asarray(std, float))
         self.hand = kin.frame_function(spec.frame)
         self.np = nh + 2 * d + 4
@@ -74,8 +87,8 @@ class GoalNLP:
         goal, lam = p[nh + 2 * d:nh + 2 * d + 3], p[nh + 2 * d + 3]
         if spec.formulation == "single":
             self.rollout = rollout if rollout is not None else self._make_rollout()
-            w = ca.MX.sym("delta", d * self.T)
-            delta = ca.reshape(w, d, self.T)
+            w = ca.MX.sym("z", d * self.T)  # white variables: δ = L z per step
+            delta = metric.delta_sym(ca.reshape(w, d, self.T))
             s_n = self.rollout(h0, x0, delta)
             cost_delta = ca.sumsqr(w)
         else:
@@ -87,7 +100,7 @@ class GoalNLP:
             x_next, h_next = self.step.map(self.T)(x_prev, h_prev)
             delta = xs - x_next
             s_n = xs
-            cost_delta = ca.sumsqr(delta)
+            cost_delta = ca.sumsqr(metric.whiten_sym(delta))
             g_dyn = ca.vec(hs - h_next)
         s_raw = (s_n + ca.repmat(offset, 1, self.T)) * ca.repmat(self.std, 1, self.T) + ca.repmat(self.mean, 1,
                                                                                                     self.T)

@@ -18,11 +18,15 @@ from trajopt_nlp.checkpoint import Checkpoint, load_checkpoint
 from trajopt_nlp.data import Motion, Skeleton
 from trajopt_nlp.export import decoder_carry, export_decoder
 from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics
+from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import GoalNLP, ProblemSpec
 from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SOLVERS, SolveResult, make_solver
 
-#: Default goal weight λ (m⁻²), chosen on the train actors' reaches by table1.select_lambda (see README).
-DEFAULT_LAMBDA = 100.0
+#: Default goal weight λ (m⁻²), δ metric and its ramp (trajopt_nlp.metric), chosen on the train actors'
+#: reaches by table1.select_goal_config (benchmarks/results/goal_config_selection.json, see README).
+DEFAULT_LAMBDA = 1e5
+DEFAULT_METRIC = "diagonal"
+DEFAULT_RAMP = 1.0
 ALL_SOLVERS = (*SOLVERS, "torch-lbfgs")
 DEFAULT_SOLVER = "gauss-newton"
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
@@ -96,6 +100,7 @@ class Predictor:
         self._kin: dict[int, tuple[Skeleton, KinematicModel, SymbolicKinematics]] = {}
         self._nlp: dict[tuple, GoalNLP] = {}
         self._solvers: dict[tuple, object] = {}
+        self._metrics: dict[tuple[str, float], DeltaMetric] = {}
 
     @classmethod
     def load(cls, path: str | Path | None = None, **kw) -> Predictor:
@@ -105,6 +110,11 @@ class Predictor:
     @property
     def fps(self) -> float:
         return self.ck.fps
+
+    @property
+    def default_metric(self) -> str:
+        """:data:`DEFAULT_METRIC` when the checkpoint has its process-noise estimate, else ``identity``."""
+        return DEFAULT_METRIC if self.ck.noise is not None else "identity"
 
     @property
     def skeleton(self) -> Skeleton:
@@ -119,13 +129,20 @@ class Predictor:
             self._kin[key] = (skeleton, km, SymbolicKinematics(km))
         return self._kin[key][1], self._kin[key][2]
 
+    def metric(self, name: str, ramp: float = 0.0) -> DeltaMetric:
+        """The δ metric called ``name`` (``identity``, ``diagonal``, ``learned``) for this checkpoint."""
+        key = (name, float(ramp))
+        if key not in self._metrics:
+            self._metrics[key] = DeltaMetric.named(name, self.ck.layout.dim, self.ck.noise, float(ramp))
+        return self._metrics[key]
+
     def problem(self, skeleton: Skeleton, spec: ProblemSpec) -> GoalNLP:
         key = (id(skeleton), spec)
         if key not in self._nlp:
             _, sym = self.kinematics(skeleton)
             self._nlp[key] = GoalNLP(self.decoder.step, sym, self.model.mean.numpy(), self.model.std.numpy(), spec,
                                      rollout=self.decoder.rollout(spec.horizon) if spec.formulation == "single"
-                                     else None)
+                                     else None, metric=self.metric(spec.metric, spec.ramp))
         return self._nlp[key]
 
     def solver(self, skeleton: Skeleton, spec: ProblemSpec, name: str, tol: float):
@@ -134,7 +151,8 @@ class Predictor:
             if name == "torch-lbfgs":
                 from trajopt_nlp.torch_baseline import TorchLBFGS
 
-                self._solvers[key] = TorchLBFGS(self.model, skeleton, spec.frame, spec.horizon, tol)
+                self._solvers[key] = TorchLBFGS(self.model, skeleton, spec.frame, spec.horizon, tol,
+                                                metric=self.metric(spec.metric, spec.ramp))
             else:
                 self._solvers[key] = make_solver(self.problem(skeleton, spec), name, tol)
         return self._solvers[key]
@@ -192,11 +210,13 @@ class Predictor:
                 hand: str = "right", frame: str | None = None, solver: str = DEFAULT_SOLVER,
                 lam: float = DEFAULT_LAMBDA, horizon_s: float = 1.0, constraint: str = "penalty",
                 formulation: str | None = None, skeleton: Skeleton | None = None, tol: float = DEFAULT_TOL,
-                goal_tol: float = GOAL_TOL) -> Prediction:
+                goal_tol: float = GOAL_TOL, metric: str | None = None, ramp: float | None = None) -> Prediction:
         """Predict ``horizon_s`` seconds after ``observed``; with a ``goal``, reach it with the hand.
 
         ``observed`` is a :class:`Motion` (resampled to the model's fps if needed) or a state array
         [t, D] on ``skeleton`` (default: the checkpoint's). The last ``observed_frames`` are used.
+        ``metric`` and ``ramp`` set the δ metric (:mod:`trajopt_nlp.metric`; defaults:
+        :attr:`default_metric`, :data:`DEFAULT_RAMP`).
         """
         states, skeleton = self._observed(observed, skeleton)
         steps = int(round(horizon_s * self.fps))
@@ -232,7 +252,8 @@ class Predictor:
             # IPOPT's exact Hessian is sparse only with multiple shooting; sqpmethod finds a wrong local
             # minimum there (tests/test_nlp.py), so it stays on single shooting
             formulation = "multiple" if solver == "ipopt" else "single"
-        spec = ProblemSpec(steps, frame, formulation, constraint)
+        spec = ProblemSpec(steps, frame, formulation, constraint, metric or self.default_metric,
+                           DEFAULT_RAMP if ramp is None else float(ramp))
         goal_c = base.point_to_canonical(goal)
         solv = self.solver(skeleton, spec, solver, tol)
         if solver == "torch-lbfgs":
