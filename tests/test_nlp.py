@@ -430,3 +430,56 @@ def test_unknown_solver_and_bad_spec_raise() -> None:
         ProblemSpec(0, "right_wrist")
     with pytest.raises(ValueError):
         make_solver(solve_problem("single", "hard").nlp, "scipy-lbfgsb")  # unconstrained only
+
+
+# ============================================================================ structure-exploiting pieces
+@pytest.mark.parametrize("constraint", ["penalty", "hard"])
+def test_stagewise_lagrangian_hessian_equals_casadi_hessian(constraint: str) -> None:
+    """The multiple-shooting hess_lag assembled from one stage equals CasADi's Hessian of the whole
+    Lagrangian (a learned metric with a ramp, so every cost block is non-trivial)."""
+    from trajopt_nlp.metric import DeltaMetric, ProcessNoise
+
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((62, 62))
+    metric = DeltaMetric.learned(ProcessNoise(a @ a.T / 62 + 1e-2 * np.eye(62), 0.0, 1, 1), 0.5)
+    pr = make_problem(make_model("damped", horizon=4), 4, "multiple", constraint, metric=metric)
+    nlp = pr.nlp
+    x = nlp.initial_guess(pr.p) + 0.05 * rng.standard_normal(nlp.w.numel())
+    lam_g = rng.standard_normal(nlp.ng)
+    lag = 0.7 * nlp.nlp["f"] + ca.dot(ca.DM(lam_g), nlp.nlp["g"])
+    ref = ca.Function("ref", [nlp.w, nlp.p], [ca.triu(ca.hessian(lag, nlp.w)[0])])(x, pr.p).full()
+    ours = nlp.hess_lag(x, pr.p, 0.7, lam_g).full()
+    assert np.abs(ref).max() > 1.0
+    np.testing.assert_allclose(ours, ref, atol=1e-9 * np.abs(ref).max())
+    with pytest.raises(ValueError, match="multiple-shooting"):
+        make_problem(make_model("damped", horizon=4), 4).nlp.hess_lag
+
+
+def test_buffered_function_equals_the_plain_call() -> None:
+    pr = make_problem(make_model("damped", horizon=T_GRAD), T_GRAD)
+    w = random_delta(pr.nlp.w.numel(), seed=3)
+    plain = [np.asarray(o) for o in pr.nlp.iterate(w, pr.p)]
+    fast = pr.nlp.iterate_numeric(w, pr.p)
+    assert len(plain) == len(fast) == 4
+    for a, b in zip(plain, fast, strict=True):
+        assert a.shape == b.shape
+        np.testing.assert_array_equal(a, b)
+    w2 = random_delta(pr.nlp.w.numel(), seed=4)  # a second call overwrites nothing already returned
+    again = pr.nlp.iterate_numeric(w2, pr.p)
+    np.testing.assert_array_equal(fast[1], plain[1])
+    assert np.abs(again[1] - fast[1]).max() > 0
+
+
+def test_practical_stop_ends_early_close_to_the_strict_optimum() -> None:
+    """Stopping when the key joints move < 0.1 mm: fewer iterations, the same prediction to < 1 mm."""
+    pr = make_problem(make_model("damped", horizon=T_GRAD), T_GRAD)
+    strict = make_solver(pr.nlp, "gauss-newton", 1e-9).solve(pr.p)
+    practical = make_solver(pr.nlp, "gauss-newton", 1e-9, stop="practical").solve(pr.p)
+    assert strict.status == practical.status == "solved", (strict.message, practical.message)
+    assert practical.iterations < strict.iterations
+    last = practical.extra["history"][-1]
+    assert last["key_joint_move_m"] < solvers.KEY_JOINT_TOL and last["goal_error_m"] <= solvers.GOAL_TOL
+    kp = [np.asarray(pr.nlp.iterate_numeric(r.w, pr.p)[2]) for r in (strict, practical)]
+    assert np.max(np.linalg.norm(kp[0] - kp[1], axis=0)) < 1e-3
+    with pytest.raises(ValueError, match="stop must be one of"):
+        make_solver(pr.nlp, "gauss-newton", stop="soon")

@@ -37,7 +37,15 @@ from trajopt_nlp.data import Motion, load_motion
 from trajopt_nlp.data.skeleton import Bone, Skeleton
 from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, skeleton_fk
 from trajopt_nlp.model import GRUConfig, MotionGRU
-from trajopt_nlp.predictor import ALL_SOLVERS, DEFAULT_LAMBDA, DEFAULT_METRIC, DEFAULT_RAMP, DEFAULT_SOLVER, Predictor
+from trajopt_nlp.predictor import (
+    ALL_SOLVERS,
+    DEFAULT_LAMBDA,
+    DEFAULT_METRIC,
+    DEFAULT_RAMP,
+    DEFAULT_SOLVER,
+    STOP_RULE_SOLVERS,
+    Predictor,
+)
 from trajopt_nlp.solvers import make_solver
 from trajopt_nlp.stats import training_statistics
 
@@ -308,8 +316,9 @@ def test_solver_failure_is_reported_not_solved(pred: Predictor, unconditioned, o
     goal = reachable_goal(unconditioned)
     real = pred.solver
 
-    def one_iteration(skeleton, spec, name, tol):
-        return make_solver(pred.problem(skeleton, spec), name, tol, max_iter=1)
+    def one_iteration(skeleton, spec, name, tol, stop):
+        kw = {"stop": stop} if name in STOP_RULE_SOLVERS else {}
+        return make_solver(pred.problem(skeleton, spec), name, tol, max_iter=1, **kw)
 
     monkeypatch.setattr(pred, "solver", one_iteration)
     for solver in (*NEWTON_TYPE, "ipopt-lbfgs"):
@@ -436,3 +445,39 @@ def test_motion_input_is_resampled(pred: Predictor, unconditioned) -> None:
     # and a longer history is cut to the model's observed_frames
     longer = pred.predict(clip_states()[:START + N_OBS], horizon_s=HORIZON_S)
     assert_same_states(longer.states, unconditioned.states, atol=1e-12)
+
+
+# ============================================================================ online prediction
+def test_warm_start_reaches_the_same_prediction(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
+    goal = reachable_goal(unconditioned)
+    cold = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, stop="strict")
+    warm = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, stop="strict", warm_start=cold.delta)
+    assert cold.status == warm.status == "solved"
+    assert warm.iterations < cold.iterations
+    np.testing.assert_allclose(warm.states, cold.states, atol=1e-6)
+    with pytest.raises(ValueError, match="warm_start"):
+        pred.predict(obs, goal=goal, horizon_s=HORIZON_S, warm_start=cold.delta[:-1])
+    with pytest.raises(ValueError, match="warm_start"):
+        pred.predict(obs, goal=goal, horizon_s=HORIZON_S, solver="ipopt", warm_start=cold.delta)
+
+
+def test_online_predictor_replays_a_clip_frame_by_frame(pred: Predictor, unconditioned) -> None:
+    from trajopt_nlp.online import OnlinePredictor, shift_delta
+
+    d = np.arange(12.0).reshape(4, 3)
+    np.testing.assert_array_equal(shift_delta(d), [[3, 4, 5], [6, 7, 8], [9, 10, 11], [9, 10, 11]])
+    goal = reachable_goal(unconditioned)
+    frames = clip_states()[START:START + N_OBS + 4]
+    online = OnlinePredictor(pred, goal=goal, horizon_s=HORIZON_S)
+    cold = OnlinePredictor(pred, goal=goal, horizon_s=HORIZON_S, warm=False)
+    assert online.update(frames[0]) is None  # one frame is not enough to predict
+    cold.update(frames[0])
+    for f in frames[1:]:
+        a, b = online.update(f), cold.update(f)
+        assert a.status == b.status == "solved", (a.message, b.message)
+        # each update is the prediction of the window of the last frames, warm or cold
+        np.testing.assert_allclose(a.key_joints["right_wrist"], b.key_joints["right_wrist"], atol=1e-3)
+    direct = pred.predict(frames[-N_OBS:], goal=goal, horizon_s=HORIZON_S)
+    np.testing.assert_allclose(online.last.key_joints["right_wrist"], direct.key_joints["right_wrist"], atol=1e-3)
+    with pytest.raises(ValueError, match="one state"):
+        online.update(frames[:2])

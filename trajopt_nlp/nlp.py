@@ -54,6 +54,35 @@ class ProblemSpec:
             raise ValueError("horizon must be at least one step")
 
 
+class BufferedFunction:
+    """A ``ca.Function`` called on numpy arrays through CasADi's buffer API, outputs densified.
+
+    The plain Python call converts every output DM to numpy element by element (a 3 x 1488
+    Jacobian costs more to convert than to compute a step of); here inputs and outputs are
+    preallocated float64 arrays bound once, so a call is one C evaluation plus two copies.
+    Outputs come back as fresh arrays of the Function's (rows, cols) shape.
+    """
+
+    def __init__(self, f: ca.Function) -> None:
+        ins = [ca.MX.sym(f.name_in(i), f.size_in(i)) for i in range(f.n_in())]
+        dense = ca.Function(f"{f.name()}_dense", ins, [ca.densify(o) for o in f.call(ins)])
+        self.f = dense
+        self._in = [np.zeros(dense.size_in(i)[0] * dense.size_in(i)[1]) for i in range(dense.n_in())]
+        # column-major storage: an [m, n] output is the row-major [n, m] array, transposed
+        self._out = [np.zeros(dense.size_out(i)[::-1]) for i in range(dense.n_out())]
+        self._buf, self._trigger = dense.buffer()
+        for i, a in enumerate(self._in):
+            self._buf.set_arg(i, memoryview(a))
+        for i, a in enumerate(self._out):
+            self._buf.set_res(i, memoryview(a))
+
+    def __call__(self, *args: np.ndarray) -> tuple[np.ndarray, ...]:
+        for a, v in zip(self._in, args, strict=True):
+            np.copyto(a, np.ravel(v, order="F"))
+        self._trigger()
+        return tuple(o.T.copy() for o in self._out)
+
+
 class GoalNLP:
     """One symbolic problem: exported decoder + symbolic hand kinematics + goal cost.
 
@@ -115,6 +144,7 @@ class GoalNLP:
         self.w = w
         self.ng = sum(int(gi.numel()) for gi in g)
         self.nlp = {"x": w, "p": p, "f": f, "g": ca.vertcat(*g) if g else ca.MX(0, 1)}
+        self._hess_lag: ca.Function | None = None
         self.f_grad = ca.Function("V_grad", [w, p], [f, ca.gradient(f, w)], ["w", "p"], ["V", "grad"])
         self.f = ca.Function("V", [w, p], [f], ["w", "p"], ["V"])
         self.residual_value = ca.Function("residual_value", [w, p], [residual], ["w", "p"], ["r"])
@@ -127,6 +157,16 @@ class GoalNLP:
             ["w", "p", "y", "v"], ["Hv"])
         self.trajectory = ca.Function("trajectory", [w, p], [delta, s_raw],
                                       ["w", "p"], ["delta", "states"])
+        # the key joints at every step (canonical frame), for stopping rules on what the user sees
+        self.key_frames = tuple(kin.default_frames())
+        key_points = ca.reshape(kin.fk_function(self.key_frames).map(self.T)(s_raw), 3, -1)
+        # one call per Gauss-Newton iterate: residual, its Jacobian, the key joints and the states
+        self.iterate = ca.Function("iterate", [w, p], [residual, ca.jacobian(residual, w), key_points, s_raw],
+                                   ["w", "p"], ["r", "J", "key_points", "states"])
+        self.iterate_numeric = BufferedFunction(self.iterate)
+        # everything a result reports, in one call
+        self.report = ca.Function("report", [w, p], [delta, s_raw, f, residual], ["w", "p"],
+                                  ["delta", "states", "V", "r"])
 
     def _make_rollout(self) -> ca.Function:
         """``(h0, x0, delta[D x T]) -> S_n[D x T]`` by accumulating the step with ``mapaccum``."""
@@ -139,6 +179,71 @@ class GoalNLP:
         h0, x0, delta = ca.MX.sym("h0", nh), ca.MX.sym("x0", d), ca.MX.sym("delta", d, self.T)
         out = roll(ca.vertcat(x0, h0), delta)
         return ca.Function("rollout", [h0, x0, delta], [out[:d, :]], ["h0", "x0", "delta"], ["S"])
+
+    @property
+    def hess_lag(self) -> ca.Function:
+        """The exact Lagrangian Hessian of the multiple-shooting NLP, assembled from one stage's.
+
+        ``(x, p, lam_f, lam_g) -> triu(∇²ₓ(lam_f f + lam_gᵀ g))`` in nlpsol's ``hess_lag`` form. Stage k
+        couples (x̃_{k-1}, h_{k-1}, x̃_k) through lam_f ‖W_k δ_k‖² − μ_kᵀ GRU_h(x̃_{k-1}, h_{k-1}) (the
+        rest of g is linear); its dense Hessian is built once, symbolically, on a single decoder step and
+        mapped over the steps, and the terminal goal term adds a block on x̃_T. CasADi's own Hessian of
+        the whole graph takes minutes to build here (and colours thousands of directions); this one is
+        the same matrix, block sparse, in seconds.
+        """
+        if self.spec.formulation != "multiple":
+            raise ValueError("hess_lag is the multiple-shooting formulation's")
+        if self._hess_lag is None:
+            self._hess_lag = self._make_hess_lag()
+        return self._hess_lag
+
+    def _make_hess_lag(self) -> ca.Function:
+        d, nh, T = self.d, self.nh, self.T
+        linv = ca.DM(np.linalg.inv(self.metric.factor))
+        c = 1.0 / self.metric.scales(T) ** 2  # cost_k = c_k ‖L⁻¹ δ_k‖²
+        xp, hp, xk, mu = ca.MX.sym("xp", d), ca.MX.sym("hp", nh), ca.MX.sym("xk", d), ca.MX.sym("mu", nh)
+        lf, ck = ca.MX.sym("lam_f"), ca.MX.sym("c")
+        x_next, h_next = self.step(xp, hp)
+        ell = lf * ck * ca.sumsqr(ca.mtimes(linv, xk - x_next)) - ca.dot(mu, h_next)
+        v = ca.vertcat(xp, hp, xk)
+        stage = ca.Function("stage_hess", [xp, hp, xk, mu, lf, ck], [ca.densify(ca.hessian(ell, v)[0])])
+        x, pp, lam_f, lam_g = (ca.MX.sym("x", self.w.numel()), ca.MX.sym("p", self.np), ca.MX.sym("lam_f"),
+                               ca.MX.sym("lam_g", self.ng))
+        xs = ca.reshape(x[:d * T], d, T)
+        hs = ca.reshape(x[d * T:], nh, T)
+        mus = ca.reshape(lam_g[:nh * T], nh, T)
+        n = self.w.numel()
+        blocks = []
+        if T > 1:
+            hk = stage.map(T - 1)(xs[:, :-1], hs[:, :-1], xs[:, 1:], mus[:, 1:], lam_f, ca.DM(c[1:]).T)
+            for k in range(2, T + 1):  # stage k couples x̃_{k-1}, h_{k-1}, x̃_k
+                idx = np.concatenate([np.arange((k - 2) * d, (k - 1) * d),
+                                      d * T + np.arange((k - 2) * nh, (k - 1) * nh), np.arange((k - 1) * d, k * d)])
+                blocks.append((idx, hk[:, (k - 2) * (2 * d + nh):(k - 1) * (2 * d + nh)]))
+        # stage 1: x̃_0, h_0 are parameters, so only its δ cost on x̃_1 is curved
+        blocks.append((np.arange(0, d), lam_f * c[0] * 2 * ca.mtimes(linv.T, linv)))
+        # the goal term on x̃_T
+        s_t = ca.MX.sym("s_t", d)
+        offset = pp[nh + d:nh + 2 * d]
+        goal, lam = pp[nh + 2 * d:nh + 2 * d + 3], pp[nh + 2 * d + 3]
+        r = self.hand((s_t + offset) * self.std + self.mean)[0] - goal
+        if self.spec.constraint == "penalty":
+            term = lam_f * lam * ca.sumsqr(r)
+        else:
+            term = ca.dot(lam_g[nh * T:], r)
+        h_term = ca.substitute(ca.hessian(term, s_t)[0], s_t, xs[:, -1])
+        blocks.append((np.arange((T - 1) * d, T * d), h_term))
+        total = ca.MX(n, n)
+        for idx, blk in blocks:
+            m = len(idx)
+            sel = ca.DM(ca.Sparsity.triplet(n, m, idx.tolist(), list(range(m))), 1.0)  # n x m
+            total = total + ca.mtimes(ca.mtimes(sel, blk), sel.T)
+        return ca.Function("nlp_hess_l", [x, pp, lam_f, lam_g], [ca.triu(total)],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+
+    def delta_of(self, w: np.ndarray) -> np.ndarray:
+        """δ [T, D] of single-shooting variables ``w`` (the white z, in CasADi's vec order)."""
+        return self.metric.delta(np.reshape(w, (self.T, self.d)))
 
     # -- parameters and initial guesses ----------------------------------------------------
     def parameters(self, h0: np.ndarray, x0_n: np.ndarray, goal: np.ndarray, lam: float,

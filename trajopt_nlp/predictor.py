@@ -7,6 +7,7 @@ and the subject's symbolic hand kinematics, solves it, and maps everything back 
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,7 +21,7 @@ from trajopt_nlp.export import decoder_carry, export_decoder
 from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics
 from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import GoalNLP, ProblemSpec
-from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SOLVERS, SolveResult, make_solver
+from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SOLVERS, STOPS, SolveResult, make_solver
 
 #: Default goal weight λ (m⁻²), δ metric and its ramp (trajopt_nlp.metric), chosen on the train actors'
 #: reaches by table1.select_goal_config (benchmarks/results/goal_config_selection.json, see README).
@@ -29,6 +30,9 @@ DEFAULT_METRIC = "diagonal"
 DEFAULT_RAMP = 1.0
 ALL_SOLVERS = (*SOLVERS, "torch-lbfgs")
 DEFAULT_SOLVER = "gauss-newton"
+DEFAULT_STOP = "practical"
+#: The solvers that take a stopping rule (the others stop at their first-order tolerance).
+STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1")
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
 MAX_BASE_SPEED = 2.0  # m/s
 
@@ -48,7 +52,7 @@ class Prediction:
     cost: float | None = None
     goal_error: float | None = None  # m, at the last step
     iterations: int = 0
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0  # the solver's; extra["predict_s"] is the whole call's
     status: str = "unconditioned"
     solver: str | None = None
     message: str = ""
@@ -145,8 +149,10 @@ class Predictor:
                                      else None, metric=self.metric(spec.metric, spec.ramp))
         return self._nlp[key]
 
-    def solver(self, skeleton: Skeleton, spec: ProblemSpec, name: str, tol: float):
-        key = (id(skeleton), spec, name, tol)
+    def solver(self, skeleton: Skeleton, spec: ProblemSpec, name: str, tol: float, stop: str = "strict"):
+        """The (cached) solver ``name``; ``stop`` is the Gauss–Newton stopping rule (others stop strictly)."""
+        stop = stop if name in STOP_RULE_SOLVERS else "strict"
+        key = (id(skeleton), spec, name, tol, stop)
         if key not in self._solvers:
             if name == "torch-lbfgs":
                 from trajopt_nlp.torch_baseline import TorchLBFGS
@@ -154,7 +160,8 @@ class Predictor:
                 self._solvers[key] = TorchLBFGS(self.model, skeleton, spec.frame, spec.horizon, tol,
                                                 metric=self.metric(spec.metric, spec.ramp))
             else:
-                self._solvers[key] = make_solver(self.problem(skeleton, spec), name, tol)
+                kw = {"stop": stop} if name in STOP_RULE_SOLVERS else {}
+                self._solvers[key] = make_solver(self.problem(skeleton, spec), name, tol, **kw)
         return self._solvers[key]
 
     def plausible_reach(self, skeleton: Skeleton, horizon_s: float) -> float:
@@ -210,14 +217,20 @@ class Predictor:
                 hand: str = "right", frame: str | None = None, solver: str = DEFAULT_SOLVER,
                 lam: float = DEFAULT_LAMBDA, horizon_s: float = 1.0, constraint: str = "penalty",
                 formulation: str | None = None, skeleton: Skeleton | None = None, tol: float = DEFAULT_TOL,
-                goal_tol: float = GOAL_TOL, metric: str | None = None, ramp: float | None = None) -> Prediction:
+                goal_tol: float = GOAL_TOL, metric: str | None = None, ramp: float | None = None,
+                stop: str = DEFAULT_STOP, warm_start: np.ndarray | None = None) -> Prediction:
         """Predict ``horizon_s`` seconds after ``observed``; with a ``goal``, reach it with the hand.
 
         ``observed`` is a :class:`Motion` (resampled to the model's fps if needed) or a state array
         [t, D] on ``skeleton`` (default: the checkpoint's). The last ``observed_frames`` are used.
         ``metric`` and ``ramp`` set the δ metric (:mod:`trajopt_nlp.metric`; defaults:
-        :attr:`default_metric`, :data:`DEFAULT_RAMP`).
+        :attr:`default_metric`, :data:`DEFAULT_RAMP`). ``stop`` is the Gauss–Newton stopping rule
+        (:data:`trajopt_nlp.solvers.STOPS`): ``"practical"`` (default) ends when no key joint moves
+        more than 0.1 mm and the hand is at the goal, ``"strict"`` at ‖∇V‖∞ ≤ ``tol``.
+        ``warm_start``: δ [T, D] (normalised units, e.g. a previous :attr:`Prediction.delta` shifted in
+        time) to start the single-shooting solvers from, instead of δ = 0 (the GRU's prediction).
         """
+        t_start = time.perf_counter()
         states, skeleton = self._observed(observed, skeleton)
         steps = int(round(horizon_s * self.fps))
         if steps < 1:
@@ -248,6 +261,8 @@ class Predictor:
             raise ValueError(f"frame {frame!r} does not exist on skeleton {skeleton.name!r}")
         if solver not in ALL_SOLVERS:
             raise ValueError(f"unknown solver {solver!r}; choose one of {ALL_SOLVERS}")
+        if stop not in STOPS:
+            raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
         if formulation is None:
             # IPOPT's exact Hessian is sparse only with multiple shooting; sqpmethod finds a wrong local
             # minimum there (tests/test_nlp.py), so it stays on single shooting
@@ -255,14 +270,22 @@ class Predictor:
         spec = ProblemSpec(steps, frame, formulation, constraint, metric or self.default_metric,
                            DEFAULT_RAMP if ramp is None else float(ramp))
         goal_c = base.point_to_canonical(goal)
-        solv = self.solver(skeleton, spec, solver, tol)
+        solv = self.solver(skeleton, spec, solver, tol, stop)
         if solver == "torch-lbfgs":
-            if constraint != "penalty":
-                raise ValueError("torch-lbfgs solves the penalty problem only")
+            if constraint != "penalty" or warm_start is not None:
+                raise ValueError("torch-lbfgs solves the penalty problem only, from δ = 0")
             res: SolveResult = solv.solve(canon, goal_c, lam)
         else:
             nlp = self.problem(skeleton, spec)
-            res = solv.solve(nlp.parameters(h0, x0, goal_c, lam, offset))
+            w0 = None
+            if warm_start is not None:
+                warm_start = np.asarray(warm_start, dtype=float)
+                if formulation != "single" or warm_start.shape != (steps, nlp.d) or not np.all(
+                        np.isfinite(warm_start)):
+                    raise ValueError(f"warm_start must be a finite δ of shape ({steps}, {nlp.d}) for a "
+                                     f"single-shooting solver, got {warm_start.shape} with {formulation!r}")
+                w0 = nlp.metric.whiten(warm_start).ravel()
+            res = solv.solve(nlp.parameters(h0, x0, goal_c, lam, offset), w0)
         states_w = base.to_world(np.concatenate([canon[-1:], res.states]))[1:]
         kj = self.key_joint_positions(skeleton, states_w)
         err = float(np.linalg.norm(kj[frame][-1] - goal)) if frame in kj else res.goal_error
@@ -279,4 +302,5 @@ class Predictor:
                    f"(arm span + {MAX_BASE_SPEED} m/s of walking); best effort returned, hand ends {err:.3f} m "
                    f"from the goal; solver: {res.status}, {msg}")
         return Prediction(self.fps, states_w, gru_w, kj, gru_kj, goal, frame, res.delta, res.cost, err,
-                          res.iterations, res.wall_time_s, status, solver, msg)
+                          res.iterations, res.wall_time_s, status, solver, msg,
+                          {"predict_s": time.perf_counter() - t_start, **res.extra})

@@ -33,9 +33,10 @@ import numpy as np
 
 from trajopt_nlp.nlp import GoalNLP
 
-SOLVERS = ("newton", "gauss-newton", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod")
+SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod")
 DEFAULT_TOL = 1e-6
 GOAL_TOL = 0.01  # m: the goal counts as reached below this
+SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1
 
 
 @dataclass
@@ -80,12 +81,17 @@ def solve_status(finite: bool, converged: bool, max_iter_hit: bool, goal_error: 
 
 
 def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, converged: bool, iters: int, t0: float,
-            message: str) -> SolveResult:
-    wall = time.perf_counter() - t0
+            message: str, evaluated: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult:
+    """The result at ``w``; ``evaluated`` = (states [D, T], r) of ``w`` if the solver has them already."""
     w = np.asarray(w, dtype=float).ravel()
-    delta, states = nlp.trajectory(w, p)
-    cost = float(nlp.f(w, p))
-    goal_err = float(np.linalg.norm(np.asarray(nlp.residual_value(w, p))))
+    if evaluated is None:
+        delta, states, cost, r = (np.asarray(a) for a in nlp.report(w, p))
+    else:
+        states, r = evaluated
+        delta = nlp.delta_of(w).T if nlp.spec.formulation == "single" else np.asarray(nlp.report(w, p)[0])
+        cost = float(w @ w + float(p[-1]) * r @ r) if nlp.spec.constraint == "penalty" else float(w @ w)
+    wall = time.perf_counter() - t0
+    cost, goal_err = float(np.reshape(cost, -1)[0]), float(np.linalg.norm(np.asarray(r)))
     max_iter_hit = message.lower().startswith("max_iter") or "maximum_iterations" in message.lower()
     res = SolveResult(solver, "", w, np.asarray(delta).T, np.asarray(states).T, cost, goal_err, iters, wall,
                       message, converged=bool(converged), max_iter_hit=bool(max_iter_hit))
@@ -93,56 +99,137 @@ def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, converged: 
     return res
 
 
-class GaussNewton:
-    """Gauss–Newton (penalty) / Gauss–Newton SQP (hard constraint) on the single-shooting NLP."""
+STOPS = ("strict", "practical")
+#: The practical stopping rule: the key joints moved less than this between two iterates (m) ...
+KEY_JOINT_TOL = 1e-4
+# ... and the hand is within GOAL_TOL of the goal.
 
-    def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 100) -> None:
+
+class GaussNewton:
+    """Gauss–Newton (penalty) / Gauss–Newton SQP (hard constraint) on the single-shooting NLP.
+
+    With ``memory > 0`` (solver ``gauss-newton-sr1``) the curvature that Gauss–Newton drops,
+    S = λ Σᵢ rᵢ∇²rᵢ, is estimated from the Jacobians it computes anyway, by the structured secant
+    condition of NL2SOL (Dennis, Gay & Welsch 1981): S⁺ s = λ (J⁺ − J)ᵀ r⁺ for the last step s. The
+    estimate is a limited-memory SR1 matrix in compact form (Byrd, Nocedal & Schnabel 1994), S = Y N⁻¹ Yᵀ
+    with ``memory`` pairs, so the step solves (I + λJᵀJ + Y N⁻¹ Yᵀ) Δ = −(w + λJᵀr) by Woodbury with a
+    (3 + m) x (3 + m) system. A pair that would make the update unstable is skipped, and a direction
+    that is not a descent direction falls back to the Gauss–Newton one.
+
+    ``stop``: ``"strict"`` stops at ‖∇V‖∞ ≤ ``tol`` (like every other solver); ``"practical"`` also stops
+    as soon as no key joint moved more than :data:`KEY_JOINT_TOL` between two iterates and the hand
+    is within :data:`GOAL_TOL` of the goal (what a user of the prediction can see).
+    Each iterate costs one call of ``nlp.iterate`` (residual, Jacobian and key joints in one forward
+    sweep), which the line search reuses: an accepted trial point is the next iterate.
+    """
+
+    def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 100, memory: int = 0,
+                 stop: str = "strict") -> None:
         if nlp.spec.formulation != "single":
             raise ValueError("gauss-newton works on the single-shooting formulation")
-        self.nlp, self.tol, self.max_iter = nlp, tol, max_iter
+        if stop not in STOPS:
+            raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
+        self.nlp, self.tol, self.max_iter, self.memory, self.stop = nlp, tol, max_iter, int(memory), stop
+        self.name = "gauss-newton-sr1" if self.memory else "gauss-newton"
         # the hard constraint: an augmented Lagrangian whose inner step is one preconditioned CG
         # iteration, i.e. the Gauss-Newton direction with its length from the exact curvature (one
         # Hessian-vector product per step); plain Gauss-Newton SQP zig-zags without converging here
         self._al = NewtonKrylov(nlp, tol, max_iter, cg_iter=1) if nlp.spec.constraint == "hard" else None
 
+    def _direction(self, g: np.ndarray, jac: np.ndarray, lam: float, ys: list, ss: list) -> np.ndarray:
+        """−(I + λJᵀJ + Y N⁻¹ Yᵀ)⁻¹ g by Woodbury (plain Gauss–Newton without pairs)."""
+        if ys:
+            y, sm = np.stack(ys, 1), np.stack(ss, 1)
+            sty = sm.T @ y
+            n_mat = np.tril(sty, -1) + np.tril(sty, -1).T + np.diag(np.diag(sty))
+            wm = np.concatenate([jac.T, y], axis=1)
+            cinv = np.zeros((wm.shape[1], wm.shape[1]))
+            cinv[:3, :3] = np.eye(3) / lam
+            cinv[3:, 3:] = n_mat
+        else:
+            wm, cinv = jac.T, np.eye(len(jac)) / lam
+        return -(g - wm @ np.linalg.solve(cinv + wm.T @ wm, wm.T @ g))
+
     def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
         if self._al is not None:
             res = self._al.solve(p, w0)
-            res.solver = "gauss-newton"
+            res.solver = self.name
             return res
         nlp = self.nlp
         t0 = time.perf_counter()
         lam = float(p[-1])
         w = np.zeros(nlp.w.numel()) if w0 is None else np.array(w0, dtype=float)
+        ys: list[np.ndarray] = []
+        ss: list[np.ndarray] = []
+        history: list[dict] = []
+
+        def evaluate(w: np.ndarray):
+            r, jac, kp, states = nlp.iterate_numeric(w, p)
+            return r.ravel(), jac, kp, states
+
+        r, jac, kp, states = evaluate(w)
         converged, msg, it = False, "max_iter reached", 0
         for it in range(1, self.max_iter + 1):  # noqa: B007 (it is reported after the loop)
-            r, jac = nlp.residual(w, p)
-            r, jac = np.asarray(r).ravel(), np.asarray(jac)
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
                 msg = "non-finite residual or Jacobian"
                 break
-            jjt = jac @ jac.T
-            grad = 2.0 * (w + lam * jac.T @ r)
-            if np.linalg.norm(grad, np.inf) <= self.tol:
-                converged, msg = True, "converged"
+            g = w + lam * jac.T @ r  # ∇V / 2
+            if 2.0 * np.linalg.norm(g, np.inf) <= self.tol:
+                converged, msg, it = True, "converged", it - 1
                 break
-            # (I + λ JᵀJ) Δ = −(w + λ Jᵀ r), by Woodbury with the 3 x 3 matrix I + λ J Jᵀ
-            rhs = -(w + lam * jac.T @ r)
-            step = rhs - lam * jac.T @ np.linalg.solve(np.eye(len(r)) + lam * jjt, jac @ rhs)
+            step = self._direction(g, jac, lam, ys, ss)
+            slope = float(g @ step)
+            if slope >= 0:  # the secant model is indefinite here: take the Gauss-Newton direction
+                ys.clear()
+                ss.clear()
+                step = self._direction(g, jac, lam, ys, ss)
+                slope = float(g @ step)
             v0 = float(w @ w + lam * r @ r)
-            slope = float(grad @ step)
             alpha = 1.0
             while alpha > 1e-8:
                 w_try = w + alpha * step
-                v = float(nlp.f(w_try, p))
-                if np.isfinite(v) and v <= v0 + 1e-4 * alpha * slope:
+                r_t, jac_t, kp_t, states_t = evaluate(w_try)
+                v = float(w_try @ w_try + lam * r_t @ r_t)
+                if np.isfinite(v) and v <= v0 + 2e-4 * alpha * slope:
                     break
                 alpha *= 0.5
             else:
                 msg = "line search failed"
                 break
-            w = w_try
-        return _finish(nlp, "gauss-newton", w, p, converged, it, t0, msg)
+            if self.memory:
+                self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t, jac_t, lam)
+            moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
+            history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
+                            "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
+            w, r, jac, kp, states = w_try, r_t, jac_t, kp_t, states_t
+            if self.stop == "practical" and moved < KEY_JOINT_TOL and np.linalg.norm(r) <= GOAL_TOL:
+                converged, msg = True, f"converged: key joints moved < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
+                break
+        res = _finish(nlp, self.name, w, p, converged, it, t0, msg, evaluated=(states, r))
+        res.extra["history"] = history
+        return res
+
+    def _update(self, ss: list, ys: list, s: np.ndarray, y: np.ndarray, jac: np.ndarray, lam: float) -> None:
+        """Add the pair (s, y) to the SR1 memory unless it is unstable (|sᵀ(y − S s)| too small)."""
+        if ys:
+            ym, sm = np.stack(ys, 1), np.stack(ss, 1)
+            sty = sm.T @ ym
+            n_mat = np.tril(sty, -1) + np.tril(sty, -1).T + np.diag(np.diag(sty))
+            try:
+                bs = ym @ np.linalg.solve(n_mat, ym.T @ s)
+            except np.linalg.LinAlgError:
+                ss.clear()
+                ys.clear()
+                bs = np.zeros_like(s)
+        else:
+            bs = np.zeros_like(s)
+        u = y - bs
+        if abs(float(s @ u)) <= 1e-8 * np.linalg.norm(s) * np.linalg.norm(u):
+            return
+        ss.append(s)
+        ys.append(y)
+        if len(ys) > self.memory:
+            del ss[0], ys[0]
 
 
 class NewtonKrylov:
@@ -272,6 +359,8 @@ class NlpsolSolver:
             plugin = "sqpmethod"
         else:
             raise ValueError(f"unknown nlpsol solver {name!r}")
+        if nlp.spec.formulation == "multiple" and name == "ipopt":
+            opts["hess_lag"] = nlp.hess_lag  # block-sparse, from one stage (CasADi's own takes minutes)
         self.solver = ca.nlpsol(f"goal_{name.replace('-', '_')}", plugin, nlp.nlp, opts)
 
     def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
@@ -325,6 +414,8 @@ def make_solver(nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, **kw):
         return NewtonKrylov(nlp, tol, **kw)
     if name == "gauss-newton":
         return GaussNewton(nlp, tol, **kw)
+    if name == "gauss-newton-sr1":
+        return GaussNewton(nlp, tol, **{"memory": SR1_MEMORY, **kw})
     if name == "scipy-lbfgsb":
         return ScipyLBFGSB(nlp, tol, **kw)
     if name in ("ipopt", "ipopt-lbfgs", "alpaqa", "sqpmethod"):
