@@ -29,7 +29,7 @@ from _goal_setup import (
 from trajopt_nlp import solvers
 from trajopt_nlp.nlp import ProblemSpec
 from trajopt_nlp.solvers import SOLVERS, make_solver
-from trajopt_nlp.torch_baseline import TorchLBFGS
+from trajopt_nlp.torch_baseline import TorchGaussNewton, TorchLBFGS
 
 pytestmark = pytest.mark.data
 
@@ -301,7 +301,7 @@ def reference(constraint: str) -> tuple[solvers.SolveResult, np.ndarray]:
 
 
 def _natural_formulation(name: str) -> str:
-    return "multiple" if name == "ipopt" else "single"  # as Predictor picks
+    return solvers.formulation_for(name)  # as Predictor picks
 
 
 def _check_same_optimum(res: solvers.SolveResult, constraint: str, what: str) -> None:
@@ -319,13 +319,14 @@ def _check_same_optimum(res: solvers.SolveResult, constraint: str, what: str) ->
     np.testing.assert_allclose(res.states, ref.states, atol=1e-5, err_msg=what)
 
 
-@pytest.mark.parametrize("name", [*SOLVERS, "torch-lbfgs"])
+@pytest.mark.parametrize("name", [*SOLVERS, "torch-lbfgs", "torch-gauss-newton"])
 def test_every_solver_reaches_the_same_optimum(name: str) -> None:
     ref = reference("penalty")[0]
     assert 0 < ref.goal_error < 0.01  # a reachable goal at λ = 1000
-    if name == "torch-lbfgs":
+    if name in ("torch-lbfgs", "torch-gauss-newton"):
         pr = solve_problem("single", "penalty")
-        res = TorchLBFGS(pr.model, skeleton(), pr.frame, T_SOLVE).solve(pr.canon, pr.goal, pr.lam)
+        cls = TorchLBFGS if name == "torch-lbfgs" else TorchGaussNewton
+        res = cls(pr.model, skeleton(), pr.frame, T_SOLVE).solve(pr.canon, pr.goal, pr.lam)
     else:
         res = solved(_natural_formulation(name), "penalty", name)
     _check_same_optimum(res, "penalty", name)
@@ -433,16 +434,17 @@ def test_unknown_solver_and_bad_spec_raise() -> None:
 
 
 # ============================================================================ structure-exploiting pieces
+@pytest.mark.parametrize("formulation", ["multiple", "ocp"])
 @pytest.mark.parametrize("constraint", ["penalty", "hard"])
-def test_stagewise_lagrangian_hessian_equals_casadi_hessian(constraint: str) -> None:
-    """The multiple-shooting hess_lag assembled from one stage equals CasADi's Hessian of the whole
-    Lagrangian (a learned metric with a ramp, so every cost block is non-trivial)."""
+def test_stagewise_lagrangian_hessian_equals_casadi_hessian(constraint: str, formulation: str) -> None:
+    """The hess_lag assembled from one stage equals CasADi's Hessian of the whole Lagrangian (a learned
+    metric with a ramp, so every cost block is non-trivial)."""
     from trajopt_nlp.metric import DeltaMetric, ProcessNoise
 
     rng = np.random.default_rng(0)
     a = rng.standard_normal((62, 62))
     metric = DeltaMetric.learned(ProcessNoise(a @ a.T / 62 + 1e-2 * np.eye(62), 0.0, 1, 1), 0.5)
-    pr = make_problem(make_model("damped", horizon=4), 4, "multiple", constraint, metric=metric)
+    pr = make_problem(make_model("damped", horizon=4), 4, formulation, constraint, metric=metric)
     nlp = pr.nlp
     x = nlp.initial_guess(pr.p) + 0.05 * rng.standard_normal(nlp.w.numel())
     lam_g = rng.standard_normal(nlp.ng)
@@ -451,8 +453,8 @@ def test_stagewise_lagrangian_hessian_equals_casadi_hessian(constraint: str) -> 
     ours = nlp.hess_lag(x, pr.p, 0.7, lam_g).full()
     assert np.abs(ref).max() > 1.0
     np.testing.assert_allclose(ours, ref, atol=1e-9 * np.abs(ref).max())
-    with pytest.raises(ValueError, match="multiple-shooting"):
-        make_problem(make_model("damped", horizon=4), 4).nlp.hess_lag
+    with pytest.raises(ValueError, match="multiple-shooting and ocp"):
+        _ = make_problem(make_model("damped", horizon=4), 4).nlp.hess_lag
 
 
 def test_buffered_function_equals_the_plain_call() -> None:
@@ -483,3 +485,25 @@ def test_practical_stop_ends_early_close_to_the_strict_optimum() -> None:
     assert np.max(np.linalg.norm(kp[0] - kp[1], axis=0)) < 1e-3
     with pytest.raises(ValueError, match="stop must be one of"):
         make_solver(pr.nlp, "gauss-newton", stop="soon")
+
+
+def test_torch_gauss_newton_takes_the_casadi_gauss_newton_steps() -> None:
+    """The same algorithm in torch autograd: the same iterates, so the benchmark's time ratio is per iteration."""
+    pr = solve_problem("single", "penalty")
+    ours = make_solver(pr.nlp, "gauss-newton", 1e-6).solve(pr.p)
+    theirs = TorchGaussNewton(pr.model, skeleton(), pr.frame, T_SOLVE, 1e-6).solve(pr.canon, pr.goal, pr.lam)
+    assert ours.status == theirs.status == "solved"
+    assert ours.iterations == theirs.iterations
+    np.testing.assert_allclose(theirs.w, ours.w, atol=1e-8)
+
+
+@pytest.mark.parametrize("name", ["ipopt", "fatrop"])
+def test_ocp_formulation_gives_the_single_shooting_optimum(name: str) -> None:
+    """The stage-wise ocp form (fatrop's structure; IPOPT with the stage-assembled Hessian) has the
+    single-shooting optimum, penalty and hard."""
+    for constraint in ("penalty", "hard"):
+        pr = solve_problem("ocp", constraint)
+        res = make_solver(pr.nlp, name, 1e-8).solve(pr.p)
+        _check_same_optimum(res, constraint, f"{name} ocp {constraint}")
+    with pytest.raises(ValueError, match="ocp"):
+        make_solver(solve_problem("single", "penalty").nlp, "fatrop")

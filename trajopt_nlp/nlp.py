@@ -12,6 +12,10 @@ exact first and second derivatives from CasADi:
 * ``multiple``: the fed-back states x̃_k and hidden states h_k are variables, the GRU cell is a
   constraint h_k = GRU(x̃_{k-1}, h_{k-1}) per step, and δ_k = x̃_k − x̃_{k-1} − W h_k − b is an
   explicit (linear) function of them. The Lagrangian Hessian is then block sparse.
+* ``ocp``: the optimal-control form that fatrop's structure detection reads. Stage k has the state
+  X_k = (x̃_k, h_k) and the control u_k (white, δ_{k+1} = s L u_k); the variables are declared
+  stage-wise (X_0, u_0, X_1, …, X_T), the constraints are X_0 = (x̃_0, h_0) and then
+  X_{k+1} = F(X_k, u_k) in order (and the hand goal at X_T for the hard constraint).
 
 δ lives in the model's normalised units (see :mod:`trajopt_nlp.model`) and ‖δ‖² is measured in a
 selectable metric (:mod:`trajopt_nlp.metric`): δ_k = L_k z_k, and the single-shooting variables are
@@ -30,7 +34,7 @@ import numpy as np
 from trajopt_nlp.kinematics import SymbolicKinematics
 from trajopt_nlp.metric import METRICS, DeltaMetric
 
-FORMULATIONS = ("single", "multiple")
+FORMULATIONS = ("single", "multiple", "ocp")
 CONSTRAINTS = ("penalty", "hard")
 
 
@@ -120,6 +124,20 @@ class GoalNLP:
             delta = metric.delta_sym(ca.reshape(w, d, self.T))
             s_n = self.rollout(h0, x0, delta)
             cost_delta = ca.sumsqr(w)
+        elif spec.formulation == "ocp":
+            nx = d + nh
+            w = ca.MX.sym("w", nx * (self.T + 1) + d * self.T)
+            stages = [w[k * (nx + d):k * (nx + d) + nx + d] for k in range(self.T)]
+            big_x = [st[:nx] for st in stages] + [w[self.T * (nx + d):]]
+            us = ca.horzcat(*[st[nx:] for st in stages])
+            delta = metric.delta_sym(us)
+            g_dyn = [big_x[0] - ca.vertcat(x0, h0)]
+            for k in range(self.T):
+                xn, hn = self.step(big_x[k][:d], big_x[k][d:])
+                g_dyn.append(big_x[k + 1] - ca.vertcat(xn + delta[:, k], hn))
+            g_dyn = ca.vertcat(*g_dyn)
+            s_n = ca.horzcat(*[bx[:d] for bx in big_x[1:]])
+            cost_delta = ca.sumsqr(us)
         else:
             w = ca.MX.sym("w", (d + nh) * self.T)
             xs = ca.reshape(w[:d * self.T], d, self.T)
@@ -182,57 +200,70 @@ class GoalNLP:
 
     @property
     def hess_lag(self) -> ca.Function:
-        """The exact Lagrangian Hessian of the multiple-shooting NLP, assembled from one stage's.
+        """The exact Lagrangian Hessian of the multiple-shooting or ocp NLP, assembled from one stage's.
 
-        ``(x, p, lam_f, lam_g) -> triu(∇²ₓ(lam_f f + lam_gᵀ g))`` in nlpsol's ``hess_lag`` form. Stage k
-        couples (x̃_{k-1}, h_{k-1}, x̃_k) through lam_f ‖W_k δ_k‖² − μ_kᵀ GRU_h(x̃_{k-1}, h_{k-1}) (the
-        rest of g is linear); its dense Hessian is built once, symbolically, on a single decoder step and
-        mapped over the steps, and the terminal goal term adds a block on x̃_T. CasADi's own Hessian of
-        the whole graph takes minutes to build here (and colours thousands of directions); this one is
-        the same matrix, block sparse, in seconds.
+        ``(x, p, lam_f, lam_g) -> triu(∇²ₓ(lam_f f + lam_gᵀ g))`` in nlpsol's ``hess_lag`` form. In
+        ``multiple``, stage k couples (x̃_{k-1}, h_{k-1}, x̃_k) through lam_f ‖W_k δ_k‖² − μ_kᵀ GRU_h(x̃_{k-1},
+        h_{k-1}); in ``ocp``, stage k is −μ_kᵀ F(X_k, u_k) on X_k plus lam_f ‖u_k‖² (the rest of g is
+        linear). Each stage's dense Hessian is built once, symbolically, on a single decoder step and
+        mapped over the steps; the goal term adds a block on x̃_T. CasADi's own Hessian of the whole
+        graph takes minutes to build here; this one is the same matrix, block sparse, in seconds.
         """
-        if self.spec.formulation != "multiple":
-            raise ValueError("hess_lag is the multiple-shooting formulation's")
+        if self.spec.formulation == "single":
+            raise ValueError("hess_lag is for the multiple-shooting and ocp formulations")
         if self._hess_lag is None:
             self._hess_lag = self._make_hess_lag()
         return self._hess_lag
 
     def _make_hess_lag(self) -> ca.Function:
         d, nh, T = self.d, self.nh, self.T
-        linv = ca.DM(np.linalg.inv(self.metric.factor))
-        c = 1.0 / self.metric.scales(T) ** 2  # cost_k = c_k ‖L⁻¹ δ_k‖²
-        xp, hp, xk, mu = ca.MX.sym("xp", d), ca.MX.sym("hp", nh), ca.MX.sym("xk", d), ca.MX.sym("mu", nh)
-        lf, ck = ca.MX.sym("lam_f"), ca.MX.sym("c")
-        x_next, h_next = self.step(xp, hp)
-        ell = lf * ck * ca.sumsqr(ca.mtimes(linv, xk - x_next)) - ca.dot(mu, h_next)
-        v = ca.vertcat(xp, hp, xk)
-        stage = ca.Function("stage_hess", [xp, hp, xk, mu, lf, ck], [ca.densify(ca.hessian(ell, v)[0])])
-        x, pp, lam_f, lam_g = (ca.MX.sym("x", self.w.numel()), ca.MX.sym("p", self.np), ca.MX.sym("lam_f"),
-                               ca.MX.sym("lam_g", self.ng))
-        xs = ca.reshape(x[:d * T], d, T)
-        hs = ca.reshape(x[d * T:], nh, T)
-        mus = ca.reshape(lam_g[:nh * T], nh, T)
+        nx = d + nh
         n = self.w.numel()
+        x, pp, lam_f, lam_g = (ca.MX.sym("x", n), ca.MX.sym("p", self.np), ca.MX.sym("lam_f"),
+                               ca.MX.sym("lam_g", self.ng))
+        xp, hp, mu_x, mu_h = ca.MX.sym("xp", d), ca.MX.sym("hp", nh), ca.MX.sym("mu_x", d), ca.MX.sym("mu_h", nh)
+        x_next, h_next = self.step(xp, hp)
         blocks = []
-        if T > 1:
-            hk = stage.map(T - 1)(xs[:, :-1], hs[:, :-1], xs[:, 1:], mus[:, 1:], lam_f, ca.DM(c[1:]).T)
-            for k in range(2, T + 1):  # stage k couples x̃_{k-1}, h_{k-1}, x̃_k
-                idx = np.concatenate([np.arange((k - 2) * d, (k - 1) * d),
-                                      d * T + np.arange((k - 2) * nh, (k - 1) * nh), np.arange((k - 1) * d, k * d)])
-                blocks.append((idx, hk[:, (k - 2) * (2 * d + nh):(k - 1) * (2 * d + nh)]))
-        # stage 1: x̃_0, h_0 are parameters, so only its δ cost on x̃_1 is curved
-        blocks.append((np.arange(0, d), lam_f * c[0] * 2 * ca.mtimes(linv.T, linv)))
+        if self.spec.formulation == "multiple":
+            linv = ca.DM(np.linalg.inv(self.metric.factor))
+            c = 1.0 / self.metric.scales(T) ** 2  # cost_k = c_k ‖L⁻¹ δ_k‖²
+            xk, lf, ck = ca.MX.sym("xk", d), ca.MX.sym("lam_f"), ca.MX.sym("c")
+            ell = lf * ck * ca.sumsqr(ca.mtimes(linv, xk - x_next)) - ca.dot(mu_h, h_next)
+            v = ca.vertcat(xp, hp, xk)
+            stage = ca.Function("stage_hess", [xp, hp, xk, mu_h, lf, ck], [ca.densify(ca.hessian(ell, v)[0])])
+            xs = ca.reshape(x[:d * T], d, T)
+            hs = ca.reshape(x[d * T:], nh, T)
+            mus = ca.reshape(lam_g[:nh * T], nh, T)
+            if T > 1:
+                hk = stage.map(T - 1)(xs[:, :-1], hs[:, :-1], xs[:, 1:], mus[:, 1:], lam_f, ca.DM(c[1:]).T)
+                for k in range(2, T + 1):  # stage k couples x̃_{k-1}, h_{k-1}, x̃_k
+                    idx = np.concatenate([np.arange((k - 2) * d, (k - 1) * d),
+                                          d * T + np.arange((k - 2) * nh, (k - 1) * nh), np.arange((k - 1) * d, k * d)])
+                    blocks.append((idx, hk[:, (k - 2) * (2 * d + nh):(k - 1) * (2 * d + nh)]))
+            # stage 1: x̃_0, h_0 are parameters, so only its δ cost on x̃_1 is curved
+            blocks.append((np.arange(0, d), lam_f * c[0] * 2 * ca.mtimes(linv.T, linv)))
+            last, nu = np.arange((T - 1) * d, T * d), lam_g[nh * T:]
+            x_t = xs[:, -1]
+        else:  # ocp: dyn_k = X_{k+1} - F(X_k, u_k), with F linear in u
+            ell = -(ca.dot(mu_x, x_next) + ca.dot(mu_h, h_next))
+            stage = ca.Function("stage_hess", [xp, hp, mu_x, mu_h],
+                                [ca.densify(ca.hessian(ell, ca.vertcat(xp, hp))[0])])
+            starts = np.arange(T) * (nx + d)
+            xk = ca.horzcat(*[x[b:b + nx] for b in starts])
+            mus = ca.reshape(lam_g[nx:nx * (T + 1)], nx, T)
+            hk = stage.map(T)(xk[:d, :], xk[d:, :], mus[:d, :], mus[d:, :])
+            for k, b in enumerate(starts):
+                blocks.append((np.arange(b, b + nx), hk[:, k * nx:(k + 1) * nx]))
+                blocks.append((np.arange(b + nx, b + nx + d), 2 * lam_f * ca.DM.eye(d)))
+            last, nu = T * (nx + d) + np.arange(d), lam_g[nx * (T + 1):]
+            x_t = x[T * (nx + d):T * (nx + d) + d]
         # the goal term on x̃_T
         s_t = ca.MX.sym("s_t", d)
         offset = pp[nh + d:nh + 2 * d]
         goal, lam = pp[nh + 2 * d:nh + 2 * d + 3], pp[nh + 2 * d + 3]
         r = self.hand((s_t + offset) * self.std + self.mean)[0] - goal
-        if self.spec.constraint == "penalty":
-            term = lam_f * lam * ca.sumsqr(r)
-        else:
-            term = ca.dot(lam_g[nh * T:], r)
-        h_term = ca.substitute(ca.hessian(term, s_t)[0], s_t, xs[:, -1])
-        blocks.append((np.arange((T - 1) * d, T * d), h_term))
+        term = lam_f * lam * ca.sumsqr(r) if self.spec.constraint == "penalty" else ca.dot(nu, r)
+        blocks.append((last, ca.substitute(ca.hessian(term, s_t)[0], s_t, x_t)))
         total = ca.MX(n, n)
         for idx, blk in blocks:
             m = len(idx)
@@ -256,13 +287,17 @@ class GoalNLP:
         if self.spec.formulation == "single":
             return np.zeros(self.d * self.T)
         h0, x0 = p[:self.nh], p[self.nh:self.nh + self.d]
-        xs, hs = [], []
+        xs, hs = [np.asarray(x0, dtype=float)], [np.asarray(h0, dtype=float)]
         x, h = ca.DM(x0), ca.DM(h0)
         for _ in range(self.T):
             x, h = self.step(x, h)
             xs.append(np.asarray(x).ravel())
             hs.append(np.asarray(h).ravel())
-        return np.concatenate([np.stack(xs, 1).ravel(order="F"), np.stack(hs, 1).ravel(order="F")])
+        if self.spec.formulation == "ocp":  # X_0, u_0 = 0, X_1, u_1 = 0, ..., X_T
+            zero = np.zeros(self.d)
+            return np.concatenate([np.concatenate([xs[k], hs[k], zero]) for k in range(self.T)]
+                                  + [np.concatenate([xs[-1], hs[-1]])])
+        return np.concatenate([np.stack(xs[1:], 1).ravel(order="F"), np.stack(hs[1:], 1).ravel(order="F")])
 
     def bounds_g(self) -> tuple[np.ndarray, np.ndarray]:
         return np.zeros(self.ng), np.zeros(self.ng)

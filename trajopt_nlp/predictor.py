@@ -21,18 +21,19 @@ from trajopt_nlp.export import decoder_carry, export_decoder
 from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics
 from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import GoalNLP, ProblemSpec
-from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SOLVERS, STOPS, SolveResult, make_solver
+from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SOLVERS, STOPS, SolveResult, formulation_for, make_solver
 
 #: Default goal weight λ (m⁻²), δ metric and its ramp (trajopt_nlp.metric), chosen on the train actors'
 #: reaches by table1.select_goal_config (benchmarks/results/goal_config_selection.json, see README).
 DEFAULT_LAMBDA = 1e5
 DEFAULT_METRIC = "diagonal"
 DEFAULT_RAMP = 1.0
-ALL_SOLVERS = (*SOLVERS, "torch-lbfgs")
+TORCH_SOLVERS = ("torch-lbfgs", "torch-gauss-newton")
+ALL_SOLVERS = (*SOLVERS, *TORCH_SOLVERS)
 DEFAULT_SOLVER = "gauss-newton"
 DEFAULT_STOP = "practical"
 #: The solvers that take a stopping rule (the others stop at their first-order tolerance).
-STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1")
+STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "torch-gauss-newton")
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
 MAX_BASE_SPEED = 2.0  # m/s
 
@@ -159,6 +160,11 @@ class Predictor:
 
                 self._solvers[key] = TorchLBFGS(self.model, skeleton, spec.frame, spec.horizon, tol,
                                                 metric=self.metric(spec.metric, spec.ramp))
+            elif name == "torch-gauss-newton":
+                from trajopt_nlp.torch_baseline import TorchGaussNewton
+
+                self._solvers[key] = TorchGaussNewton(self.model, skeleton, spec.frame, spec.horizon, tol,
+                                                      metric=self.metric(spec.metric, spec.ramp), stop=stop)
             else:
                 kw = {"stop": stop} if name in STOP_RULE_SOLVERS else {}
                 self._solvers[key] = make_solver(self.problem(skeleton, spec), name, tol, **kw)
@@ -264,16 +270,14 @@ class Predictor:
         if stop not in STOPS:
             raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
         if formulation is None:
-            # IPOPT's exact Hessian is sparse only with multiple shooting; sqpmethod finds a wrong local
-            # minimum there (tests/test_nlp.py), so it stays on single shooting
-            formulation = "multiple" if solver == "ipopt" else "single"
+            formulation = formulation_for(solver)
         spec = ProblemSpec(steps, frame, formulation, constraint, metric or self.default_metric,
                            DEFAULT_RAMP if ramp is None else float(ramp))
         goal_c = base.point_to_canonical(goal)
         solv = self.solver(skeleton, spec, solver, tol, stop)
-        if solver == "torch-lbfgs":
+        if solver in TORCH_SOLVERS:
             if constraint != "penalty" or warm_start is not None:
-                raise ValueError("torch-lbfgs solves the penalty problem only, from δ = 0")
+                raise ValueError(f"{solver} solves the penalty problem only, from δ = 0")
             res: SolveResult = solv.solve(canon, goal_c, lam)
         else:
             nlp = self.problem(skeleton, spec)

@@ -33,10 +33,19 @@ import numpy as np
 
 from trajopt_nlp.nlp import GoalNLP
 
-SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "ipopt", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod")
+SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "ipopt", "fatrop", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa",
+           "sqpmethod")
 DEFAULT_TOL = 1e-6
 GOAL_TOL = 0.01  # m: the goal counts as reached below this
 SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1
+
+
+def formulation_for(solver: str) -> str:
+    """The formulation a solver runs on by default: IPOPT's exact Hessian is block sparse only with
+    multiple shooting, fatrop reads the stage structure of the ``ocp`` form, and everything else
+    (sqpmethod included: on multiple shooting it finds another local minimum, tests/test_nlp.py)
+    runs on single shooting."""
+    return {"ipopt": "multiple", "fatrop": "ocp"}.get(solver, "single")
 
 
 @dataclass
@@ -346,6 +355,12 @@ class NlpsolSolver:
             if name == "ipopt-lbfgs":
                 opts["ipopt.hessian_approximation"] = "limited-memory"
             plugin = "ipopt"
+        elif name == "fatrop":
+            if nlp.spec.formulation != "ocp":
+                raise ValueError("fatrop needs the stage-wise 'ocp' formulation")
+            opts = {"structure_detection": "auto", "equality": [True] * nlp.ng, "print_time": verbose,
+                    "fatrop": {"tol": tol, "max_iter": max_iter, "print_level": 10 if verbose else 0}}
+            plugin = "fatrop"
         elif name == "alpaqa":
             opts = {"alpaqa.alm.tolerance": tol, "alpaqa.alm.dual_tolerance": tol, "alpaqa.alm.max_iter": max_iter,
                     "print_time": verbose}
@@ -359,7 +374,7 @@ class NlpsolSolver:
             plugin = "sqpmethod"
         else:
             raise ValueError(f"unknown nlpsol solver {name!r}")
-        if nlp.spec.formulation == "multiple" and name == "ipopt":
+        if nlp.spec.formulation != "single" and name == "ipopt":
             opts["hess_lag"] = nlp.hess_lag  # block-sparse, from one stage (CasADi's own takes minutes)
         self.solver = ca.nlpsol(f"goal_{name.replace('-', '_')}", plugin, nlp.nlp, opts)
 
@@ -418,6 +433,6 @@ def make_solver(nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, **kw):
         return GaussNewton(nlp, tol, **{"memory": SR1_MEMORY, **kw})
     if name == "scipy-lbfgsb":
         return ScipyLBFGSB(nlp, tol, **kw)
-    if name in ("ipopt", "ipopt-lbfgs", "alpaqa", "sqpmethod"):
+    if name in ("ipopt", "ipopt-lbfgs", "fatrop", "alpaqa", "sqpmethod"):
         return NlpsolSolver(nlp, name, tol, **kw)
     raise ValueError(f"unknown solver {name!r}; choose one of {SOLVERS} or 'torch-lbfgs'")
