@@ -484,3 +484,31 @@ def test_online_predictor_replays_a_clip_frame_by_frame(pred: Predictor, uncondi
     np.testing.assert_allclose(online.last.key_joints["right_wrist"], direct.key_joints["right_wrist"], atol=1e-3)
     with pytest.raises(ValueError, match="one state"):
         online.update(frames[:2])
+
+
+# ============================================================================ batches
+@pytest.mark.parametrize("min_active", [0, 100])
+def test_predict_batch_equals_one_at_a_time(pred: Predictor, unconditioned, monkeypatch, min_active: int) -> None:
+    """B windows in one call (torch, matrix-matrix) give the sequential predictions; with a large
+    hand-over threshold every window is finished by the single-window solver instead."""
+    import trajopt_nlp.predictor as predictor_module
+
+    monkeypatch.setattr(predictor_module, "BATCH_MIN_ACTIVE", min_active)
+    starts = (START, START + 3, START + 6, START + 9)
+    obs = np.stack([window(s) for s in starts])
+    goals = []
+    for o in obs:
+        gru = pred.predict(o, horizon_s=HORIZON_S)
+        goals.append(gru.key_joints["right_wrist"][-1] + SHIFT_W)
+    goals = np.stack(goals)
+    batch = pred.predict_batch(obs, goals, horizon_s=HORIZON_S, stop="strict")
+    for o, g, b in zip(obs, goals, batch, strict=True):
+        one = pred.predict(o, goal=g, horizon_s=HORIZON_S, stop="strict")
+        assert b.status == one.status == "solved", (b.message, one.message)
+        assert b.cost == pytest.approx(one.cost, rel=1e-5)
+        for k in one.key_joints:
+            np.testing.assert_allclose(b.key_joints[k], one.key_joints[k], atol=1e-4)
+        np.testing.assert_allclose(b.gru_states, one.gru_states, atol=1e-9)
+    assert ("gauss-newton-adaptive" in batch[0].solver) == (min_active > len(obs))
+    with pytest.raises(ValueError, match="goals must be"):
+        pred.predict_batch(obs, goals[:-1], horizon_s=HORIZON_S)

@@ -30,10 +30,13 @@ DEFAULT_METRIC = "diagonal"
 DEFAULT_RAMP = 1.0
 TORCH_SOLVERS = ("torch-lbfgs", "torch-gauss-newton")
 ALL_SOLVERS = (*SOLVERS, *TORCH_SOLVERS)
-DEFAULT_SOLVER = "gauss-newton"
+DEFAULT_SOLVER = "gauss-newton-adaptive"
 DEFAULT_STOP = "practical"
+#: predict_batch hands the windows still iterating to the single-window solver below this many: one torch
+#: evaluation of a few windows costs about as much as of many (measured: 17 ms for 1, 29 ms for 16)
+BATCH_MIN_ACTIVE = 8
 #: The solvers that take a stopping rule (the others stop at their first-order tolerance).
-STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "torch-gauss-newton")
+STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "torch-gauss-newton")
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
 MAX_BASE_SPEED = 2.0  # m/s
 
@@ -91,6 +94,22 @@ class Prediction:
             gru_end = self.gru_key_joints[self.hand_frame][-1]
             lines.append(f"unconditioned GRU {self.hand_frame} error: {np.linalg.norm(gru_end - self.goal):.4f} m")
         return "\n".join(lines)
+
+
+@dataclass
+class _Window:
+    """One observed window, ready to solve: canonical frame, encoder output, the GRU's own prediction."""
+
+    states: np.ndarray  # [t, D] world frame, the last observed_frames
+    skeleton: Skeleton
+    steps: int
+    base: BaseFrame
+    canon: np.ndarray  # [t, D] canonical frame
+    h0: np.ndarray  # decoder carry
+    x0: np.ndarray  # decoder start (network units)
+    offset: np.ndarray
+    gru_states: np.ndarray  # [steps, D] world frame
+    gru_key_joints: dict[str, np.ndarray]
 
 
 class Predictor:
@@ -237,38 +256,11 @@ class Predictor:
         time) to start the single-shooting solvers from, instead of δ = 0 (the GRU's prediction).
         """
         t_start = time.perf_counter()
-        states, skeleton = self._observed(observed, skeleton)
-        steps = int(round(horizon_s * self.fps))
-        if steps < 1:
-            raise ValueError(f"horizon_s={horizon_s} is shorter than one frame at {self.fps} Hz")
-        base = BaseFrame.of_state(states[-1], self.model.cfg.canonical)
-        canon = base.to_canonical(states)
-        with torch.no_grad():
-            h, x0_t, off_t, xp_t = self.model.prepare(torch.as_tensor(canon)[None])
-            h0 = decoder_carry(self.model, h, xp_t)[0].numpy()
-            x0, offset = x0_t[0].numpy(), off_t[0].numpy()
-            gru_c = self.model.denormalize(self.model.decode(h, x0_t, steps, None, xp_t) + off_t[:, None])[0].numpy()
-        gru_w = base.to_world(np.concatenate([canon[-1:], gru_c]))[1:]
-        gru_kj = self.key_joint_positions(skeleton, gru_w)
+        (win,) = self._windows([observed], skeleton, horizon_s)
         if goal is None:
-            return Prediction(self.fps, gru_w, gru_w, gru_kj, gru_kj)
-
-        goal = np.asarray(goal, dtype=float).ravel()
-        if goal.shape != (3,) or not np.all(np.isfinite(goal)):
-            raise ValueError(f"goal must be 3 finite numbers (x, y, z in metres), got {goal}")
-        if not (np.isfinite(lam) and lam > 0):
-            raise ValueError(f"lam must be a positive number, got {lam}")
-        if frame is None:
-            if hand not in HAND_FRAMES:
-                raise ValueError(f"hand must be one of {sorted(HAND_FRAMES)}, got {hand!r}")
-            frame = HAND_FRAMES[hand]
-        km, _ = self.kinematics(skeleton)
-        if not km.has_frame(frame):
-            raise ValueError(f"frame {frame!r} does not exist on skeleton {skeleton.name!r}")
-        if solver not in ALL_SOLVERS:
-            raise ValueError(f"unknown solver {solver!r}; choose one of {ALL_SOLVERS}")
-        if stop not in STOPS:
-            raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
+            return Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints, win.gru_key_joints)
+        goal, frame = self._goal_and_frame(goal, hand, frame, win.skeleton, lam, solver, stop)
+        steps, skeleton, base, canon = win.steps, win.skeleton, win.base, win.canon
         if formulation is None:
             formulation = formulation_for(solver)
         spec = ProblemSpec(steps, frame, formulation, constraint, metric or self.default_metric,
@@ -289,8 +281,107 @@ class Predictor:
                     raise ValueError(f"warm_start must be a finite δ of shape ({steps}, {nlp.d}) for a "
                                      f"single-shooting solver, got {warm_start.shape} with {formulation!r}")
                 w0 = nlp.metric.whiten(warm_start).ravel()
-            res = solv.solve(nlp.parameters(h0, x0, goal_c, lam, offset), w0)
-        states_w = base.to_world(np.concatenate([canon[-1:], res.states]))[1:]
+            res = solv.solve(nlp.parameters(win.h0, win.x0, goal_c, lam, win.offset), w0)
+        return self._prediction(win, res, goal, frame, solver, horizon_s, goal_tol, time.perf_counter() - t_start)
+
+    def predict_batch(self, observed: list[Motion | np.ndarray] | np.ndarray, goals: np.ndarray, hand: str = "right",
+                      frame: str | None = None, lam: float = DEFAULT_LAMBDA, horizon_s: float = 1.0,
+                      skeleton: Skeleton | None = None, tol: float = DEFAULT_TOL, goal_tol: float = GOAL_TOL,
+                      metric: str | None = None, ramp: float | None = None, stop: str = DEFAULT_STOP,
+                      max_iter: int = 100) -> list[Prediction]:
+        """Goal-conditioned predictions of B windows (or of one window for B goals) in one call.
+
+        ``observed``: B windows ([B, t, D] states on ``skeleton``, or a list of states / Motions of one
+        skeleton); ``goals`` [B, 3] (world frame). The encoder, the unconditioned decoder and the
+        solver (Gauss–Newton in torch, :meth:`TorchGaussNewton.solve_batch`) run on the whole batch,
+        so the GRU's products are matrix–matrix ones; each window keeps its own iterations and
+        stopping test, and gets the same statuses and checks as :meth:`predict`. Penalty problem only.
+        """
+        from trajopt_nlp.torch_baseline import TorchGaussNewton
+
+        t_start = time.perf_counter()
+        wins = self._windows(list(observed), skeleton, horizon_s)
+        goals = np.asarray(goals, dtype=float)
+        if goals.shape != (len(wins), 3):
+            raise ValueError(f"goals must be [{len(wins)}, 3] (one per window), got {goals.shape}")
+        if len({id(w.skeleton) for w in wins}) != 1:
+            raise ValueError("a batch shares one skeleton")
+        checked = [self._goal_and_frame(g, hand, frame, wins[0].skeleton, lam, "torch-gauss-newton", stop)
+                   for g in goals]
+        frame = checked[0][1]
+        spec = ProblemSpec(wins[0].steps, frame, "single", "penalty", metric or self.default_metric,
+                           DEFAULT_RAMP if ramp is None else float(ramp))
+        key = ("batch", id(wins[0].skeleton), spec, tol, stop, max_iter)
+        if key not in self._solvers:
+            self._solvers[key] = TorchGaussNewton(self.model, wins[0].skeleton, frame, spec.horizon, tol, max_iter,
+                                                  self.metric(spec.metric, spec.ramp), stop)
+        goals_c = np.stack([w.base.point_to_canonical(g) for w, (g, _) in zip(wins, checked, strict=True)])
+        results = self._solvers[key].solve_batch(np.stack([w.canon for w in wins]), goals_c, lam, BATCH_MIN_ACTIVE)
+        # the last few windows are cheaper one at a time: finish them with the single-window solver
+        finish = self.solver(wins[0].skeleton, spec, "gauss-newton-adaptive", tol, stop)
+        nlp = self.problem(wins[0].skeleton, spec)
+        for i, r in enumerate(results):
+            if r.message == "unfinished":
+                w = wins[i]
+                done = finish.solve(nlp.parameters(w.h0, w.x0, goals_c[i], lam, w.offset), r.w)
+                done.iterations += r.iterations
+                done.solver = "torch-gauss-newton + gauss-newton-adaptive"
+                results[i] = done
+        per = (time.perf_counter() - t_start) / len(wins)
+        return [self._prediction(w, r, g, frame, r.solver, horizon_s, goal_tol, per)
+                for w, r, (g, _) in zip(wins, results, checked, strict=True)]
+
+    # -- the stages of a prediction ------------------------------------------------------------
+    def _windows(self, observed: list, skeleton: Skeleton | None, horizon_s: float) -> list[_Window]:
+        """Validate each observed window, map it to its canonical frame, and run the encoder and the
+        unconditioned decoder on all of them at once."""
+        steps = int(round(horizon_s * self.fps))
+        if steps < 1:
+            raise ValueError(f"horizon_s={horizon_s} is shorter than one frame at {self.fps} Hz")
+        if not observed:
+            raise ValueError("no observed window")
+        checked = [self._observed(o, skeleton) for o in observed]
+        if len({len(st) for st, _ in checked}) != 1:
+            raise ValueError("the observed windows of a batch must have the same length")
+        bases = [BaseFrame.of_state(st[-1], self.model.cfg.canonical) for st, _ in checked]
+        canon = np.stack([b.to_canonical(st) for b, (st, _) in zip(bases, checked, strict=True)])
+        with torch.no_grad():
+            h, x0_t, off_t, xp_t = self.model.prepare(torch.as_tensor(canon))
+            h0 = decoder_carry(self.model, h, xp_t).numpy()
+            gru_c = self.model.denormalize(self.model.decode(h, x0_t, steps, None, xp_t) + off_t[:, None]).numpy()
+        out = []
+        for i, ((st, sk), base) in enumerate(zip(checked, bases, strict=True)):
+            gru_w = base.to_world(np.concatenate([canon[i, -1:], gru_c[i]]))[1:]
+            out.append(_Window(st, sk, steps, base, canon[i], h0[i], x0_t[i].numpy(), off_t[i].numpy(), gru_w,
+                               self.key_joint_positions(sk, gru_w)))
+        return out
+
+    def _goal_and_frame(self, goal, hand: str, frame: str | None, skeleton: Skeleton, lam: float, solver: str,
+                        stop: str) -> tuple[np.ndarray, str]:
+        goal = np.asarray(goal, dtype=float).ravel()
+        if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+            raise ValueError(f"goal must be 3 finite numbers (x, y, z in metres), got {goal}")
+        if not (np.isfinite(lam) and lam > 0):
+            raise ValueError(f"lam must be a positive number, got {lam}")
+        if frame is None:
+            if hand not in HAND_FRAMES:
+                raise ValueError(f"hand must be one of {sorted(HAND_FRAMES)}, got {hand!r}")
+            frame = HAND_FRAMES[hand]
+        km, _ = self.kinematics(skeleton)
+        if not km.has_frame(frame):
+            raise ValueError(f"frame {frame!r} does not exist on skeleton {skeleton.name!r}")
+        if solver not in ALL_SOLVERS:
+            raise ValueError(f"unknown solver {solver!r}; choose one of {ALL_SOLVERS}")
+        if stop not in STOPS:
+            raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
+        return goal, frame
+
+    def _prediction(self, win: _Window, res: SolveResult, goal: np.ndarray, frame: str, solver: str,
+                    horizon_s: float, goal_tol: float, predict_s: float) -> Prediction:
+        """The world-frame prediction of a solve, with the one status rule and the plausibility check."""
+        skeleton = win.skeleton
+        km, _ = self.kinematics(skeleton)
+        states_w = win.base.to_world(np.concatenate([win.canon[-1:], res.states]))[1:]
         kj = self.key_joint_positions(skeleton, states_w)
         err = float(np.linalg.norm(kj[frame][-1] - goal)) if frame in kj else res.goal_error
         status = res.status_at(err, goal_tol)
@@ -298,13 +389,13 @@ class Predictor:
         if status == "goal_not_reached":
             msg = f"best effort: the hand ends {err:.3f} m from the goal (tolerance {goal_tol} m); " + msg
         reach = self.plausible_reach(skeleton, horizon_s)
-        dist = float(np.linalg.norm(goal - km.frame_positions(states[-1:], [frame])[0, 0]))
+        dist = float(np.linalg.norm(goal - km.frame_positions(win.states[-1:], [frame])[0, 0]))
         if dist > reach:
             # reaching it needs an implausible motion even if the optimiser "solves" it (hard constraint)
             status = "goal_unreachable"
             msg = (f"the goal is {dist:.2f} m from the hand, more than a plausible {reach:.2f} m in {horizon_s:g} s "
                    f"(arm span + {MAX_BASE_SPEED} m/s of walking); best effort returned, hand ends {err:.3f} m "
                    f"from the goal; solver: {res.status}, {msg}")
-        return Prediction(self.fps, states_w, gru_w, kj, gru_kj, goal, frame, res.delta, res.cost, err,
-                          res.iterations, res.wall_time_s, status, solver, msg,
-                          {"predict_s": time.perf_counter() - t_start, **res.extra})
+        return Prediction(self.fps, states_w, win.gru_states, kj, win.gru_key_joints, goal, frame, res.delta, res.cost,
+                          err, res.iterations, res.wall_time_s, status, solver, msg,
+                          {"predict_s": predict_s, **res.extra})

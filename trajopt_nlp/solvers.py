@@ -33,11 +33,12 @@ import numpy as np
 
 from trajopt_nlp.nlp import GoalNLP
 
-SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "ipopt", "fatrop", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa",
-           "sqpmethod")
+SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "ipopt", "fatrop", "ipopt-lbfgs",
+           "scipy-lbfgsb", "alpaqa", "sqpmethod")
 DEFAULT_TOL = 1e-6
 GOAL_TOL = 0.01  # m: the goal counts as reached below this
-SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1
+SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1 and -adaptive
+SLOW_RATE = 0.5  # gauss-newton-adaptive turns the secant term on when moves shrink by less than this
 
 
 def formulation_for(solver: str) -> str:
@@ -133,13 +134,14 @@ class GaussNewton:
     """
 
     def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 100, memory: int = 0,
-                 stop: str = "strict") -> None:
+                 stop: str = "strict", adaptive: bool = False) -> None:
         if nlp.spec.formulation != "single":
             raise ValueError("gauss-newton works on the single-shooting formulation")
         if stop not in STOPS:
             raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
         self.nlp, self.tol, self.max_iter, self.memory, self.stop = nlp, tol, max_iter, int(memory), stop
-        self.name = "gauss-newton-sr1" if self.memory else "gauss-newton"
+        self.adaptive = bool(adaptive) and self.memory > 0
+        self.name = "gauss-newton-adaptive" if self.adaptive else "gauss-newton-sr1" if self.memory else "gauss-newton"
         # the hard constraint: an augmented Lagrangian whose inner step is one preconditioned CG
         # iteration, i.e. the Gauss-Newton direction with its length from the exact curvature (one
         # Hessian-vector product per step); plain Gauss-Newton SQP zig-zags without converging here
@@ -178,6 +180,7 @@ class GaussNewton:
 
         r, jac, kp, states = evaluate(w)
         converged, msg, it = False, "max_iter reached", 0
+        use_secant = self.memory > 0 and not self.adaptive
         for it in range(1, self.max_iter + 1):  # noqa: B007 (it is reported after the loop)
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
                 msg = "non-finite residual or Jacobian"
@@ -186,7 +189,12 @@ class GaussNewton:
             if 2.0 * np.linalg.norm(g, np.inf) <= self.tol:
                 converged, msg, it = True, "converged", it - 1
                 break
-            step = self._direction(g, jac, lam, ys, ss)
+            if self.adaptive and not use_secant and len(history) >= 3:
+                # Gauss-Newton converges linearly at a rate set by the curvature it drops: once the key
+                # joints' moves shrink by less than SLOW_RATE twice in a row, use the secant estimate of it
+                m = [h["key_joint_move_m"] for h in history[-3:]]
+                use_secant = m[1] > SLOW_RATE * m[0] and m[2] > SLOW_RATE * m[1]
+            step = self._direction(g, jac, lam, ys if use_secant else [], ss)
             slope = float(g @ step)
             if slope >= 0:  # the secant model is indefinite here: take the Gauss-Newton direction
                 ys.clear()
@@ -431,6 +439,8 @@ def make_solver(nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, **kw):
         return GaussNewton(nlp, tol, **kw)
     if name == "gauss-newton-sr1":
         return GaussNewton(nlp, tol, **{"memory": SR1_MEMORY, **kw})
+    if name == "gauss-newton-adaptive":
+        return GaussNewton(nlp, tol, **{"memory": SR1_MEMORY, "adaptive": True, **kw})
     if name == "scipy-lbfgsb":
         return ScipyLBFGSB(nlp, tol, **kw)
     if name in ("ipopt", "ipopt-lbfgs", "fatrop", "alpaqa", "sqpmethod"):

@@ -96,6 +96,10 @@ class TorchGaussNewton:
     Per iterate: one decoder rollout and FK in torch, and the 3 x (T·D) Jacobian of the hand
     residual from three backward passes. The step solves (I + λJᵀJ) Δ = −(z + λJᵀr) by Woodbury,
     the line search is Armijo's, and the stopping rules are the same (``stop``).
+
+    :meth:`solve_batch` solves B independent windows (or goals) at once: every tensor carries the
+    batch, so the GRU's products are matrix–matrix ones, and each window keeps its own step length,
+    stopping test and iteration count (a finished window is frozen while the others go on).
     """
 
     def __init__(self, model: MotionGRU, skeleton: Skeleton, frame: str, horizon: int, tol: float = 1e-6,
@@ -113,63 +117,117 @@ class TorchGaussNewton:
         self.factors = torch.as_tensor(metric.stacked(horizon))
 
     def solve(self, observed: np.ndarray, goal: np.ndarray, lam: float) -> SolveResult:
+        obs, goals = np.asarray(observed, dtype=float)[None], np.asarray(goal, dtype=float)[None]
+        return self.solve_batch(obs, goals, lam)[0]
+
+    def solve_batch(self, observed: np.ndarray, goals: np.ndarray, lam: float,
+                    min_active: int = 0) -> list[SolveResult]:
+        """Windows ``observed`` [B, t, D] and ``goals`` [B, 3] (canonical frame); one result per window.
+
+        With ``min_active`` > 0 the batch stops once fewer windows than that are still iterating (a
+        batch of a few costs as much as a batch of many); those come back with ``message``
+        "unfinished" and their last iterate, for a single-window solver to finish.
+        """
         from trajopt_nlp.solvers import GOAL_TOL, KEY_JOINT_TOL
 
         t0 = time.perf_counter()
-        m = self.model
-        obs = torch.as_tensor(np.asarray(observed, dtype=float))[None]
-        goal_t = torch.as_tensor(np.asarray(goal, dtype=float))
+        m, T = self.model, self.T
+        obs = torch.as_tensor(np.asarray(observed, dtype=float))
+        goal_t = torch.as_tensor(np.asarray(goals, dtype=float))
+        if obs.ndim != 3 or goal_t.shape != (obs.shape[0], 3):
+            raise ValueError(f"observed must be [B, t, D] and goals [B, 3], got {tuple(obs.shape)}, "
+                             f"{tuple(goal_t.shape)}")
+        b, d = obs.shape[0], m.cfg.state_dim
         with torch.no_grad():
             h, x0, offset, x_prev = m.prepare(obs)
-        d = m.cfg.state_dim
 
-        def rollout(z: torch.Tensor) -> torch.Tensor:
-            delta = torch.einsum("kij,kj->ki", self.factors, z.reshape(self.T, d))
-            return m.denormalize(m.decode(h, x0, self.T, delta[None], x_prev) + offset[:, None])[0]
+        def evaluate(z: torch.Tensor, idx: torch.Tensor):
+            """(r, J, states) of the windows ``idx`` at their variables ``z`` [len(idx), T·D]."""
+            z = z.detach().requires_grad_(True)
+            delta = torch.einsum("kij,bkj->bki", self.factors, z.view(len(idx), T, d))
+            xp = None if x_prev is None else x_prev[idx]
+            states = m.denormalize(m.decode(h[:, idx], x0[idx], T, delta, xp) + offset[idx, None])
+            r = self.fk.position(states[:, -1], self.frame) - goal_t[idx]
+            jac = torch.stack([torch.autograd.grad(r[:, i].sum(), z, retain_graph=i < 2)[0] for i in range(3)], 1)
+            return r.detach(), jac, states.detach()
 
-        def evaluate(z: torch.Tensor, jacobian: bool):
-            z = z.detach().requires_grad_(jacobian)
-            states = rollout(z)
-            r = self.fk.position(states[-1], self.frame) - goal_t
-            jac = torch.stack([torch.autograd.grad(r[i], z, retain_graph=i < 2)[0] for i in range(3)]) \
-                if jacobian else None
+        def key_points(states: torch.Tensor) -> torch.Tensor:
             with torch.no_grad():
-                kp = self.fk.positions(states, self.key_frames)
-            return r.detach(), jac, kp, states.detach()
+                return self.fk.positions(states, self.key_frames)
 
-        z = torch.zeros(self.T * d, dtype=torch.float64)
-        r, jac, kp, states = evaluate(z, True)
-        converged, msg, it = False, "max_iter reached", 0
-        for it in range(1, self.max_iter + 1):  # noqa: B007 (it is reported after the loop)
-            g = z + lam * jac.T @ r
-            if 2.0 * float(g.abs().max()) <= self.tol:
-                converged, msg, it = True, "converged", it - 1
+        z = torch.zeros(b, T * d, dtype=torch.float64)
+        r, jac, states = evaluate(z, torch.arange(b))
+        kp = key_points(states)
+        done = torch.zeros(b, dtype=torch.bool)
+        converged = torch.zeros(b, dtype=torch.bool)
+        iters = torch.zeros(b, dtype=torch.long)
+        msgs = ["max_iter reached"] * b
+        eye = torch.eye(3, dtype=torch.float64)
+        for _ in range(self.max_iter):
+            g = z + lam * torch.einsum("bin,bi->bn", jac, r)
+            strict = 2.0 * g.abs().amax(dim=1) <= self.tol
+            for i in torch.nonzero(strict & ~done).ravel().tolist():
+                msgs[i] = "converged"
+            converged |= strict & ~done
+            done |= strict
+            if bool(done.all()):
                 break
-            small = torch.eye(3, dtype=torch.float64) / lam + jac @ jac.T
-            step = -(g - jac.T @ torch.linalg.solve(small, jac @ g))
-            slope = float(g @ step)
-            v0 = float(z @ z + lam * r @ r)
-            alpha = 1.0
-            while alpha > 1e-8:
-                z_try = z + alpha * step
-                r_t, jac_t, kp_t, states_t = evaluate(z_try, True)
-                v = float(z_try @ z_try + lam * r_t @ r_t)
-                if np.isfinite(v) and v <= v0 + 2e-4 * alpha * slope:
-                    break
-                alpha *= 0.5
-            else:
-                msg = "line search failed"
+            small = eye / lam + jac @ jac.transpose(1, 2)
+            jg = torch.einsum("bin,bn->bi", jac, g)
+            step = -(g - torch.einsum("bin,bi->bn", jac, torch.linalg.solve(small, jg)))
+            step[done] = 0.0
+            slope = (g * step).sum(1)
+            v0 = (z * z).sum(1) + lam * (r * r).sum(1)
+            alpha = torch.ones(b, dtype=torch.float64)
+            accepted = done.clone()
+            z_new, r_new, jac_new, st_new = z.clone(), r.clone(), jac.clone(), states.clone()
+            while not bool(accepted.all()) and float(alpha[~accepted].max()) > 1e-8:
+                idx = torch.nonzero(~accepted).ravel()  # only the windows still searching are evaluated
+                z_try = z[idx] + alpha[idx, None] * step[idx]
+                r_t, jac_t, st_t = evaluate(z_try, idx)
+                v = (z_try * z_try).sum(1) + lam * (r_t * r_t).sum(1)
+                ok = torch.isfinite(v) & (v <= v0[idx] + 2e-4 * alpha[idx] * slope[idx])
+                sel = idx[ok]
+                z_new[sel], r_new[sel], jac_new[sel], st_new[sel] = z_try[ok], r_t[ok], jac_t[ok], st_t[ok]
+                accepted[sel] = True
+                alpha = torch.where(accepted, alpha, 0.5 * alpha)
+            failed = ~accepted
+            for i in torch.nonzero(failed).ravel().tolist():
+                msgs[i] = "line search failed"
+            done |= failed
+            iters += (~done).long()
+            z, r, jac, states = z_new, r_new, jac_new, st_new
+            if self.stop == "practical":
+                near = ~done & (r.norm(dim=1) <= GOAL_TOL)  # only these can stop, so only their FK is needed
+                kp_new = kp.clone()
+                if bool(near.any()):
+                    kp_new[near] = key_points(states[near])
+                    moved = (kp_new[near] - kp[near]).norm(dim=-1).amax(dim=(1, 2))
+                    stop_now = torch.zeros(b, dtype=torch.bool)
+                    stop_now[near] = moved < KEY_JOINT_TOL
+                    for i in torch.nonzero(stop_now).ravel().tolist():
+                        msgs[i] = f"converged: key joints moved < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
+                    converged |= stop_now
+                    done |= stop_now
+                # a window away from the goal keeps older key joints: when it gets near, its first comparison
+                # spans several iterates (moves more), so it can only stop later, never earlier
+                kp = kp_new
+            if bool(done.all()):
                 break
-            moved = float((kp_t - kp).norm(dim=-1).max())
-            z, r, jac, kp, states = z_try, r_t, jac_t, kp_t, states_t
-            if self.stop == "practical" and moved < KEY_JOINT_TOL and float(r.norm()) <= GOAL_TOL:
-                converged, msg = True, f"converged: key joints moved < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
+            if int((~done).sum()) < min_active:
+                for i in torch.nonzero(~done).ravel().tolist():
+                    msgs[i] = "unfinished"
                 break
-        zz = z.reshape(self.T, d)
-        delta = torch.einsum("kij,kj->ki", self.factors, zz).numpy()
-        v = float(z @ z + lam * r @ r)
-        err = float(r.norm())
-        res = SolveResult("torch-gauss-newton", "", z.numpy().copy(), delta, states.numpy(), v, err, it,
-                          time.perf_counter() - t0, msg, converged=converged, max_iter_hit=msg.startswith("max_iter"))
-        res.status = res.status_at(err)
-        return res
+        wall = (time.perf_counter() - t0) / b
+        out = []
+        zz = z.view(b, T, d)
+        deltas = torch.einsum("kij,bkj->bki", self.factors, zz).numpy()
+        for i in range(b):
+            v = float(z[i] @ z[i] + lam * r[i] @ r[i])
+            err = float(r[i].norm())
+            res = SolveResult("torch-gauss-newton", "", z[i].numpy().copy(), deltas[i], states[i].numpy(), v, err,
+                              int(iters[i]), wall, msgs[i], converged=bool(converged[i]),
+                              max_iter_hit=msgs[i].startswith("max_iter"))
+            res.status = res.status_at(err)
+            out.append(res)
+        return out
