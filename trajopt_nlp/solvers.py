@@ -353,7 +353,7 @@ class NlpsolSolver:
     """A CasADi ``nlpsol`` plugin (ipopt, ipopt-lbfgs, alpaqa, sqpmethod), built once per problem."""
 
     def __init__(self, nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, max_iter: int = 500,
-                 verbose: bool = False) -> None:
+                 verbose: bool = False, max_time: float | None = None) -> None:
         self.nlp, self.name = nlp, name
         if name in ("ipopt", "ipopt-lbfgs"):
             opts = {"ipopt.tol": tol, "ipopt.dual_inf_tol": tol, "ipopt.constr_viol_tol": tol,
@@ -372,6 +372,8 @@ class NlpsolSolver:
         elif name == "alpaqa":
             opts = {"alpaqa.alm.tolerance": tol, "alpaqa.alm.dual_tolerance": tol, "alpaqa.alm.max_iter": max_iter,
                     "print_time": verbose}
+            if max_time is not None:
+                opts["alpaqa.alm.max_time"] = float(max_time)
             plugin = "alpaqa"
         elif name == "sqpmethod":
             opts = {"qpsol": "qrqp", "max_iter": max_iter, "max_iter_ls": 20, "tol_du": tol, "tol_pr": tol,

@@ -25,7 +25,7 @@ from trajopt_nlp.evaluate import evaluate_reaching, markdown_reaching, reaching_
 LAMBDA_GRID = (10.0, 100.0, 1000.0, 10000.0, 100000.0)
 METRIC_GRID = ("identity", "diagonal", "learned")
 RAMP_GRID = (0.0, 0.25, 0.5, 1.0, 2.0)
-ABLATION_SOLVERS = ("newton", "scipy-lbfgsb")  # exact-Hessian IPOPT: see benchmarks/bench_solvers.py EXCLUDED
+ABLATION_SOLVERS = ("gauss-newton", "newton", "scipy-lbfgsb")  # the exact-Hessian ones: benchmarks/bench_solvers.py
 #: A configuration may exceed the GRU's out-of-range fraction by at most this (issue: plausible poses).
 PLAUSIBILITY_SLACK = 0.02
 
@@ -116,7 +116,7 @@ def select_goal_config(pred, data_root, metrics=METRIC_GRID, ramps=RAMP_GRID, la
             "configs": table, "lambda_grid": {f"{k:g}": v for k, v in lam_table.items()}}
 
 
-def reaching_table(ck: Checkpoint, data_root, lam: float | None = None, solver: str = "gauss-newton",
+def reaching_table(ck: Checkpoint, data_root, lam: float | None = None, solver: str = "gauss-newton-adaptive",
                    ablations: bool = True, figure: Path | None = None) -> dict:
     """All rows of the reaching table (and optionally the Figure 3 PNG)."""
     from trajopt_nlp.predictor import DEFAULT_LAMBDA, DEFAULT_RAMP, Predictor
@@ -176,7 +176,9 @@ def _figure_picks(wins) -> list[int]:
 def run_reaching(args: argparse.Namespace) -> int:
     ck = load_checkpoint(args.model)
     data = args.data or default_data_root()
-    solver = args.solver or "gauss-newton"
+    from trajopt_nlp.predictor import DEFAULT_SOLVER
+
+    solver = args.solver or DEFAULT_SOLVER
     res = reaching_table(ck, data, solver=solver, figure=args.figure)
     title = "Table I on HDM05: right-hand reaches of the test actors (mm, tr)"
     write_results(res, args.json, args.markdown, title)
