@@ -32,9 +32,10 @@ TORCH_SOLVERS = ("torch-lbfgs", "torch-gauss-newton")
 ALL_SOLVERS = (*SOLVERS, *TORCH_SOLVERS)
 DEFAULT_SOLVER = "gauss-newton-adaptive"
 DEFAULT_STOP = "practical"
-#: predict_batch hands the windows still iterating to the single-window solver below this many: one torch
-#: evaluation of a few windows costs about as much as of many (measured: 17 ms for 1, 29 ms for 16)
-BATCH_MIN_ACTIVE = 8
+#: predict_batch hands the windows still iterating to the single-window solver below this many: a torch
+#: evaluation of n windows costs about 16 + 0.8 n ms (measured: 17 ms for 1, 29 for 16, 68 for 64), one
+#: CasADi iterate 2 ms, so below ~16 windows one at a time is cheaper
+BATCH_MIN_ACTIVE = 16
 #: The solvers that take a stopping rule (the others stop at their first-order tolerance).
 STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "torch-gauss-newton")
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.

@@ -163,42 +163,46 @@ class TorchGaussNewton:
         iters = torch.zeros(b, dtype=torch.long)
         msgs = ["max_iter reached"] * b
         eye = torch.eye(3, dtype=torch.float64)
-        for _ in range(self.max_iter):
+        alpha = torch.ones(b, dtype=torch.float64)
+        # one batched evaluation per round: a window whose trial fails Armijo keeps its iterate and halves its
+        # step for the next round (the same accepted iterates as backtracking inside each iteration, but the
+        # trials of all windows share one evaluation)
+        while True:
             g = z + lam * torch.einsum("bin,bi->bn", jac, r)
             strict = 2.0 * g.abs().amax(dim=1) <= self.tol
             for i in torch.nonzero(strict & ~done).ravel().tolist():
                 msgs[i] = "converged"
             converged |= strict & ~done
-            done |= strict
+            done |= strict | (iters >= self.max_iter)
             if bool(done.all()):
                 break
             small = eye / lam + jac @ jac.transpose(1, 2)
             jg = torch.einsum("bin,bn->bi", jac, g)
             step = -(g - torch.einsum("bin,bi->bn", jac, torch.linalg.solve(small, jg)))
-            step[done] = 0.0
             slope = (g * step).sum(1)
             v0 = (z * z).sum(1) + lam * (r * r).sum(1)
-            alpha = torch.ones(b, dtype=torch.float64)
-            accepted = done.clone()
+            idx = torch.nonzero(~done).ravel()
+            z_try = z[idx] + alpha[idx, None] * step[idx]
+            r_t, jac_t, st_t = evaluate(z_try, idx)
+            v = (z_try * z_try).sum(1) + lam * (r_t * r_t).sum(1)
+            ok = torch.isfinite(v) & (v <= v0[idx] + 2e-4 * alpha[idx] * slope[idx])
+            sel, bad = idx[ok], idx[~ok]
             z_new, r_new, jac_new, st_new = z.clone(), r.clone(), jac.clone(), states.clone()
-            while not bool(accepted.all()) and float(alpha[~accepted].max()) > 1e-8:
-                idx = torch.nonzero(~accepted).ravel()  # only the windows still searching are evaluated
-                z_try = z[idx] + alpha[idx, None] * step[idx]
-                r_t, jac_t, st_t = evaluate(z_try, idx)
-                v = (z_try * z_try).sum(1) + lam * (r_t * r_t).sum(1)
-                ok = torch.isfinite(v) & (v <= v0[idx] + 2e-4 * alpha[idx] * slope[idx])
-                sel = idx[ok]
-                z_new[sel], r_new[sel], jac_new[sel], st_new[sel] = z_try[ok], r_t[ok], jac_t[ok], st_t[ok]
-                accepted[sel] = True
-                alpha = torch.where(accepted, alpha, 0.5 * alpha)
-            failed = ~accepted
+            z_new[sel], r_new[sel], jac_new[sel], st_new[sel] = z_try[ok], r_t[ok], jac_t[ok], st_t[ok]
+            iters[sel] += 1
+            alpha[sel] = 1.0
+            alpha[bad] *= 0.5
+            failed = torch.zeros(b, dtype=torch.bool)
+            failed[bad] = alpha[bad] <= 1e-8
             for i in torch.nonzero(failed).ravel().tolist():
                 msgs[i] = "line search failed"
             done |= failed
-            iters += (~done).long()
+            moved_now = torch.zeros(b, dtype=torch.bool)
+            moved_now[sel] = True
             z, r, jac, states = z_new, r_new, jac_new, st_new
             if self.stop == "practical":
-                near = ~done & (r.norm(dim=1) <= GOAL_TOL)  # only these can stop, so only their FK is needed
+                # only the windows that moved to the goal can stop, so only their FK is needed
+                near = ~done & moved_now & (r.norm(dim=1) <= GOAL_TOL)
                 kp_new = kp.clone()
                 if bool(near.any()):
                     kp_new[near] = key_points(states[near])
