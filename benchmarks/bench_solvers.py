@@ -210,10 +210,10 @@ def run(args: argparse.Namespace) -> int:
 
     # -- online: replay consecutive frames of several clips, with a fixed goal ------------------------
     orows = []
-    for m, s in wins[:args.online_clips]:
-        n_up = args.online_updates
-        if s + steps + n_up + steps > len(m.states):
-            continue
+    n_up = args.online_updates
+    long_enough = [(m, s) for m, s in wins if s + steps + n_up + steps <= len(m.states)]
+    replayed = long_enough[:args.online_clips]
+    for m, s in replayed:
         goal = goal_of(m, s + n_up)  # the wrist 1 s after the last update's window
         op = OnlinePredictor(pred, goal=goal, skeleton=m.skeleton, lam=lam)
         for f in m.states[s:s + steps - 1]:
@@ -227,7 +227,7 @@ def run(args: argparse.Namespace) -> int:
               "iterations_median": float(np.median([r[2] for r in orows])),
               "max_key_joint_dev_mm": float(np.max([r[4] for r in orows])),
               "failures": int(sum(r[3] != "solved" for r in orows)), "updates": len(orows),
-              "clips": args.online_clips}
+              "clips": len(replayed)}
     print(f"online: {online}", flush=True)
 
     # -- batch: many windows of one skeleton in one call, against one at a time ---------------------

@@ -121,7 +121,7 @@ def plot_reaching_examples(examples: Sequence[Example], out_png: str | Path,
     if title:
         fig.suptitle(title, fontsize=11)
     fig.subplots_adjust(left=0.03, right=0.995, bottom=0.6 / (3.0 * n_rows + 0.7),
-                        top=1.0 - (0.45 if title else 0.15) / (3.0 * n_rows + 0.7), wspace=0.0, hspace=0.06)
+                        top=1.0 - (0.8 if title else 0.15) / (3.0 * n_rows + 0.7), wspace=0.0, hspace=0.06)
     out = Path(out_png)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
