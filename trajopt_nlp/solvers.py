@@ -6,20 +6,24 @@
   (exact Hessian-vector products, CasADi forward-over-reverse) is what Gauss–Newton leaves out.
   Preconditioned CG then needs only a few products per step, and convergence is quadratic. The
   hard constraint is handled by an augmented Lagrangian around the same inner Newton solver.
-* ``gauss-newton`` (the predictor's default): a Gauss–Newton / SQP method on the single-shooting
+* ``gauss-newton-adaptive`` (the predictor's default) and ``gauss-newton-sr1``: the Gauss–Newton below
+  with a structured secant estimate of the curvature it drops (see :class:`GaussNewton`).
+* ``fatrop``: fatrop on the stage-wise ``ocp`` formulation (its structure detection), exact Hessian.
+* ``gauss-newton``: a Gauss–Newton / SQP method on the single-shooting
   problem. It needs only the exact 3 x (D T) Jacobian of the hand residual (CasADi reverse mode,
   3 directions) and solves a 3 x 3 system per step (Woodbury), with an Armijo line search on the
   exact V. Stationarity is checked with the exact gradient, so it converges to the same optimum
   as the others.
-* ``ipopt``: IPOPT with the exact Hessian of the Lagrangian (default on the multiple-shooting
-  formulation, where that Hessian is block sparse).
+* ``ipopt``: IPOPT with the exact Hessian of the Lagrangian (on multiple shooting by default, where
+  ``GoalNLP.hess_lag`` assembles it, block sparse, from one stage's).
 * ``ipopt-lbfgs``: IPOPT with its limited-memory quasi-Newton Hessian.
 * ``scipy-lbfgsb``: SciPy's L-BFGS-B fed with CasADi's exact V and ∇V.
 * ``alpaqa``: the PANOC solver that ships in the casadi wheel.
 * ``sqpmethod``: CasADi's SQP with the exact Hessian and the qrqp QP solver.
 
 All stop at the same first-order accuracy (``tol`` on ‖∇V‖∞ for the penalty problem, on the KKT
-residual for constrained ones), so timings compare like with like. A solver that fails, or ends
+residual for constrained ones), so timings compare like with like; the Gauss–Newton solvers also
+have the ``"practical"`` stop (:data:`STOPS`), the predictor's default. A solver that fails, or ends
 away from the goal, says so in ``status``; its last iterate is still returned (best effort).
 """
 
@@ -124,7 +128,10 @@ class GaussNewton:
     estimate is a limited-memory SR1 matrix in compact form (Byrd, Nocedal & Schnabel 1994), S = Y N⁻¹ Yᵀ
     with ``memory`` pairs, so the step solves (I + λJᵀJ + Y N⁻¹ Yᵀ) Δ = −(w + λJᵀr) by Woodbury with a
     (3 + m) x (3 + m) system. A pair that would make the update unstable is skipped, and a direction
-    that is not a descent direction falls back to the Gauss–Newton one.
+    that is not a descent direction falls back to the Gauss–Newton one. With ``adaptive``
+    (solver ``gauss-newton-adaptive``, the predictor's default) the pairs are collected from the start
+    but used only once the key joints' moves shrink by less than :data:`SLOW_RATE` twice in a row:
+    plain Gauss–Newton is cheaper while it converges fast, the secant term rescues it when it does not.
 
     ``stop``: ``"strict"`` stops at ‖∇V‖∞ ≤ ``tol`` (like every other solver); ``"practical"`` also stops
     as soon as no key joint moved more than :data:`KEY_JOINT_TOL` between two iterates and the hand
@@ -214,7 +221,7 @@ class GaussNewton:
                 msg = "line search failed"
                 break
             if self.memory:
-                self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t, jac_t, lam)
+                self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t)
             moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
             history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
                             "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
@@ -226,7 +233,7 @@ class GaussNewton:
         res.extra["history"] = history
         return res
 
-    def _update(self, ss: list, ys: list, s: np.ndarray, y: np.ndarray, jac: np.ndarray, lam: float) -> None:
+    def _update(self, ss: list, ys: list, s: np.ndarray, y: np.ndarray) -> None:
         """Add the pair (s, y) to the SR1 memory unless it is unstable (|sᵀ(y − S s)| too small)."""
         if ys:
             ym, sm = np.stack(ys, 1), np.stack(ss, 1)
