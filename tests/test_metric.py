@@ -151,7 +151,7 @@ def test_gradient_with_a_metric_matches_torch_and_finite_differences(name: str) 
                      for i in range(len(z))])
     assert np.abs(g - g_fd).max() / scale < 1e-7
     # the trajectory's δ is L z per step (normalised units), the cost its metric
-    delta, _ = pr.nlp.trajectory(z, pr.p)
+    delta = pr.nlp.report(z, pr.p)[0]
     np.testing.assert_allclose(np.asarray(delta).T, metric.delta(z.reshape(5, -1)), atol=1e-12)
 
 

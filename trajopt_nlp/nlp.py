@@ -173,15 +173,14 @@ class GoalNLP:
         self.residual_hess_vec = ca.Function(
             "residual_hess_vec", [w, p, y, v], [ca.jtimes(ca.gradient(ca.dot(y, residual), w), w, v)],
             ["w", "p", "y", "v"], ["Hv"])
-        self.trajectory = ca.Function("trajectory", [w, p], [delta, s_raw],
-                                      ["w", "p"], ["delta", "states"])
         # the key joints at every step (canonical frame), for stopping rules on what the user sees
         self.key_frames = tuple(kin.default_frames())
         key_points = ca.reshape(kin.fk_function(self.key_frames).map(self.T)(s_raw), 3, -1)
-        # one call per Gauss-Newton iterate: residual, its Jacobian, the key joints and the states
+        # one call per Gauss-Newton iterate (single shooting): residual, its Jacobian, the key joints and
+        # the states
         self.iterate = ca.Function("iterate", [w, p], [residual, ca.jacobian(residual, w), key_points, s_raw],
                                    ["w", "p"], ["r", "J", "key_points", "states"])
-        self.iterate_numeric = BufferedFunction(self.iterate)
+        self.iterate_numeric = BufferedFunction(self.iterate) if spec.formulation == "single" else None
         # everything a result reports, in one call
         self.report = ca.Function("report", [w, p], [delta, s_raw, f, residual], ["w", "p"],
                                   ["delta", "states", "V", "r"])

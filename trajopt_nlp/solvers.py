@@ -101,8 +101,8 @@ def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, converged: 
     if evaluated is None:
         delta, states, cost, r = (np.asarray(a) for a in nlp.report(w, p))
     else:
-        states, r = evaluated
-        delta = nlp.delta_of(w).T if nlp.spec.formulation == "single" else np.asarray(nlp.report(w, p)[0])
+        states, r = evaluated  # from the single-shooting Gauss-Newton iterates
+        delta = nlp.delta_of(w).T
         cost = float(w @ w + float(p[-1]) * r @ r) if nlp.spec.constraint == "penalty" else float(w @ w)
     wall = time.perf_counter() - t0
     cost, goal_err = float(np.reshape(cost, -1)[0]), float(np.linalg.norm(np.asarray(r)))
@@ -154,19 +154,31 @@ class GaussNewton:
         # Hessian-vector product per step); plain Gauss-Newton SQP zig-zags without converging here
         self._al = NewtonKrylov(nlp, tol, max_iter, cg_iter=1) if nlp.spec.constraint == "hard" else None
 
+    @staticmethod
+    def _sr1_middle(ss: list, ys: list) -> tuple[np.ndarray, np.ndarray]:
+        """(Y, N) of the compact SR1 matrix S = Y N⁻¹ Yᵀ (base 0): N = D + L + Lᵀ of SᵀY = L + D + U."""
+        y, sm = np.stack(ys, 1), np.stack(ss, 1)
+        sty = sm.T @ y
+        return y, np.tril(sty, -1) + np.tril(sty, -1).T + np.diag(np.diag(sty))
+
     def _direction(self, g: np.ndarray, jac: np.ndarray, lam: float, ys: list, ss: list) -> np.ndarray:
         """−(I + λJᵀJ + Y N⁻¹ Yᵀ)⁻¹ g by Woodbury (plain Gauss–Newton without pairs)."""
         if ys:
-            y, sm = np.stack(ys, 1), np.stack(ss, 1)
-            sty = sm.T @ y
-            n_mat = np.tril(sty, -1) + np.tril(sty, -1).T + np.diag(np.diag(sty))
+            y, n_mat = self._sr1_middle(ss, ys)
             wm = np.concatenate([jac.T, y], axis=1)
             cinv = np.zeros((wm.shape[1], wm.shape[1]))
             cinv[:3, :3] = np.eye(3) / lam
             cinv[3:, 3:] = n_mat
         else:
             wm, cinv = jac.T, np.eye(len(jac)) / lam
-        return -(g - wm @ np.linalg.solve(cinv + wm.T @ wm, wm.T @ g))
+        try:
+            return -(g - wm @ np.linalg.solve(cinv + wm.T @ wm, wm.T @ g))
+        except np.linalg.LinAlgError:
+            if not ys:
+                raise
+            ys.clear()  # a singular secant model: drop it, take the Gauss-Newton direction
+            ss.clear()
+            return self._direction(g, jac, lam, ys, ss)
 
     def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
         if self._al is not None:
@@ -236,9 +248,7 @@ class GaussNewton:
     def _update(self, ss: list, ys: list, s: np.ndarray, y: np.ndarray) -> None:
         """Add the pair (s, y) to the SR1 memory unless it is unstable (|sᵀ(y − S s)| too small)."""
         if ys:
-            ym, sm = np.stack(ys, 1), np.stack(ss, 1)
-            sty = sm.T @ ym
-            n_mat = np.tril(sty, -1) + np.tril(sty, -1).T + np.diag(np.diag(sty))
+            ym, n_mat = self._sr1_middle(ss, ys)
             try:
                 bs = ym @ np.linalg.solve(n_mat, ym.T @ s)
             except np.linalg.LinAlgError:
