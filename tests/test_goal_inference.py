@@ -1,0 +1,114 @@
+"""Goal sets and goal inference (trajopt_nlp.goal_inference).
+
+The posterior is checked against its definition written out here, the distractors against plane
+geometry, and the goal-set prediction against single predictions of the same predictor: the GRU's
+own hand end needs no push (V ≈ 0), so it must be the most probable of goals that need one.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from _data import require_data
+from _goal_setup import FPS, make_model, skeleton, window
+
+from trajopt_nlp.checkpoint import save_checkpoint
+from trajopt_nlp.goal_inference import (
+    DEFAULT_TAU,
+    distractor_goals,
+    goal_probabilities,
+    predict_goal_set,
+    select_tau,
+    summarise,
+)
+
+T = 6
+
+
+def test_posterior_is_the_normalised_exponential() -> None:
+    v = np.array([3.0, 0.5, 10.0, 0.5 + 1e-9])
+    for tau in (0.1, 1.0, DEFAULT_TAU, 50.0):
+        p = goal_probabilities(v, tau)
+        expected = np.exp(-v / tau) / np.sum(np.exp(-v / tau))
+        np.testing.assert_allclose(p, expected, rtol=1e-12)
+        assert abs(p.sum() - 1.0) < 1e-12
+        assert np.argmax(p) == 1  # the ranking does not depend on τ
+    # huge costs do not underflow to 0/0
+    p = goal_probabilities(np.array([1e6, 1e6 + 1.0]), 0.1)
+    assert np.all(np.isfinite(p)) and abs(p.sum() - 1) < 1e-12 and p[0] > 0.99
+
+
+@pytest.mark.parametrize("costs,tau", [([], 1.0), ([1.0, np.nan], 1.0), ([1.0], 0.0), ([1.0], -2.0)])
+def test_posterior_rejects_bad_input(costs, tau) -> None:
+    with pytest.raises(ValueError):
+        goal_probabilities(np.array(costs), tau)
+
+
+def test_distractors_keep_height_and_distance_from_the_axis() -> None:
+    goal, axis = np.array([1.3, -0.4, 1.7]), np.array([0.5, 0.2, 0.9])
+    c = distractor_goals(goal, axis)
+    assert c.shape == (4, 3)
+    np.testing.assert_array_equal(c[0], goal)
+    np.testing.assert_allclose(c[:, 2], goal[2])
+    r = np.linalg.norm(c[:, :2] - axis[:2], axis=1)
+    np.testing.assert_allclose(r, r[0], rtol=1e-12)
+    ang = np.degrees(np.arctan2(*(c[:, :2] - axis[:2])[:, ::-1].T))
+    rel = (ang - ang[0] + 180) % 360 - 180
+    np.testing.assert_allclose(rel[1:], [60.0, -60.0, -180.0], atol=1e-9)
+
+
+def test_tau_selection_minimises_the_true_goal_nll() -> None:
+    # two windows where the true goal (0) is cheapest by a margin, one where it is not
+    per = [{"candidates": [[0, 0, 0]] * 3, "costs": c, "gru_hand": [0, 0, 0]}
+           for c in ([1.0, 4.0, 5.0], [2.0, 6.0, 3.0], [3.0, 2.0, 9.0])]
+    sel = select_tau(per, grid=(0.1, 1.0, 3.0, 10.0, 100.0))
+    nll = {t: np.mean([-np.log(goal_probabilities(np.array(r["costs"]), t)[0]) for r in per])
+           for t in (0.1, 1.0, 3.0, 10.0, 100.0)}
+    assert sel["tau"] == min(nll, key=nll.get)
+    res = summarise(per, sel["tau"])
+    assert res["top1"] == pytest.approx(2 / 3) and res["chance"] == pytest.approx(1 / 3) and res["n"] == 3
+
+
+@pytest.fixture(scope="module")
+def pred(tmp_path_factory):
+    require_data("hdm05")
+    from _goal_setup import clip_states
+
+    from trajopt_nlp.data import Motion
+    from trajopt_nlp.predictor import Predictor
+    from trajopt_nlp.stats import training_statistics
+
+    model = make_model("position", horizon=T)
+    noise, stats = training_statistics(model, [Motion(skeleton(), FPS, clip_states(), "clip")], "test clip")
+    path = save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, skeleton(), noise=noise, stats=stats)
+    return Predictor.load(path, export_variant="mx")
+
+
+@pytest.mark.data
+def test_goal_set_prefers_the_goal_the_motion_is_heading_for(pred) -> None:
+    obs = window()
+    unc = pred.predict(obs, horizon_s=T / FPS)
+    own = unc.key_joints["right_wrist"][-1]
+    goals = np.stack([own + [0.25, 0.0, 0.1], own + [0.002, 0.0, 0.0], own + [-0.2, 0.2, -0.1]])
+    gs = predict_goal_set(pred, obs, goals, horizon_s=T / FPS)
+    assert abs(gs.probabilities.sum() - 1) < 1e-12 and np.all(gs.probabilities > 0)
+    assert gs.best_index == 1 == int(np.argmin(gs.costs))
+    # each candidate's prediction is the single prediction for that goal
+    for g, p, v in zip(goals, gs.predictions, gs.costs, strict=True):
+        single = pred.predict(obs, goal=g, horizon_s=T / FPS)
+        assert p.status == single.status == "solved"
+        assert v == pytest.approx(single.cost, rel=1e-6, abs=1e-9)
+        assert np.linalg.norm(p.key_joints["right_wrist"][-1] - g) < 0.01
+    np.testing.assert_allclose(gs.probabilities, goal_probabilities(gs.costs, DEFAULT_TAU))
+    d = json.loads(json.dumps(gs.to_dict(), allow_nan=False))
+    assert d["best_index"] == 1 and len(d["goal_probabilities"]) == 3
+    assert d["best"]["goal"] == pytest.approx(goals[1].tolist())
+
+
+@pytest.mark.data
+def test_goal_set_rejects_bad_goals(pred) -> None:
+    for bad in (np.zeros((0, 3)), np.zeros((2, 2)), np.array([[0, 0, np.inf]])):
+        with pytest.raises(ValueError):
+            predict_goal_set(pred, window(), bad, horizon_s=T / FPS)
