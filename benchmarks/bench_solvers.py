@@ -70,11 +70,11 @@ def time_value_and_gradient(pred, nlp, p: np.ndarray, repeats: int = 30) -> dict
         ts.append(time.perf_counter() - t)
     m = pred.model
     d, steps = m.cfg.state_dim, nlp.T
-    nh = nlp.nh
-    lh = m.cfg.num_layers * m.cfg.hidden_size
-    h = torch.as_tensor(p[:lh]).reshape(m.cfg.num_layers, 1, m.cfg.hidden_size)
-    x_prev = torch.as_tensor(p[lh:nh])[None] if nh > lh else None
-    x0 = torch.as_tensor(p[nh:nh + d])[None]  # offset is zero here
+    prm = nlp.unpack(p)
+    lh = m.cfg.num_layers * m.cfg.hidden_size  # the carry: the layers' hidden states, then x_prev if any
+    h = torch.as_tensor(prm.h0[:lh]).reshape(m.cfg.num_layers, 1, m.cfg.hidden_size)
+    x_prev = torch.as_tensor(prm.h0[lh:])[None] if nlp.nh > lh else None
+    x0 = torch.as_tensor(prm.x0)[None]  # offset is zero here
     delta = torch.full((1, steps, d), 1e-3, dtype=torch.float64, requires_grad=True)
     tt = []
     for i in range(repeats + 3):

@@ -377,9 +377,7 @@ def test_penalty_approaches_the_hard_constraint_as_lambda_grows() -> None:
     lams = (1e2, 1e4, 1e6)
     dists, errs, costs = [], [], []
     for lam in lams:
-        p = pr.p.copy()
-        p[-1] = lam
-        res = solver.solve(p)
+        res = solver.solve(pr.nlp.pack(pr.nlp.unpack(pr.p).replace(lam=lam)))
         assert res.status in ("solved", "goal_not_reached"), res.message  # λ = 100 misses by > 1 cm
         dists.append(np.abs(res.delta - hard.delta).max())
         errs.append(res.goal_error)
@@ -507,3 +505,35 @@ def test_ocp_formulation_gives_the_single_shooting_optimum(name: str) -> None:
         _check_same_optimum(res, constraint, f"{name} ocp {constraint}")
     with pytest.raises(ValueError, match="ocp"):
         make_solver(solve_problem("single", "penalty").nlp, "fatrop")
+
+
+def test_termination_of_nlpsol_comes_from_its_stats_not_its_message() -> None:
+    """A solver's stop reason is read from CasADi's unified status, never parsed from message text."""
+    x = ca.MX.sym("x", 2)
+    rosen = {"x": x, "f": (1 - x[0]) ** 2 + 100 * (x[1] - x[0] ** 2) ** 2}
+    quiet = {"print_time": 0, "ipopt.print_level": 0, "ipopt.sb": "yes"}
+    for max_iter, expected in ((2, solvers.Termination.MAX_ITER), (200, solvers.Termination.CONVERGED)):
+        s = ca.nlpsol("rosen", "ipopt", rosen, {**quiet, "ipopt.max_iter": max_iter})
+        s(x0=[-1.2, 1.0])
+        assert solvers.Termination.of_nlpsol(s.stats()) is expected
+    assert solvers.Termination.of_nlpsol({"success": False, "unified_return_status": "SOLVER_RET_NAN",
+                                          "return_status": "Maximum_Iterations_Exceeded"}) is solvers.Termination.FAILED
+
+
+def test_parameters_are_named_blocks_packed_in_one_place() -> None:
+    pr = solve_problem("single", "penalty")
+    nlp = pr.nlp
+    prm = nlp.unpack(pr.p)
+    assert prm.h0.shape == (nlp.nh,) and prm.x0.shape == (nlp.d,) and prm.offset.shape == (nlp.d,)
+    assert prm.goal.shape == (3,) and isinstance(prm.lam, float) and prm.lam == pr.lam
+    np.testing.assert_array_equal(nlp.pack(prm), pr.p)
+    np.testing.assert_allclose(prm.goal, pr.goal)
+    moved = nlp.unpack(nlp.pack(prm.replace(goal=prm.goal + 1.0, lam=7.0)))
+    np.testing.assert_allclose(moved.goal, prm.goal + 1.0)
+    assert moved.lam == 7.0 and np.array_equal(moved.h0, prm.h0)
+    with pytest.raises(ValueError, match="goal"):
+        nlp.pack(prm.replace(goal=np.zeros(2)))
+    with pytest.raises(ValueError, match="NaN"):
+        nlp.pack(prm.replace(lam=float("nan")))
+    with pytest.raises(ValueError, match="entries"):
+        nlp.unpack(pr.p[:-1])

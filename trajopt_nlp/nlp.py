@@ -19,9 +19,11 @@ exact first and second derivatives from CasADi:
 
 δ lives in the model's normalised units (see :mod:`trajopt_nlp.model`) and ‖δ‖² is measured in a
 selectable metric (:mod:`trajopt_nlp.metric`): δ_k = L_k z_k, and the single-shooting variables are
-the white z, so the cost is ‖z‖² + λ‖r‖² for every metric. The parameters of every
-problem are ``p = [h0 (L*H), x0 (D), offset (D), goal (3), λ]`` (a network state x is the
-normalised state x + offset, see :meth:`MotionGRU.prepare`), so one built NLP serves every prediction.
+the white z, so the cost is ‖z‖² + λ‖r‖² for every metric. The parameters of every problem are
+one :class:`GoalParameters` (decoder carry h0, start x0, offset, goal, λ; a network state x is the
+normalised state x + offset, see :meth:`MotionGRU.prepare`), packed into CasADi's parameter vector
+by :meth:`GoalNLP.pack` and read back by :meth:`GoalNLP.unpack`, the only places that know its
+order; so one built NLP serves every prediction.
 """
 
 from __future__ import annotations
@@ -56,6 +58,52 @@ class ProblemSpec:
             raise ValueError(f"constraint must be one of {CONSTRAINTS}, got {self.constraint!r}")
         if self.horizon < 1:
             raise ValueError("horizon must be at least one step")
+
+
+@dataclass(frozen=True)
+class GoalParameters:
+    """What changes from one prediction to the next: the decoder's start and the goal.
+
+    ``h0``: the decoder carry (:func:`trajopt_nlp.export.decoder_carry`); ``x0``: the last observed
+    state in network units; ``offset``: network state = normalised state + offset; ``goal``: the hand
+    goal (canonical frame, m); ``lam``: the goal weight λ (m⁻², penalty problems). The fields are
+    numpy arrays for a numeric problem, or slices of the symbolic parameter vector inside the NLP.
+    """
+
+    h0: np.ndarray
+    x0: np.ndarray
+    offset: np.ndarray
+    goal: np.ndarray
+    lam: float
+
+    FIELDS = ("h0", "x0", "offset", "goal", "lam")
+
+    @staticmethod
+    def sizes(nh: int, d: int) -> dict[str, int]:
+        return {"h0": nh, "x0": d, "offset": d, "goal": 3, "lam": 1}
+
+    @classmethod
+    def from_vector(cls, p, nh: int, d: int) -> GoalParameters:
+        """Split a packed vector (numpy or CasADi) into its named blocks."""
+        sizes = cls.sizes(nh, d)
+        if p.shape[0] != sum(sizes.values()):
+            raise ValueError(f"parameter vector has {p.shape[0]} entries, expected {sum(sizes.values())}")
+        out, start = {}, 0
+        for name, n in sizes.items():
+            out[name] = p[start:start + n] if name != "lam" else p[start]
+            start += n
+        if isinstance(p, np.ndarray):
+            out["lam"] = float(out["lam"])
+        return cls(**out)
+
+    def vector(self) -> np.ndarray:
+        return np.concatenate([np.ravel(self.h0), np.ravel(self.x0), np.ravel(self.offset), np.ravel(self.goal),
+                               [float(self.lam)]]).astype(float)
+
+    def replace(self, **kw) -> GoalParameters:
+        from dataclasses import replace
+
+        return replace(self, **kw)
 
 
 class BufferedFunction:
@@ -113,11 +161,11 @@ class GoalNLP:
         self.metric = metric
         self.mean, self.std = ca.DM(np.asarray(mean, float)), ca.DM(np.asarray(std, float))
         self.hand = kin.frame_function(spec.frame)
-        self.np = nh + 2 * d + 4
+        self.np = sum(GoalParameters.sizes(nh, d).values())
         p = ca.MX.sym("p", self.np)
         self.p = p
-        h0, x0, offset = p[:nh], p[nh:nh + d], p[nh + d:nh + 2 * d]
-        goal, lam = p[nh + 2 * d:nh + 2 * d + 3], p[nh + 2 * d + 3]
+        prm = self.unpack(p)
+        h0, x0, offset, goal, lam = prm.h0, prm.x0, prm.offset, prm.goal, prm.lam
         if spec.formulation == "single":
             self.rollout = rollout if rollout is not None else self._make_rollout()
             w = ca.MX.sym("z", d * self.T)  # white variables: δ = L z per step
@@ -258,10 +306,9 @@ class GoalNLP:
             x_t = x[T * (nx + d):T * (nx + d) + d]
         # the goal term on x̃_T
         s_t = ca.MX.sym("s_t", d)
-        offset = pp[nh + d:nh + 2 * d]
-        goal, lam = pp[nh + 2 * d:nh + 2 * d + 3], pp[nh + 2 * d + 3]
-        r = self.hand((s_t + offset) * self.std + self.mean)[0] - goal
-        term = lam_f * lam * ca.sumsqr(r) if self.spec.constraint == "penalty" else ca.dot(nu, r)
+        prm = self.unpack(pp)
+        r = self.hand((s_t + prm.offset) * self.std + self.mean)[0] - prm.goal
+        term = lam_f * prm.lam * ca.sumsqr(r) if self.spec.constraint == "penalty" else ca.dot(nu, r)
         blocks.append((last, ca.substitute(ca.hessian(term, s_t)[0], s_t, x_t)))
         total = ca.MX(n, n)
         for idx, blk in blocks:
@@ -276,16 +323,35 @@ class GoalNLP:
         return self.metric.delta(np.reshape(w, (self.T, self.d)))
 
     # -- parameters and initial guesses ----------------------------------------------------
+    def unpack(self, p) -> GoalParameters:
+        """The named blocks of a parameter vector of this problem (numpy or symbolic)."""
+        return GoalParameters.from_vector(p, self.nh, self.d)
+
+    def pack(self, prm: GoalParameters) -> np.ndarray:
+        """The parameter vector of this problem, checked block by block."""
+        sizes = GoalParameters.sizes(self.nh, self.d)
+        for name in GoalParameters.FIELDS:
+            n = np.size(getattr(prm, name))
+            if n != sizes[name]:
+                raise ValueError(f"parameter {name!r} has {n} entries, the problem expects {sizes[name]}")
+        p = prm.vector()
+        if not np.all(np.isfinite(p)):
+            raise ValueError("parameters contain NaN or inf")
+        return p
+
     def parameters(self, h0: np.ndarray, x0_n: np.ndarray, goal: np.ndarray, lam: float,
                    offset: np.ndarray | None = None) -> np.ndarray:
-        offset = np.zeros(self.d) if offset is None else np.ravel(offset)
-        return np.concatenate([np.ravel(h0), np.ravel(x0_n), offset, np.ravel(goal), [float(lam)]])
+        """:meth:`pack` of the given blocks (offset zero when not given)."""
+        offset = np.zeros(self.d) if offset is None else offset
+        return self.pack(GoalParameters(np.asarray(h0, float), np.asarray(x0_n, float), np.asarray(offset, float),
+                                        np.asarray(goal, float), float(lam)))
 
     def initial_guess(self, p: np.ndarray) -> np.ndarray:
         """δ = 0, i.e. the unconditioned GRU prediction (feasible for the dynamics)."""
         if self.spec.formulation == "single":
             return np.zeros(self.d * self.T)
-        h0, x0 = p[:self.nh], p[self.nh:self.nh + self.d]
+        prm = self.unpack(p)
+        h0, x0 = prm.h0, prm.x0
         xs, hs = [np.asarray(x0, dtype=float)], [np.asarray(h0, dtype=float)]
         x, h = ca.DM(x0), ca.DM(h0)
         for _ in range(self.T):

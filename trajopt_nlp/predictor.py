@@ -21,7 +21,16 @@ from trajopt_nlp.export import decoder_carry, export_decoder
 from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics
 from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import GoalNLP, ProblemSpec
-from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, SOLVERS, STOPS, SolveResult, formulation_for, make_solver
+from trajopt_nlp.solvers import (
+    DEFAULT_TOL,
+    GOAL_TOL,
+    SOLVERS,
+    STOPS,
+    SolveResult,
+    Termination,
+    formulation_for,
+    make_solver,
+)
 
 #: Default goal weight λ (m⁻²), δ metric and its ramp (trajopt_nlp.metric), chosen on the train actors'
 #: reaches by table1.select_goal_config (benchmarks/results/goal_config_selection.json, see README).
@@ -322,7 +331,7 @@ class Predictor:
         finish = self.solver(wins[0].skeleton, spec, "gauss-newton-adaptive", tol, stop)
         nlp = self.problem(wins[0].skeleton, spec)
         for i, r in enumerate(results):
-            if r.message == "unfinished":
+            if r.termination is Termination.UNFINISHED:
                 w = wins[i]
                 done = finish.solve(nlp.parameters(w.h0, w.x0, goals_c[i], lam, w.offset), r.w)
                 done.iterations += r.iterations

@@ -29,6 +29,7 @@ away from the goal, says so in ``status``; its last iterate is still returned (b
 
 from __future__ import annotations
 
+import enum
 import time
 from dataclasses import dataclass, field
 
@@ -53,6 +54,22 @@ def formulation_for(solver: str) -> str:
     return {"ipopt": "multiple", "fatrop": "ocp"}.get(solver, "single")
 
 
+class Termination(enum.Enum):
+    """Why a solver stopped, as the solver itself reports it (never parsed from its message)."""
+
+    CONVERGED = "converged"  # its convergence test passed (first-order tolerance or the practical stop)
+    MAX_ITER = "max_iter"  # it reached its iteration (or time) limit
+    FAILED = "failed"  # an error, a failed line search, or non-finite values
+    UNFINISHED = "unfinished"  # handed over before its stopping test (a batch's last windows, to finish elsewhere)
+
+    @classmethod
+    def of_nlpsol(cls, stats: dict) -> Termination:
+        """From CasADi's ``nlpsol`` stats: ``success``, else its ``unified_return_status``."""
+        if stats.get("success", False):
+            return cls.CONVERGED
+        return cls.MAX_ITER if stats.get("unified_return_status") == "SOLVER_RET_LIMITED" else cls.FAILED
+
+
 @dataclass
 class SolveResult:
     """What one solve returns: the optimum (variables and δ), its cost and how it was found."""
@@ -68,8 +85,16 @@ class SolveResult:
     wall_time_s: float
     message: str = ""
     extra: dict = field(default_factory=dict)
-    converged: bool = False  # the solver's own convergence test passed
-    max_iter_hit: bool = False  # it stopped at its iteration limit
+    termination: Termination = Termination.FAILED
+
+    @property
+    def converged(self) -> bool:
+        """The solver's own convergence test passed."""
+        return self.termination is Termination.CONVERGED
+
+    @property
+    def max_iter_hit(self) -> bool:
+        return self.termination is Termination.MAX_ITER
 
     def status_at(self, goal_error: float, goal_tol: float = GOAL_TOL) -> str:
         """The status this result has for a hand ``goal_error`` m from the goal, at tolerance ``goal_tol``."""
@@ -94,8 +119,8 @@ def solve_status(finite: bool, converged: bool, max_iter_hit: bool, goal_error: 
     return "solved"
 
 
-def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, converged: bool, iters: int, t0: float,
-            message: str, evaluated: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult:
+def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, termination: Termination, iters: int,
+            t0: float, message: str, evaluated: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult:
     """The result at ``w``; ``evaluated`` = (states [D, T], r) of ``w`` if the solver has them already."""
     w = np.asarray(w, dtype=float).ravel()
     if evaluated is None:
@@ -103,12 +128,11 @@ def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, converged: 
     else:
         states, r = evaluated  # from the single-shooting Gauss-Newton iterates
         delta = nlp.delta_of(w).T
-        cost = float(w @ w + float(p[-1]) * r @ r) if nlp.spec.constraint == "penalty" else float(w @ w)
+        cost = float(w @ w + nlp.unpack(p).lam * r @ r) if nlp.spec.constraint == "penalty" else float(w @ w)
     wall = time.perf_counter() - t0
     cost, goal_err = float(np.reshape(cost, -1)[0]), float(np.linalg.norm(np.asarray(r)))
-    max_iter_hit = message.lower().startswith("max_iter") or "maximum_iterations" in message.lower()
     res = SolveResult(solver, "", w, np.asarray(delta).T, np.asarray(states).T, cost, goal_err, iters, wall,
-                      message, converged=bool(converged), max_iter_hit=bool(max_iter_hit))
+                      message, termination=termination)
     res.status = res.status_at(goal_err)
     return res
 
@@ -187,7 +211,7 @@ class GaussNewton:
             return res
         nlp = self.nlp
         t0 = time.perf_counter()
-        lam = float(p[-1])
+        lam = self.nlp.unpack(p).lam
         w = np.zeros(nlp.w.numel()) if w0 is None else np.array(w0, dtype=float)
         ys: list[np.ndarray] = []
         ss: list[np.ndarray] = []
@@ -198,15 +222,15 @@ class GaussNewton:
             return r.ravel(), jac, kp, states
 
         r, jac, kp, states = evaluate(w)
-        converged, msg, it = False, "max_iter reached", 0
+        term, msg, it = Termination.MAX_ITER, "max_iter reached", 0
         use_secant = self.memory > 0 and not self.adaptive
         for it in range(1, self.max_iter + 1):  # noqa: B007 (it is reported after the loop)
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
-                msg = "non-finite residual or Jacobian"
+                term, msg = Termination.FAILED, "non-finite residual or Jacobian"
                 break
             g = w + lam * jac.T @ r  # ∇V / 2
             if 2.0 * np.linalg.norm(g, np.inf) <= self.tol:
-                converged, msg, it = True, "converged", it - 1
+                term, msg, it = Termination.CONVERGED, "converged", it - 1
                 break
             if self.adaptive and not use_secant and len(history) >= 3:
                 # Gauss-Newton converges linearly at a rate set by the curvature it drops: once the key
@@ -230,7 +254,7 @@ class GaussNewton:
                     break
                 alpha *= 0.5
             else:
-                msg = "line search failed"
+                term, msg = Termination.FAILED, "line search failed"
                 break
             if self.memory:
                 self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t)
@@ -239,9 +263,10 @@ class GaussNewton:
                             "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
             w, r, jac, kp, states = w_try, r_t, jac_t, kp_t, states_t
             if self.stop == "practical" and moved < KEY_JOINT_TOL and np.linalg.norm(r) <= GOAL_TOL:
-                converged, msg = True, f"converged: key joints moved < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
+                term = Termination.CONVERGED
+                msg = f"converged: key joints moved < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
                 break
-        res = _finish(nlp, self.name, w, p, converged, it, t0, msg, evaluated=(states, r))
+        res = _finish(nlp, self.name, w, p, term, it, t0, msg, evaluated=(states, r))
         res.extra["history"] = history
         return res
 
@@ -284,11 +309,11 @@ class NewtonKrylov:
             r, jac = nlp.residual(w, p)
             r, jac = np.asarray(r).ravel(), np.asarray(jac)
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
-                return w, False, it, "non-finite residual or Jacobian"
+                return w, Termination.FAILED, it, "non-finite residual or Jacobian"
             y = nu + mu * r
             grad = 2.0 * w + jac.T @ y
             if np.linalg.norm(grad, np.inf) <= tol:
-                return w, True, it - 1, "converged"
+                return w, Termination.CONVERGED, it - 1, "converged"
             small = np.linalg.inv(np.eye(len(r)) + 0.5 * mu * jac @ jac.T)
 
             def prec(v: np.ndarray, jac: np.ndarray = jac, small: np.ndarray = small) -> np.ndarray:
@@ -335,27 +360,27 @@ class NewtonKrylov:
                     break
                 alpha *= 0.5
             else:
-                return w, False, it, "line search failed"
+                return w, Termination.FAILED, it, "line search failed"
             w = w_try
-        return w, False, it, "max_iter reached"
+        return w, Termination.MAX_ITER, it, "max_iter reached"
 
     def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
         nlp = self.nlp
         t0 = time.perf_counter()
         w = np.zeros(nlp.w.numel()) if w0 is None else np.array(w0, dtype=float)
         if not self.hard:
-            w, ok, it, msg = self._inner(w, p, np.zeros(3), 2.0 * float(p[-1]), self.tol, self.max_iter)
-            return _finish(nlp, "newton", w, p, ok, it, t0, msg)
-        nu, mu, total, ok, msg = np.zeros(3), 1e3, 0, False, "max_iter reached"
+            w, term, it, msg = self._inner(w, p, np.zeros(3), 2.0 * self.nlp.unpack(p).lam, self.tol, self.max_iter)
+            return _finish(nlp, "newton", w, p, term, it, t0, msg)
+        nu, mu, total, term, msg = np.zeros(3), 1e3, 0, Termination.MAX_ITER, "max_iter reached"
         r_prev = np.inf
         for _ in range(20):
-            w, inner_ok, it, msg = self._inner(w, p, nu, mu, self.tol, self.max_iter - total)
+            w, inner, it, msg = self._inner(w, p, nu, mu, self.tol, self.max_iter - total)
             total += it
             r = np.asarray(nlp.residual_value(w, p)).ravel()
             nu = nu + mu * r
             rn = np.linalg.norm(r, np.inf)
-            if inner_ok and rn <= self.tol:
-                ok, msg = True, "converged"
+            if inner is Termination.CONVERGED and rn <= self.tol:
+                term, msg = Termination.CONVERGED, "converged"
                 break
             if rn > 0.25 * r_prev:
                 mu *= 10.0
@@ -363,7 +388,7 @@ class NewtonKrylov:
             if total >= self.max_iter:
                 msg = "max_iter reached"
                 break
-        return _finish(nlp, "newton", w, p, ok, total, t0, msg)
+        return _finish(nlp, "newton", w, p, term, total, t0, msg)
 
 
 class NlpsolSolver:
@@ -415,14 +440,11 @@ class NlpsolSolver:
             stats = self.solver.stats()
             w = np.asarray(sol["x"]).ravel()
         except RuntimeError as e:  # a plugin error is reported, not raised
-            return _finish(nlp, self.name, w0, p, False, 0, t0, f"solver error: {e}")
-        ok = bool(stats.get("success", False))
+            return _finish(nlp, self.name, w0, p, Termination.FAILED, 0, t0, f"solver error: {e}")
         iters = int(stats.get("iter_count", stats.get("iterations", {}).get("iter", [0])[-1]
                               if isinstance(stats.get("iterations"), dict) else 0))
         msg = str(stats.get("return_status", stats.get("unified_return_status", "")))
-        if not ok and "Maximum_Iterations" in msg:
-            msg = "max_iter: " + msg
-        return _finish(nlp, self.name, w, p, ok, iters, t0, msg)
+        return _finish(nlp, self.name, w, p, Termination.of_nlpsol(stats), iters, t0, msg)
 
 
 class ScipyLBFGSB:
@@ -446,8 +468,9 @@ class ScipyLBFGSB:
         w0 = nlp.initial_guess(p) if w0 is None else w0
         res = minimize(fg, w0, jac=True, method="L-BFGS-B",
                        options={"gtol": self.tol, "ftol": 1e-15, "maxiter": self.max_iter, "maxcor": 20})
-        return _finish(nlp, "scipy-lbfgsb", res.x, p, bool(res.success), int(res.nit), t0,
-                       ("max_iter: " if res.status == 1 else "") + str(res.message))
+        term = (Termination.CONVERGED if res.success else Termination.MAX_ITER if res.status == 1
+                else Termination.FAILED)  # scipy: status 1 = iteration or evaluation limit
+        return _finish(nlp, "scipy-lbfgsb", res.x, p, term, int(res.nit), t0, str(res.message))
 
 
 def make_solver(nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, **kw):

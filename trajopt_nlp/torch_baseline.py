@@ -24,7 +24,7 @@ from trajopt_nlp.data.skeleton import Skeleton
 from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
 from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.model import MotionGRU
-from trajopt_nlp.solvers import SolveResult
+from trajopt_nlp.solvers import SolveResult, Termination
 
 
 class TorchLBFGS:
@@ -85,7 +85,9 @@ class TorchLBFGS:
         converged = bool(gmax <= self.tol and np.isfinite(v))
         d = delta().detach()[0].numpy()
         res = SolveResult("torch-lbfgs", "", z.detach()[0].numpy().ravel(), d, states.numpy(), v, err, iters, wall,
-                          f"final |grad|_inf {gmax:.2e}", converged=converged, max_iter_hit=iters >= self.max_iter)
+                          f"final |grad|_inf {gmax:.2e}",
+                          termination=Termination.CONVERGED if converged else Termination.MAX_ITER
+                          if iters >= self.max_iter else Termination.FAILED)
         res.status = res.status_at(err)
         return res
 
@@ -125,8 +127,8 @@ class TorchGaussNewton:
         """Windows ``observed`` [B, t, D] and ``goals`` [B, 3] (canonical frame); one result per window.
 
         With ``min_active`` > 0 the batch stops once fewer windows than that are still iterating (a
-        batch of a few costs as much as a batch of many); those come back with ``message``
-        "unfinished" and their last iterate, for a single-window solver to finish.
+        batch of a few costs as much as a batch of many); those come back with ``termination``
+        :attr:`Termination.UNFINISHED` and their last iterate, for a single-window solver to finish.
         """
         from trajopt_nlp.solvers import GOAL_TOL, KEY_JOINT_TOL
 
@@ -159,9 +161,9 @@ class TorchGaussNewton:
         r, jac, states = evaluate(z, torch.arange(b))
         kp = key_points(states)
         done = torch.zeros(b, dtype=torch.bool)
-        converged = torch.zeros(b, dtype=torch.bool)
         iters = torch.zeros(b, dtype=torch.long)
         msgs = ["max_iter reached"] * b
+        terms = [Termination.MAX_ITER] * b
         eye = torch.eye(3, dtype=torch.float64)
         alpha = torch.ones(b, dtype=torch.float64)
         # one batched evaluation per round: a window whose trial fails Armijo keeps its iterate and halves its
@@ -171,8 +173,7 @@ class TorchGaussNewton:
             g = z + lam * torch.einsum("bin,bi->bn", jac, r)
             strict = 2.0 * g.abs().amax(dim=1) <= self.tol
             for i in torch.nonzero(strict & ~done).ravel().tolist():
-                msgs[i] = "converged"
-            converged |= strict & ~done
+                msgs[i], terms[i] = "converged", Termination.CONVERGED
             done |= strict | (iters >= self.max_iter)
             if bool(done.all()):
                 break
@@ -195,7 +196,7 @@ class TorchGaussNewton:
             failed = torch.zeros(b, dtype=torch.bool)
             failed[bad] = alpha[bad] <= 1e-8
             for i in torch.nonzero(failed).ravel().tolist():
-                msgs[i] = "line search failed"
+                msgs[i], terms[i] = "line search failed", Termination.FAILED
             done |= failed
             moved_now = torch.zeros(b, dtype=torch.bool)
             moved_now[sel] = True
@@ -211,7 +212,7 @@ class TorchGaussNewton:
                     stop_now[near] = moved < KEY_JOINT_TOL
                     for i in torch.nonzero(stop_now).ravel().tolist():
                         msgs[i] = f"converged: key joints moved < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
-                    converged |= stop_now
+                        terms[i] = Termination.CONVERGED
                     done |= stop_now
                 # a window away from the goal keeps older key joints: when it gets near, its first comparison
                 # spans several iterates (moves more), so it can only stop later, never earlier
@@ -220,7 +221,7 @@ class TorchGaussNewton:
                 break
             if int((~done).sum()) < min_active:
                 for i in torch.nonzero(~done).ravel().tolist():
-                    msgs[i] = "unfinished"
+                    msgs[i], terms[i] = "unfinished: handed over below min_active", Termination.UNFINISHED
                 break
         wall = (time.perf_counter() - t0) / b
         out = []
@@ -230,8 +231,7 @@ class TorchGaussNewton:
             v = float(z[i] @ z[i] + lam * r[i] @ r[i])
             err = float(r[i].norm())
             res = SolveResult("torch-gauss-newton", "", z[i].numpy().copy(), deltas[i], states[i].numpy(), v, err,
-                              int(iters[i]), wall, msgs[i], converged=bool(converged[i]),
-                              max_iter_hit=msgs[i].startswith("max_iter"))
+                              int(iters[i]), wall, msgs[i], termination=terms[i])
             res.status = res.status_at(err)
             out.append(res)
         return out
