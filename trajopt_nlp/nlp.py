@@ -28,13 +28,23 @@ order; so one built NLP serves every prediction.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
 
 from trajopt_nlp.kinematics import SymbolicKinematics
 from trajopt_nlp.metric import METRICS, DeltaMetric
+from trajopt_nlp.terms import (
+    DEFAULT_MARGIN,
+    DEFAULT_PENALTY_WEIGHT,
+    INEQUALITY_FORMS,
+    OBSTACLE_KINDS,
+    OBSTACLE_PARAMS,
+    BodyPoints,
+    clearance_function,
+    penalty,
+)
 
 FORMULATIONS = ("single", "multiple", "ocp")
 CONSTRAINTS = ("penalty", "hard")
@@ -48,8 +58,15 @@ class ProblemSpec:
     constraint: str = "penalty"
     metric: str = "identity"  # the name of the DeltaMetric the problem is built with
     ramp: float = 0.0  # and its time profile γ
+    obstacles: tuple[str, ...] = ()  # the kinds of the obstacles (their places are parameters)
+    inequality: str = "penalty"  # how stage inequalities (obstacles) enter: "penalty" or "constraint"
 
     def __post_init__(self) -> None:
+        bad = [k for k in self.obstacles if k not in OBSTACLE_KINDS]
+        if bad:
+            raise ValueError(f"obstacle kinds must be in {sorted(OBSTACLE_KINDS)}, got {bad}")
+        if self.inequality not in INEQUALITY_FORMS:
+            raise ValueError(f"inequality must be one of {INEQUALITY_FORMS}, got {self.inequality!r}")
         if self.metric not in METRICS:
             raise ValueError(f"metric must be one of {METRICS}, got {self.metric!r}")
         if self.formulation not in FORMULATIONS:
@@ -75,30 +92,35 @@ class GoalParameters:
     offset: np.ndarray
     goal: np.ndarray
     lam: float
+    obstacles: np.ndarray = field(default_factory=lambda: np.zeros(0))  # OBSTACLE_PARAMS per obstacle
+    margin: float = DEFAULT_MARGIN  # m, the clearance every body point keeps from every obstacle
+    penalty_weight: float = DEFAULT_PENALTY_WEIGHT  # μ of the inequality penalty (ProblemSpec.inequality)
 
-    FIELDS = ("h0", "x0", "offset", "goal", "lam")
+    FIELDS = ("h0", "x0", "offset", "goal", "lam", "obstacles", "margin", "penalty_weight")
+    SCALARS = ("lam", "margin", "penalty_weight")
 
     @staticmethod
-    def sizes(nh: int, d: int) -> dict[str, int]:
-        return {"h0": nh, "x0": d, "offset": d, "goal": 3, "lam": 1}
+    def sizes(nh: int, d: int, n_obstacles: int = 0) -> dict[str, int]:
+        return {"h0": nh, "x0": d, "offset": d, "goal": 3, "lam": 1, "obstacles": OBSTACLE_PARAMS * n_obstacles,
+                "margin": 1, "penalty_weight": 1}
 
     @classmethod
-    def from_vector(cls, p, nh: int, d: int) -> GoalParameters:
+    def from_vector(cls, p, nh: int, d: int, n_obstacles: int = 0) -> GoalParameters:
         """Split a packed vector (numpy or CasADi) into its named blocks."""
-        sizes = cls.sizes(nh, d)
+        sizes = cls.sizes(nh, d, n_obstacles)
         if p.shape[0] != sum(sizes.values()):
             raise ValueError(f"parameter vector has {p.shape[0]} entries, expected {sum(sizes.values())}")
         out, start = {}, 0
         for name, n in sizes.items():
-            out[name] = p[start:start + n] if name != "lam" else p[start]
+            out[name] = p[start] if name in cls.SCALARS else p[start:start + n]
             start += n
         if isinstance(p, np.ndarray):
-            out["lam"] = float(out["lam"])
+            for name in cls.SCALARS:
+                out[name] = float(out[name])
         return cls(**out)
 
     def vector(self) -> np.ndarray:
-        return np.concatenate([np.ravel(self.h0), np.ravel(self.x0), np.ravel(self.offset), np.ravel(self.goal),
-                               [float(self.lam)]]).astype(float)
+        return np.concatenate([np.ravel(np.asarray(getattr(self, f), dtype=float)) for f in self.FIELDS])
 
     def replace(self, **kw) -> GoalParameters:
         from dataclasses import replace
@@ -161,11 +183,13 @@ class GoalNLP:
         self.metric = metric
         self.mean, self.std = ca.DM(np.asarray(mean, float)), ca.DM(np.asarray(std, float))
         self.hand = kin.frame_function(spec.frame)
-        self.np = sum(GoalParameters.sizes(nh, d).values())
+        self.n_obstacles = len(spec.obstacles)
+        self.np = sum(GoalParameters.sizes(nh, d, self.n_obstacles).values())
         p = ca.MX.sym("p", self.np)
         self.p = p
         prm = self.unpack(p)
         h0, x0, offset, goal, lam = prm.h0, prm.x0, prm.offset, prm.goal, prm.lam
+        dyn_blocks: list[ca.MX] = []  # ocp: X_0 = (x0, h0), then X_{k+1} = F(X_k, u_k), one block per stage
         if spec.formulation == "single":
             self.rollout = rollout if rollout is not None else self._make_rollout()
             w = ca.MX.sym("z", d * self.T)  # white variables: δ = L z per step
@@ -179,11 +203,10 @@ class GoalNLP:
             big_x = [st[:nx] for st in stages] + [w[self.T * (nx + d):]]
             us = ca.horzcat(*[st[nx:] for st in stages])
             delta = metric.delta_sym(us)
-            g_dyn = [big_x[0] - ca.vertcat(x0, h0)]
+            dyn_blocks.append(big_x[0] - ca.vertcat(x0, h0))
             for k in range(self.T):
                 xn, hn = self.step(big_x[k][:d], big_x[k][d:])
-                g_dyn.append(big_x[k + 1] - ca.vertcat(xn + delta[:, k], hn))
-            g_dyn = ca.vertcat(*g_dyn)
+                dyn_blocks.append(big_x[k + 1] - ca.vertcat(xn + delta[:, k], hn))
             s_n = ca.horzcat(*[bx[:d] for bx in big_x[1:]])
             cost_delta = ca.sumsqr(us)
         else:
@@ -196,20 +219,62 @@ class GoalNLP:
             delta = xs - x_next
             s_n = xs
             cost_delta = ca.sumsqr(metric.whiten_sym(delta))
-            g_dyn = ca.vec(hs - h_next)
+            dyn_blocks.append(ca.vec(hs - h_next))
         s_raw = (s_n + ca.repmat(offset, 1, self.T)) * ca.repmat(self.std, 1, self.T) + ca.repmat(self.mean, 1,
                                                                                                     self.T)
         s_t = s_raw[:, -1]
         residual = self.hand(s_t)[0] - goal
-        if spec.constraint == "penalty":
-            f = cost_delta + lam * ca.sumsqr(residual)
-            g = [] if spec.formulation == "single" else [g_dyn]
+        # stage inequalities (obstacles): clearance[K n, T] >= 0 at every predicted step
+        self.body_points: BodyPoints | None = None
+        self.clearance_stage: ca.Function | None = None
+        clearance = ca.MX(0, self.T)
+        if self.n_obstacles:
+            self.body_points = BodyPoints.of(kin.kin.has_frame)
+            self.clearance_stage = clearance_function(spec.obstacles, self.body_points,
+                                                      kin.fk_function(self.body_points.frames))
+            clearance = self.clearance_stage.map(self.T)(s_raw, prm.obstacles, prm.margin)
+        hard_ineq = self.n_obstacles > 0 and spec.inequality == "constraint"
+        f = cost_delta + (lam * ca.sumsqr(residual) if spec.constraint == "penalty" else 0)
+        self.extra_cost: ca.Function | None = None  # the penalty terms beyond the goal, for the Newton solvers
+        if self.n_obstacles and not hard_ineq:
+            extra = penalty(clearance, prm.penalty_weight)
+            f = f + extra
+            self.extra_cost = ca.Function("extra_cost", [w, p], [extra, ca.gradient(extra, w)], ["w", "p"],
+                                          ["P", "grad"])
+            v_dir = ca.MX.sym("v", w.numel())
+            self.extra_hess_vec = ca.Function("extra_hess_vec", [w, p, v_dir],
+                                              [ca.jtimes(ca.gradient(extra, w), w, v_dir)], ["w", "p", "v"], ["Hv"])
+        # the constraints, in stage order (fatrop's structure detection reads ocp's: path_k before dyn_k)
+        g, lbg, ubg = [], [], []
+        self.g_index: dict[str, np.ndarray] = {}
+
+        def add(name: str, expr: ca.MX, lower: float, upper: float) -> None:
+            start = sum(int(e.numel()) for e in g)
+            g.append(expr)
+            lbg.append(np.full(int(expr.numel()), lower))
+            ubg.append(np.full(int(expr.numel()), upper))
+            self.g_index[name] = np.concatenate([self.g_index.get(name, np.zeros(0, int)),
+                                                 np.arange(start, start + int(expr.numel()))]).astype(int)
+
+        if spec.formulation == "ocp":
+            add("dynamics", dyn_blocks[0], 0.0, 0.0)
+            for k in range(self.T):
+                add("dynamics", dyn_blocks[k + 1], 0.0, 0.0)
+                if hard_ineq:
+                    add("clearance", clearance[:, k], 0.0, np.inf)
         else:
-            f = cost_delta
-            g = [residual] if spec.formulation == "single" else [g_dyn, residual]
+            for blk in dyn_blocks:
+                add("dynamics", blk, 0.0, 0.0)
+            if hard_ineq:
+                add("clearance", ca.vec(clearance), 0.0, np.inf)
+        if spec.constraint == "hard":
+            add("goal", residual, 0.0, 0.0)
         self.w = w
         self.ng = sum(int(gi.numel()) for gi in g)
+        self._lbg = np.concatenate(lbg) if lbg else np.zeros(0)
+        self._ubg = np.concatenate(ubg) if ubg else np.zeros(0)
         self.nlp = {"x": w, "p": p, "f": f, "g": ca.vertcat(*g) if g else ca.MX(0, 1)}
+        self.clearance = ca.Function("clearance", [w, p], [clearance], ["w", "p"], ["c"])
         self._hess_lag: ca.Function | None = None
         self.f_grad = ca.Function("V_grad", [w, p], [f, ca.gradient(f, w)], ["w", "p"], ["V", "grad"])
         self.f = ca.Function("V", [w, p], [f], ["w", "p"], ["V"])
@@ -280,7 +345,7 @@ class GoalNLP:
             stage = ca.Function("stage_hess", [xp, hp, xk, mu_h, lf, ck], [ca.densify(ca.hessian(ell, v)[0])])
             xs = ca.reshape(x[:d * T], d, T)
             hs = ca.reshape(x[d * T:], nh, T)
-            mus = ca.reshape(lam_g[:nh * T], nh, T)
+            mus = ca.reshape(lam_g[self.g_index["dynamics"].tolist()], nh, T)
             if T > 1:
                 hk = stage.map(T - 1)(xs[:, :-1], hs[:, :-1], xs[:, 1:], mus[:, 1:], lam_f, ca.DM(c[1:]).T)
                 for k in range(2, T + 1):  # stage k couples x̃_{k-1}, h_{k-1}, x̃_k
@@ -289,27 +354,50 @@ class GoalNLP:
                     blocks.append((idx, hk[:, (k - 2) * (2 * d + nh):(k - 1) * (2 * d + nh)]))
             # stage 1: x̃_0, h_0 are parameters, so only its δ cost on x̃_1 is curved
             blocks.append((np.arange(0, d), lam_f * c[0] * 2 * ca.mtimes(linv.T, linv)))
-            last, nu = np.arange((T - 1) * d, T * d), lam_g[nh * T:]
+            last = np.arange((T - 1) * d, T * d)
             x_t = xs[:, -1]
+            state_idx = [np.arange((k - 1) * d, k * d) for k in range(1, T + 1)]  # x̃_k in x
         else:  # ocp: dyn_k = X_{k+1} - F(X_k, u_k), with F linear in u
             ell = -(ca.dot(mu_x, x_next) + ca.dot(mu_h, h_next))
             stage = ca.Function("stage_hess", [xp, hp, mu_x, mu_h],
                                 [ca.densify(ca.hessian(ell, ca.vertcat(xp, hp))[0])])
             starts = np.arange(T) * (nx + d)
             xk = ca.horzcat(*[x[b:b + nx] for b in starts])
-            mus = ca.reshape(lam_g[nx:nx * (T + 1)], nx, T)
+            mus = ca.reshape(lam_g[self.g_index["dynamics"][nx:].tolist()], nx, T)
             hk = stage.map(T)(xk[:d, :], xk[d:, :], mus[:d, :], mus[d:, :])
             for k, b in enumerate(starts):
                 blocks.append((np.arange(b, b + nx), hk[:, k * nx:(k + 1) * nx]))
                 blocks.append((np.arange(b + nx, b + nx + d), 2 * lam_f * ca.DM.eye(d)))
-            last, nu = T * (nx + d) + np.arange(d), lam_g[nx * (T + 1):]
+            last = T * (nx + d) + np.arange(d)
             x_t = x[T * (nx + d):T * (nx + d) + d]
+            state_idx = [k * (nx + d) + np.arange(d) for k in range(1, T + 1)]  # x̃_k = X_k[:d] in x
         # the goal term on x̃_T
         s_t = ca.MX.sym("s_t", d)
         prm = self.unpack(pp)
-        r = self.hand((s_t + prm.offset) * self.std + self.mean)[0] - prm.goal
-        term = lam_f * prm.lam * ca.sumsqr(r) if self.spec.constraint == "penalty" else ca.dot(nu, r)
+        s_raw_t = (s_t + prm.offset) * self.std + self.mean
+        r = self.hand(s_raw_t)[0] - prm.goal
+        if self.spec.constraint == "penalty":
+            term = lam_f * prm.lam * ca.sumsqr(r)
+        else:
+            term = ca.dot(lam_g[self.g_index["goal"].tolist()], r)
         blocks.append((last, ca.substitute(ca.hessian(term, s_t)[0], s_t, x_t)))
+        # the stage inequalities on every x̃_k: lam_f μ Σ min(c, 0)² (penalty) or μ_kᵀ c (constraints)
+        if self.n_obstacles:
+            m = self.clearance_stage.size1_out(0)
+            c_k = self.clearance_stage(s_raw_t, prm.obstacles, prm.margin)
+            mu_k = ca.MX.sym("mu_k", m)
+            if self.spec.inequality == "constraint":
+                ell_c = ca.dot(mu_k, c_k)
+            else:
+                ell_c = lam_f * penalty(c_k, prm.penalty_weight)
+            stage_c = ca.Function("stage_clearance_hess", [s_t, mu_k, pp, lam_f],
+                                  [ca.densify(ca.hessian(ell_c, s_t)[0])])
+            xs_all = ca.horzcat(*[x[i.tolist()] for i in state_idx])
+            mus_c = (ca.reshape(lam_g[self.g_index["clearance"].tolist()], m, T)
+                     if self.spec.inequality == "constraint" else ca.DM.zeros(m, T))
+            hc = stage_c.map(T)(xs_all, mus_c, pp, lam_f)
+            for k, i in enumerate(state_idx):
+                blocks.append((i, hc[:, k * d:(k + 1) * d]))
         total = ca.MX(n, n)
         for idx, blk in blocks:
             m = len(idx)
@@ -325,11 +413,11 @@ class GoalNLP:
     # -- parameters and initial guesses ----------------------------------------------------
     def unpack(self, p) -> GoalParameters:
         """The named blocks of a parameter vector of this problem (numpy or symbolic)."""
-        return GoalParameters.from_vector(p, self.nh, self.d)
+        return GoalParameters.from_vector(p, self.nh, self.d, self.n_obstacles)
 
     def pack(self, prm: GoalParameters) -> np.ndarray:
         """The parameter vector of this problem, checked block by block."""
-        sizes = GoalParameters.sizes(self.nh, self.d)
+        sizes = GoalParameters.sizes(self.nh, self.d, self.n_obstacles)
         for name in GoalParameters.FIELDS:
             n = np.size(getattr(prm, name))
             if n != sizes[name]:
@@ -340,11 +428,14 @@ class GoalNLP:
         return p
 
     def parameters(self, h0: np.ndarray, x0_n: np.ndarray, goal: np.ndarray, lam: float,
-                   offset: np.ndarray | None = None) -> np.ndarray:
-        """:meth:`pack` of the given blocks (offset zero when not given)."""
+                   offset: np.ndarray | None = None, obstacles: np.ndarray | None = None,
+                   margin: float = DEFAULT_MARGIN, penalty_weight: float = DEFAULT_PENALTY_WEIGHT) -> np.ndarray:
+        """:meth:`pack` of the given blocks (offset zero, no obstacles when not given)."""
         offset = np.zeros(self.d) if offset is None else offset
+        obstacles = np.zeros(0) if obstacles is None else obstacles
         return self.pack(GoalParameters(np.asarray(h0, float), np.asarray(x0_n, float), np.asarray(offset, float),
-                                        np.asarray(goal, float), float(lam)))
+                                        np.asarray(goal, float), float(lam), np.ravel(np.asarray(obstacles, float)),
+                                        float(margin), float(penalty_weight)))
 
     def initial_guess(self, p: np.ndarray) -> np.ndarray:
         """δ = 0, i.e. the unconditioned GRU prediction (feasible for the dynamics)."""
@@ -365,4 +456,5 @@ class GoalNLP:
         return np.concatenate([np.stack(xs[1:], 1).ravel(order="F"), np.stack(hs[1:], 1).ravel(order="F")])
 
     def bounds_g(self) -> tuple[np.ndarray, np.ndarray]:
-        return np.zeros(self.ng), np.zeros(self.ng)
+        """Constraint bounds: equalities (dynamics, a hard goal) at 0, clearances in [0, ∞)."""
+        return self._lbg.copy(), self._ubg.copy()

@@ -31,6 +31,7 @@ from trajopt_nlp.solvers import (
     formulation_for,
     make_solver,
 )
+from trajopt_nlp.terms import DEFAULT_MARGIN, BodyPoints, Obstacle
 
 #: Default goal weight λ (m⁻²), δ metric and its ramp (trajopt_nlp.metric), chosen on the train actors'
 #: reaches by table1.select_goal_config (benchmarks/results/goal_config_selection.json, see README).
@@ -40,6 +41,10 @@ DEFAULT_RAMP = 1.0
 TORCH_SOLVERS = ("torch-lbfgs", "torch-gauss-newton")
 ALL_SOLVERS = (*SOLVERS, *TORCH_SOLVERS)
 DEFAULT_SOLVER = "gauss-newton-adaptive"
+#: With obstacles: the Gauss-Newton solvers take the goal term only, so the exact Newton-Krylov solver
+#: (obstacles as a penalty) is the default; ipopt and fatrop take them as hard constraints.
+DEFAULT_OBSTACLE_SOLVER = "newton"
+HARD_INEQUALITY_SOLVERS = ("ipopt", "fatrop", "ipopt-lbfgs", "sqpmethod")
 DEFAULT_STOP = "practical"
 #: predict_batch hands the windows still iterating to the single-window solver below this many: a torch
 #: evaluation of n windows costs about 16 + 0.8 n ms (measured: 17 ms for 1, 29 for 16, 68 for 64), one
@@ -249,11 +254,12 @@ class Predictor:
 
     # -- prediction ----------------------------------------------------------------------------
     def predict(self, observed: Motion | np.ndarray, goal: tuple[float, float, float] | np.ndarray | None = None,
-                hand: str = "right", frame: str | None = None, solver: str = DEFAULT_SOLVER,
+                hand: str = "right", frame: str | None = None, solver: str | None = None,
                 lam: float = DEFAULT_LAMBDA, horizon_s: float = 1.0, constraint: str = "penalty",
                 formulation: str | None = None, skeleton: Skeleton | None = None, tol: float = DEFAULT_TOL,
                 goal_tol: float = GOAL_TOL, metric: str | None = None, ramp: float | None = None,
-                stop: str = DEFAULT_STOP, warm_start: np.ndarray | None = None) -> Prediction:
+                stop: str = DEFAULT_STOP, warm_start: np.ndarray | None = None,
+                obstacles: list[Obstacle] | tuple[Obstacle, ...] = (), margin: float = DEFAULT_MARGIN) -> Prediction:
         """Predict ``horizon_s`` seconds after ``observed``; with a ``goal``, reach it with the hand.
 
         ``observed`` is a :class:`Motion` (resampled to the model's fps if needed) or a state array
@@ -264,22 +270,33 @@ class Predictor:
         more than 0.1 mm and the hand is at the goal, ``"strict"`` at ‖∇V‖∞ ≤ ``tol``.
         ``warm_start``: δ [T, D] (normalised units, e.g. a previous :attr:`Prediction.delta` shifted in
         time) to start the single-shooting solvers from, instead of δ = 0 (the GRU's prediction).
+        ``obstacles`` (:class:`~trajopt_nlp.terms.Obstacle`, world frame): every body point keeps
+        ``margin`` from each at every step, as hard constraints with ipopt/fatrop and as a penalty with
+        the others (default solver then: :data:`DEFAULT_OBSTACLE_SOLVER`).
         """
         t_start = time.perf_counter()
         (win,) = self._windows([observed], skeleton, horizon_s)
         if goal is None:
             return Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints, win.gru_key_joints)
+        obstacles = tuple(obstacles)
+        if any(not isinstance(o, Obstacle) for o in obstacles):
+            raise ValueError("obstacles must be trajopt_nlp.terms.Obstacle objects")
+        if not (np.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin must be a non-negative number of metres, got {margin}")
+        if solver is None:
+            solver = DEFAULT_OBSTACLE_SOLVER if obstacles else DEFAULT_SOLVER
         goal, frame = self._goal_and_frame(goal, hand, frame, win.skeleton, lam, solver, stop)
         steps, skeleton, base, canon = win.steps, win.skeleton, win.base, win.canon
         if formulation is None:
             formulation = formulation_for(solver)
         spec = ProblemSpec(steps, frame, formulation, constraint, metric or self.default_metric,
-                           DEFAULT_RAMP if ramp is None else float(ramp))
+                           DEFAULT_RAMP if ramp is None else float(ramp), tuple(o.kind for o in obstacles),
+                           "constraint" if solver in HARD_INEQUALITY_SOLVERS else "penalty")
         goal_c = base.point_to_canonical(goal)
         solv = self.solver(skeleton, spec, solver, tol, stop)
         if solver in TORCH_SOLVERS:
-            if constraint != "penalty" or warm_start is not None:
-                raise ValueError(f"{solver} solves the penalty problem only, from δ = 0")
+            if constraint != "penalty" or warm_start is not None or obstacles:
+                raise ValueError(f"{solver} solves the penalty problem only, from δ = 0, without obstacles")
             res: SolveResult = solv.solve(canon, goal_c, lam)
         else:
             nlp = self.problem(skeleton, spec)
@@ -291,8 +308,26 @@ class Predictor:
                     raise ValueError(f"warm_start must be a finite δ of shape ({steps}, {nlp.d}) for a "
                                      f"single-shooting solver, got {warm_start.shape} with {formulation!r}")
                 w0 = nlp.metric.whiten(warm_start).ravel()
-            res = solv.solve(nlp.parameters(win.h0, win.x0, goal_c, lam, win.offset), w0)
-        return self._prediction(win, res, goal, frame, solver, horizon_s, goal_tol, time.perf_counter() - t_start)
+            obs_params = np.concatenate([o.parameters(base) for o in obstacles]) if obstacles else None
+            res = solv.solve(nlp.parameters(win.h0, win.x0, goal_c, lam, win.offset, obs_params, margin), w0)
+        pred = self._prediction(win, res, goal, frame, solver, horizon_s, goal_tol, time.perf_counter() - t_start)
+        if obstacles:
+            pred.extra["obstacles"] = self.obstacle_report(skeleton, pred.states, obstacles, margin)
+            pred.extra["obstacles"]["gru_min_distance_m"] = self.obstacle_report(
+                skeleton, pred.gru_states, obstacles, margin)["min_distance_m"]
+        return pred
+
+    def obstacle_report(self, skeleton: Skeleton, states: np.ndarray, obstacles: tuple[Obstacle, ...],
+                        margin: float) -> dict:
+        """The smallest distance (m, numpy FK of the body points, world frame) of ``states`` [T, D] to each
+        obstacle, and overall."""
+        km, _ = self.kinematics(skeleton)
+        body = BodyPoints.of(km.has_frame)
+        pts = body.points(km.frame_positions(states, list(body.frames))).reshape(-1, 3)
+        per = [float(o.signed_distance(pts).min()) for o in obstacles]
+        return {"min_distance_m": min(per), "per_obstacle_min_distance_m": per, "margin_m": float(margin),
+                "obstacles": [{"kind": o.kind, "values": list(o.values)} for o in obstacles],
+                "body_points": len(body.frames) + len(body.segments)}
 
     def predict_batch(self, observed: list[Motion | np.ndarray] | np.ndarray, goals: np.ndarray, hand: str = "right",
                       frame: str | None = None, lam: float = DEFAULT_LAMBDA, horizon_s: float = 1.0,

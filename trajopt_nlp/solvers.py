@@ -42,6 +42,8 @@ SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive"
            "scipy-lbfgsb", "alpaqa", "sqpmethod")
 DEFAULT_TOL = 1e-6
 GOAL_TOL = 0.01  # m: the goal counts as reached below this
+#: m: a body point may come this much closer to an obstacle than the margin (a penalty's O(1/μ) slack)
+CLEARANCE_TOL = 0.005
 SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1 and -adaptive
 SLOW_RATE = 0.5  # gauss-newton-adaptive turns the secant term on when moves shrink by less than this
 
@@ -75,7 +77,7 @@ class SolveResult:
     """What one solve returns: the optimum (variables and δ), its cost and how it was found."""
 
     solver: str
-    status: str  # "solved", "goal_not_reached", "max_iter", "solver_failed"
+    status: str  # "solved", "goal_not_reached", "obstacle_violated", "max_iter", "solver_failed" (solve_status)
     w: np.ndarray
     delta: np.ndarray  # [T, D], normalised units
     states: np.ndarray  # [T, D], raw units
@@ -86,6 +88,7 @@ class SolveResult:
     message: str = ""
     extra: dict = field(default_factory=dict)
     termination: Termination = Termination.FAILED
+    min_clearance: float | None = None  # m: smallest obstacle distance of any body point, minus the margin
 
     @property
     def converged(self) -> bool:
@@ -99,7 +102,8 @@ class SolveResult:
     def status_at(self, goal_error: float, goal_tol: float = GOAL_TOL) -> str:
         """The status this result has for a hand ``goal_error`` m from the goal, at tolerance ``goal_tol``."""
         finite = bool(np.all(np.isfinite(self.w)) and np.isfinite(self.cost))
-        return solve_status(finite, self.converged, self.max_iter_hit, goal_error, goal_tol)
+        violation = 0.0 if self.min_clearance is None else max(0.0, -self.min_clearance)
+        return solve_status(finite, self.converged, self.max_iter_hit, goal_error, goal_tol, violation)
 
     @property
     def success(self) -> bool:
@@ -107,13 +111,15 @@ class SolveResult:
 
 
 def solve_status(finite: bool, converged: bool, max_iter_hit: bool, goal_error: float,
-                 goal_tol: float = GOAL_TOL) -> str:
-    """One status rule for every solver: failure, then the goal, then convergence."""
+                 goal_tol: float = GOAL_TOL, clearance_violation: float = 0.0) -> str:
+    """One status rule for every solver: failure, then the goal, then the obstacles, then convergence."""
     if not finite:
         return "solver_failed"
     if goal_error > goal_tol:
         # best effort: the solver may have converged to, or stopped at, a point away from the goal
         return "goal_not_reached"
+    if clearance_violation > CLEARANCE_TOL:
+        return "obstacle_violated"
     if not converged:
         return "max_iter" if max_iter_hit else "solver_failed"
     return "solved"
@@ -131,8 +137,11 @@ def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, termination
         cost = float(w @ w + nlp.unpack(p).lam * r @ r) if nlp.spec.constraint == "penalty" else float(w @ w)
     wall = time.perf_counter() - t0
     cost, goal_err = float(np.reshape(cost, -1)[0]), float(np.linalg.norm(np.asarray(r)))
+    clearance = None
+    if nlp.n_obstacles:
+        clearance = float(np.min(np.asarray(nlp.clearance(w, p)))) if np.all(np.isfinite(w)) else -np.inf
     res = SolveResult(solver, "", w, np.asarray(delta).T, np.asarray(states).T, cost, goal_err, iters, wall,
-                      message, termination=termination)
+                      message, termination=termination, min_clearance=clearance)
     res.status = res.status_at(goal_err)
     return res
 
@@ -168,6 +177,9 @@ class GaussNewton:
                  stop: str = "strict", adaptive: bool = False) -> None:
         if nlp.spec.formulation != "single":
             raise ValueError("gauss-newton works on the single-shooting formulation")
+        if nlp.extra_cost is not None or nlp.ng > (3 if nlp.spec.constraint == "hard" else 0):
+            raise ValueError("the Gauss-Newton solvers take the goal term only; for obstacles use newton (exact "
+                             "Newton-Krylov, penalty), ipopt or fatrop (hard constraints), or scipy-lbfgsb")
         if stop not in STOPS:
             raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
         self.nlp, self.tol, self.max_iter, self.memory, self.stop = nlp, tol, max_iter, int(memory), stop
@@ -302,16 +314,26 @@ class NewtonKrylov:
 
     def _inner(self, w: np.ndarray, p: np.ndarray, nu: np.ndarray, mu: float, tol: float,
                budget: int) -> tuple[np.ndarray, bool, int, str]:
-        """Minimise ‖w‖² + νᵀr + (μ/2)‖r‖² (the penalty problem is ν = 0, μ = 2λ) to ‖∇‖∞ ≤ tol."""
+        """Minimise ‖w‖² + νᵀr + (μ/2)‖r‖² + P(w) (the penalty problem is ν = 0, μ = 2λ; P the penalty terms
+        beyond the goal, :attr:`GoalNLP.extra_cost`, e.g. obstacles) to ‖∇‖∞ ≤ tol."""
         nlp = self.nlp
+        extra = nlp.extra_cost
+
+        def extra_value(w: np.ndarray) -> tuple[float, np.ndarray]:
+            if extra is None:
+                return 0.0, 0.0
+            val, grad = extra(w, p)
+            return float(val), np.asarray(grad).ravel()
+
         it = 0
         for it in range(1, budget + 1):
             r, jac = nlp.residual(w, p)
             r, jac = np.asarray(r).ravel(), np.asarray(jac)
-            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+            pen, pen_grad = extra_value(w)
+            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac)) and np.all(np.isfinite(pen_grad))):
                 return w, Termination.FAILED, it, "non-finite residual or Jacobian"
             y = nu + mu * r
-            grad = 2.0 * w + jac.T @ y
+            grad = 2.0 * w + jac.T @ y + pen_grad
             if np.linalg.norm(grad, np.inf) <= tol:
                 return w, Termination.CONVERGED, it - 1, "converged"
             small = np.linalg.inv(np.eye(len(r)) + 0.5 * mu * jac @ jac.T)
@@ -321,7 +343,8 @@ class NewtonKrylov:
                 return 0.5 * (v - 0.5 * mu * jac.T @ (small @ (jac @ v)))
 
             def hess(v: np.ndarray, jac: np.ndarray = jac, w: np.ndarray = w, y: np.ndarray = y) -> np.ndarray:
-                return 2.0 * v + mu * jac.T @ (jac @ v) + np.asarray(nlp.residual_hess_vec(w, p, y, v)).ravel()
+                hv = 2.0 * v + mu * jac.T @ (jac @ v) + np.asarray(nlp.residual_hess_vec(w, p, y, v)).ravel()
+                return hv if extra is None else hv + np.asarray(nlp.extra_hess_vec(w, p, v)).ravel()
 
             step = np.zeros_like(w)
             res = -grad
@@ -346,7 +369,7 @@ class NewtonKrylov:
                 rz_new = float(res @ z)
                 d = z + (rz_new / rz) * d
                 rz = rz_new
-            v0 = float(w @ w + nu @ r + 0.5 * mu * r @ r)
+            v0 = float(w @ w + nu @ r + 0.5 * mu * r @ r) + pen
             slope = float(grad @ step)
             if slope >= 0:  # not a descent direction (should not happen): take the preconditioned gradient
                 step = -prec(grad)
@@ -355,7 +378,7 @@ class NewtonKrylov:
             while alpha > 1e-10:
                 w_try = w + alpha * step
                 r_try = np.asarray(nlp.residual_value(w_try, p)).ravel()
-                v = float(w_try @ w_try + nu @ r_try + 0.5 * mu * r_try @ r_try)
+                v = float(w_try @ w_try + nu @ r_try + 0.5 * mu * r_try @ r_try) + extra_value(w_try)[0]
                 if np.isfinite(v) and v <= v0 + 1e-4 * alpha * slope:
                     break
                 alpha *= 0.5

@@ -1,0 +1,211 @@
+"""Stage terms of the goal-conditioned problem beyond the goal: obstacles, one module.
+
+A stage term is an inequality ``c(s_k; θ) ≥ 0`` on the predicted state of every step k, with
+typed parameters θ (:class:`~trajopt_nlp.nlp.GoalParameters`). :class:`~trajopt_nlp.nlp.GoalNLP`
+turns it into
+
+* hard constraints ``c ≥ 0`` (``ProblemSpec.inequality = "constraint"``: IPOPT, fatrop), or
+* a penalty ``μ Σ min(c, 0)²`` in the cost (``"penalty"``: the Newton and gradient solvers),
+
+and checks both against finite differences in the tests.
+
+Obstacles
+---------
+Spheres, axis-aligned boxes and vertical cylinders, given in the **world** frame as on the CLI:
+
+* ``sphere X Y Z R``; ``box X0 Y0 Z0 X1 Y1 Z1`` (opposite corners); ``cylinder X Y R Z0 Z1``.
+
+The problem lives in the canonical frame of the observed window (a yaw and a horizontal shift,
+:class:`~trajopt_nlp.canonical.BaseFrame`), where an axis-aligned box is turned by the base's yaw:
+so every obstacle is passed as :data:`OBSTACLE_PARAMS` numbers in that frame (:meth:`Obstacle.parameters`),
+the box with its yaw. Its clearance is the exact signed distance (negative inside) minus the margin
+(default :data:`DEFAULT_MARGIN`, 5 cm), of every body point: the key joints (and shoulders, hands and
+head where the skeleton has them) and points along the bone segments between them
+(:data:`SEGMENTS`, sampled at :data:`SEGMENT_FRACTIONS`). With samples a quarter of a segment apart,
+a segment of length ℓ can dip into a sphere of radius R between two samples by at most
+(ℓ/4)²/(8R) (under 5 mm for a 30 cm forearm and R ≥ 15 cm), inside the margin; the tests check the
+exact point–segment distance to spheres.
+
+The norms are smoothed (:data:`SMOOTH_EPS`, 1e-6 m) so that the derivatives exist everywhere (at a
+box face and at a sphere's centre); this changes distances by less than 1e-6 m.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from trajopt_nlp.kinematics.frames import KEY_FRAMES
+
+#: Numbers per obstacle on the CLI (world frame).
+OBSTACLE_KINDS: dict[str, int] = {"sphere": 4, "box": 6, "cylinder": 5}
+#: Numbers per obstacle in the problem's parameters (canonical frame): sphere (cx, cy, cz, r, 0, 0, 0),
+#: box (cx, cy, cz, hx, hy, hz, yaw), cylinder (cx, cy, r, z0, z1, 0, 0).
+OBSTACLE_PARAMS = 7
+DEFAULT_MARGIN = 0.05  # m
+#: Penalty weight μ (m⁻²) of ``μ Σ min(c, 0)²`` for the solvers that take inequalities as a penalty: with
+#: the goal weight's size, a clearance violated by 1 mm costs as much as a goal missed by 1 mm.
+DEFAULT_PENALTY_WEIGHT = 1e5
+SMOOTH_EPS = 1e-6  # m
+#: Bone segments kept outside obstacles, between semantic frames (those the skeleton has).
+SEGMENTS: tuple[tuple[str, str], ...] = (
+    ("right_shoulder", "right_elbow"), ("right_elbow", "right_wrist"), ("right_wrist", "right_hand"),
+    ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"), ("left_wrist", "left_hand"),
+    ("base", "right_knee"), ("right_knee", "right_ankle"), ("base", "left_knee"), ("left_knee", "left_ankle"),
+    ("base", "head"),
+)
+SEGMENT_FRACTIONS = (0.25, 0.5, 0.75)
+INEQUALITY_FORMS = ("penalty", "constraint")
+
+
+@dataclass(frozen=True)
+class Obstacle:
+    """One obstacle in the world frame, as given on the CLI (see the module docstring)."""
+
+    kind: str
+    values: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        if self.kind not in OBSTACLE_KINDS:
+            raise ValueError(f"obstacle kind must be one of {sorted(OBSTACLE_KINDS)}, got {self.kind!r}")
+        v = tuple(float(x) for x in self.values)
+        object.__setattr__(self, "values", v)
+        n = OBSTACLE_KINDS[self.kind]
+        if len(v) != n or not all(np.isfinite(v)):
+            raise ValueError(f"a {self.kind} takes {n} finite numbers ({self.usage()}), got {list(self.values)}")
+        if self.kind == "sphere" and v[3] <= 0:
+            raise ValueError(f"sphere radius must be positive, got {v[3]}")
+        if self.kind == "box" and not all(v[i] < v[i + 3] for i in range(3)):
+            raise ValueError(f"box corners must satisfy X0 < X1, Y0 < Y1, Z0 < Z1, got {list(v)}")
+        if self.kind == "cylinder" and not (v[2] > 0 and v[3] < v[4]):
+            raise ValueError(f"cylinder needs R > 0 and Z0 < Z1, got {list(v)}")
+
+    def usage(self) -> str:
+        return {"sphere": "X Y Z R", "box": "X0 Y0 Z0 X1 Y1 Z1", "cylinder": "X Y R Z0 Z1"}[self.kind]
+
+    def parameters(self, base=None) -> np.ndarray:
+        """The :data:`OBSTACLE_PARAMS` numbers of this obstacle in the canonical frame of ``base``
+        (a :class:`~trajopt_nlp.canonical.BaseFrame`; ``None``: the world frame)."""
+        v = np.array(self.values)
+
+        def point(p: np.ndarray) -> np.ndarray:
+            return p if base is None else base.point_to_canonical(p)
+
+        yaw = 0.0 if base is None else -base.yaw
+        if self.kind == "sphere":
+            return np.concatenate([point(v[:3]), [v[3], 0.0, 0.0, 0.0]])
+        if self.kind == "box":
+            return np.concatenate([point(0.5 * (v[:3] + v[3:])), 0.5 * (v[3:] - v[:3]), [yaw]])
+        c = point(np.array([v[0], v[1], 0.0]))
+        return np.array([c[0], c[1], v[2], v[3], v[4], 0.0, 0.0])
+
+    def signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """Exact signed distance [N] (m, negative inside) of world points [N, 3] (the numpy oracle)."""
+        q = np.atleast_2d(np.asarray(points, dtype=float))
+        v = np.array(self.values)
+        if self.kind == "sphere":
+            return np.linalg.norm(q - v[:3], axis=1) - v[3]
+        if self.kind == "box":
+            d = np.abs(q - 0.5 * (v[:3] + v[3:])) - 0.5 * (v[3:] - v[:3])
+        else:
+            d = np.stack([np.linalg.norm(q[:, :2] - v[:2], axis=1) - v[2],
+                          np.abs(q[:, 2] - 0.5 * (v[3] + v[4])) - 0.5 * (v[4] - v[3])], axis=1)
+        return np.linalg.norm(np.maximum(d, 0.0), axis=1) + np.minimum(d.max(axis=1), 0.0)
+
+    def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Exact distance [N] from segments a[N, 3]–b[N, 3] to a sphere's surface (spheres only: the
+        test oracle for the sampled segments)."""
+        if self.kind != "sphere":
+            raise ValueError("segment_distance is exact for spheres only")
+        c, r = np.array(self.values[:3]), self.values[3]
+        ab = b - a
+        t = np.clip(np.einsum("ni,ni->n", c - a, ab) / np.maximum(np.einsum("ni,ni->n", ab, ab), 1e-300), 0, 1)
+        return np.linalg.norm(a + t[:, None] * ab - c, axis=1) - r
+
+    @classmethod
+    def parse(cls, tokens: Sequence[str]) -> Obstacle:
+        """From CLI tokens: a kind, then its numbers (``sphere 0.4 0.1 1.3 0.15``)."""
+        if not tokens or tokens[0] not in OBSTACLE_KINDS:
+            raise ValueError(f"--obstacle takes a kind ({', '.join(OBSTACLE_KINDS)}) and its numbers, got {tokens}")
+        try:
+            values = tuple(float(x) for x in tokens[1:])
+        except ValueError:
+            raise ValueError(f"--obstacle {tokens[0]}: numbers expected, got {list(tokens[1:])}") from None
+        return cls(tokens[0], values)
+
+
+def _norm(v: ca.MX) -> ca.MX:
+    return ca.sqrt(ca.sumsqr(v) + SMOOTH_EPS ** 2) - SMOOTH_EPS
+
+
+def signed_distance_sym(kind: str, q: ca.MX, theta: ca.MX) -> ca.MX:
+    """Signed distance of point ``q`` (3) to an obstacle of ``kind`` with canonical parameters ``theta``."""
+    if kind == "sphere":
+        return _norm(q - theta[0:3]) - theta[3]
+    if kind == "box":
+        c, s = ca.cos(theta[6]), ca.sin(theta[6])
+        rel = q - theta[0:3]
+        local = ca.vertcat(c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1], rel[2])  # Rz(-yaw) rel
+        d = ca.fabs(local) - theta[3:6]
+        return _norm(ca.fmax(d, 0)) + ca.fmin(ca.mmax(d), 0)
+    if kind == "cylinder":
+        d = ca.vertcat(_norm(q[0:2] - theta[0:2]) - theta[2],
+                       ca.fabs(q[2] - 0.5 * (theta[3] + theta[4])) - 0.5 * (theta[4] - theta[3]))
+        return _norm(ca.fmax(d, 0)) + ca.fmin(ca.mmax(d), 0)
+    raise ValueError(f"unknown obstacle kind {kind!r}")
+
+
+@dataclass(frozen=True)
+class BodyPoints:
+    """The body points kept outside obstacles: frames, then points along segments between them."""
+
+    frames: tuple[str, ...]
+    segments: tuple[tuple[int, int, float], ...]  # (index of frame a, index of frame b, fraction)
+
+    @classmethod
+    def of(cls, has_frame) -> BodyPoints:
+        """The points a kinematic model has (``has_frame(name) -> bool``)."""
+        names = [f for f in KEY_FRAMES if has_frame(f)]
+        for a, b in SEGMENTS:
+            for f in (a, b):
+                if has_frame(f) and f not in names and has_frame(a) and has_frame(b):
+                    names.append(f)
+        segs = tuple((names.index(a), names.index(b), t) for a, b in SEGMENTS if a in names and b in names
+                     for t in SEGMENT_FRACTIONS)
+        return cls(tuple(names), segs)
+
+    @property
+    def size(self) -> int:
+        return len(self.frames) + len(self.segments)
+
+    def points(self, frame_positions):
+        """[3, size] from frame positions [3, F] (CasADi) or [..., F, 3] -> [..., size, 3] (numpy)."""
+        if isinstance(frame_positions, np.ndarray):
+            fp = frame_positions
+            seg = [fp[..., a, :] + t * (fp[..., b, :] - fp[..., a, :]) for a, b, t in self.segments]
+            return np.concatenate([fp, np.stack(seg, axis=-2)], axis=-2) if seg else fp
+        fp = frame_positions
+        seg = [fp[:, a] + t * (fp[:, b] - fp[:, a]) for a, b, t in self.segments]
+        return ca.horzcat(fp, *seg)
+
+
+def clearance_function(kinds: tuple[str, ...], body: BodyPoints, fk: ca.Function) -> ca.Function:
+    """``clearance(s[D], theta[7 K], margin) -> c[K * n]``: signed distance minus margin of every body
+    point (``fk(s) -> [3, F]`` of ``body.frames``) to every obstacle, obstacle-major."""
+    s = ca.MX.sym("s", fk.size1_in(0))
+    theta = ca.MX.sym("theta", OBSTACLE_PARAMS * len(kinds))
+    margin = ca.MX.sym("margin")
+    pts = body.points(fk(s))
+    rows = []
+    for j, kind in enumerate(kinds):
+        th = theta[j * OBSTACLE_PARAMS:(j + 1) * OBSTACLE_PARAMS]
+        rows += [signed_distance_sym(kind, pts[:, i], th) - margin for i in range(body.size)]
+    return ca.Function("clearance", [s, theta, margin], [ca.vertcat(*rows)], ["s", "theta", "margin"], ["c"])
+
+
+def penalty(c: ca.MX, weight: ca.MX) -> ca.MX:
+    """``μ Σ min(c, 0)²``: zero where every clearance holds, C¹ at the boundary."""
+    return weight * ca.sumsqr(ca.fmin(c, 0))
