@@ -54,6 +54,13 @@ def _units(text: str) -> str | float:
         return text
 
 
+def _add_frame_map(p: argparse.ArgumentParser) -> None:
+    """``--frame-map``, shared by the commands that read a motion file (``--frames`` is show's frame list)."""
+    p.add_argument("--frame-map", type=Path, default=None, metavar="MAP.toml",
+                   help="TOML map of semantic frames to the file's bones, for skeletons no naming convention fits "
+                        "([frames] right_wrist = \"RWrist\"; see trajopt_nlp.kinematics.frames)")
+
+
 def _add_show(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", type=Path, help="motion file: .amc (with its .asf) or .bvh")
     p.add_argument("--out", type=Path, required=True, help="PNG to write")
@@ -63,6 +70,7 @@ def _add_show(p: argparse.ArgumentParser) -> None:
     p.add_argument("--units", type=_units, default="auto",
                    help="BVH length unit: auto, m, cm, cmu or metres per unit (default: auto)")
     p.add_argument("--title", default=None, help="figure title (default: the file name)")
+    _add_frame_map(p)
 
 
 def _run_show(args: argparse.Namespace) -> int:
@@ -70,7 +78,7 @@ def _run_show(args: argparse.Namespace) -> int:
     from trajopt_nlp.plotting import plot_skeleton_frames
 
     kwargs = {"units": args.units} if args.file.suffix.lower() == ".bvh" else {}
-    motion = load_motion(args.file, asf=args.asf, **kwargs)
+    motion = load_motion(args.file, asf=args.asf, frame_map=args.frame_map, **kwargs)
     out = plot_skeleton_frames(motion, args.frames, args.out, title=args.title)
     print(f"wrote {out} ({len(motion)} frames at {motion.fps:g} Hz)")
     return 0
@@ -147,6 +155,7 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=float, default=1.0, help="seconds to predict")
     p.add_argument("--out", type=Path, default=Path("prediction.png"), help="PNG to write")
     p.add_argument("--json", type=Path, default=None, help="write the prediction as JSON")
+    _add_frame_map(p)
 
 
 def _run_predict(args: argparse.Namespace) -> int:
@@ -164,11 +173,18 @@ def _run_predict(args: argparse.Namespace) -> int:
     if args.file is None:
         observed = pred.neutral_observation()
         skeleton = pred.skeleton
+        if args.frame_map is not None:
+            from dataclasses import replace
+
+            from trajopt_nlp.kinematics.frames import load_frame_map, resolve_frames
+
+            skeleton = replace(skeleton, frame_map=load_frame_map(args.frame_map))
+            resolve_frames(skeleton)
         source = "neutral standing pose from the model's normalisation statistics"
     else:
         from trajopt_nlp.data import load_motion
 
-        motion = load_motion(args.file, asf=args.asf).resample(fps)
+        motion = load_motion(args.file, asf=args.asf, frame_map=args.frame_map).resample(fps)
         start = args.start if args.start is not None else min(n_obs / fps, max(2 / fps, motion.duration - args.horizon))
         k = int(round(start * fps))
         if not 2 <= k < len(motion):

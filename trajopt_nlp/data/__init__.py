@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from dataclasses import replace
 from pathlib import Path
 
 from trajopt_nlp.data.errors import MotionFileError
@@ -9,20 +11,38 @@ from trajopt_nlp.data.motion import Motion, resample_states
 from trajopt_nlp.data.skeleton import Bone, Skeleton, StateBlock, StateLayout
 
 __all__ = ["Bone", "Motion", "MotionFileError", "Skeleton", "StateBlock", "StateLayout", "load_motion",
-           "resample_states"]
+           "resample_states", "with_frame_map"]
 
 
 def load_motion(path: str | Path, *, asf: str | Path | None = None, fps: float | None = None,
-                **kwargs) -> Motion:
-    """Load a motion file, dispatching on its extension: ``.amc`` (Acclaim, with its ASF) or ``.bvh``."""
+                frame_map: str | Path | Mapping | None = None, **kwargs) -> Motion:
+    """Load a motion file, dispatching on its extension: ``.amc`` (Acclaim, with its ASF) or ``.bvh``.
+
+    ``kwargs`` go to :func:`~trajopt_nlp.data.bvh.read_bvh` (``units``, ``up``, ``position_tolerance``).
+    ``frame_map``: a TOML frame map's path or its dict (see :mod:`trajopt_nlp.kinematics.frames`); it
+    becomes the skeleton's ``frame_map`` and is checked against its bones here.
+    """
     p = Path(path)
     ext = p.suffix.lower()
     if ext == ".amc":
         from trajopt_nlp.data.asf_amc import read_amc
 
-        return read_amc(p, asf=asf, fps=fps)
-    if ext == ".bvh":
+        motion = read_amc(p, asf=asf, fps=fps)
+    elif ext == ".bvh":
         from trajopt_nlp.data.bvh import read_bvh
 
-        return read_bvh(p, **kwargs)
-    raise ValueError(f"unsupported motion format {ext!r} for {p} (supported: .amc with .asf, .bvh)")
+        motion = read_bvh(p, **kwargs)
+    else:
+        raise ValueError(f"unsupported motion format {ext!r} for {p} (supported: .amc with .asf, .bvh)")
+    if frame_map is None:
+        return motion
+    return with_frame_map(motion, frame_map)
+
+
+def with_frame_map(motion: Motion, frame_map: str | Path | Mapping) -> Motion:
+    """``motion`` on a copy of its skeleton carrying ``frame_map`` (a TOML path or dict), checked against it."""
+    from trajopt_nlp.kinematics.frames import as_frame_map, resolve_frames
+
+    skeleton = replace(motion.skeleton, frame_map=as_frame_map(frame_map))
+    resolve_frames(skeleton)  # unknown bones in the map raise here, not at the first FK
+    return Motion(skeleton, motion.fps, motion.states, motion.source)

@@ -1,25 +1,54 @@
-"""Biovision BVH reader: hierarchy and motion into the project's :class:`Skeleton` / :class:`Motion`.
+"""Biovision BVH reader and writer: hierarchy and motion <-> the project's :class:`Skeleton` / :class:`Motion`.
 
 Conventions of the file format and how they are mapped (see :mod:`trajopt_nlp.data.skeleton`):
 
 * A joint's ``CHANNELS ... Zrotation Xrotation Yrotation`` mean ``R = Rz @ Rx @ Ry`` (intrinsic, in
-  listed order), i.e. the extrinsic order ``('y', 'x', 'z')``: :attr:`Bone.dofs` is the reversed list.
-  ``R`` maps the joint's rest frame (Y up, no pre-rotation) into its parent's, so every bone gets
-  ``axis = Y_UP_TO_Z_UP`` and the state holds ``M = R`` (exp-map for 3 channels, Euler angles for 1–2).
-* Offsets are Y-up file units; they are rotated into the Z-up world and scaled to metres.
-* Every ``JOINT`` becomes a :class:`Bone`; the ``ROOT`` is the base: its position channels
-  (any order, added to its ``OFFSET`` as most readers do) give ``base.translation``, its rotation
-  channels ``base.rotation``. Children of the root have ``parent=None``. Joints without channels
-  become 0-DOF bones.
-* ``end_offset``: the ``End Site`` offset if there is one, else the offset of the only child joint;
-  a joint with several children and no End Site has ``end_offset=None`` (no single tip; the
+  listed order, any order and any subset), i.e. the extrinsic order ``('y', 'x', 'z')``:
+  :attr:`Bone.dofs` is the reversed list. ``R`` maps the joint's rest frame (no pre-rotation) into
+  its parent's, so every bone gets ``axis = A`` (the file-to-world axis map below) and the state
+  holds ``M = R`` (exp-map for 3 channels, Euler angles for 1–2). Position channels may sit anywhere
+  in the list; a joint translates, then rotates.
+* Up axis: ``up="y"`` (the BVH default; ``A`` = +90° about X, :data:`Y_UP_TO_Z_UP`) or ``"z"``
+  (``A`` = identity). ``up="auto"`` compares the rest pose's extents along Y and Z (X is the
+  lateral axis in both conventions): a standing body is far taller than it is deep, so the axis at
+  least :data:`UP_RATIO` times longer is up. When the rest pose cannot tell (a T-pose facing along
+  X, or an all-zero rest pose) the first frame is measured the same way; if that cannot tell either,
+  pass ``up``.
+* Offsets are file units along the file's axes; they are rotated into the Z-up world and scaled to metres.
+* The ``ROOT`` is the base: its position channels are *added* to its ``OFFSET`` (the BVH
+  definition), its rotation channels give ``base.rotation``. A root that does not move (constant
+  channels or none, e.g. MotionBuilder's ``Reference`` with zero offset) or whose only child
+  carries the body's translation (position channels varying beyond ``position_tolerance``), and
+  that has that one child and no End Site, is folded into the base: the base is then that child
+  (e.g. ``Hips``), its transform the product of both. Repeated while it applies.
+* Every other ``JOINT`` becomes a :class:`Bone`; children of the base have ``parent=None``; joints
+  without rotation channels become 0-DOF bones.
+* Position channels below the base (MotionBuilder and many datasets write 6 channels on every
+  joint) hold the joint's translation in its parent's frame, replacing the ``OFFSET``
+  components they name. Bones here are rigid, so: values within :data:`SAME_M` (10 µm: far above
+  the print rounding of any exporter, far below anything visible) of the ``OFFSET`` are the
+  offset; all-zero values with a non-zero ``OFFSET`` are read as offsets plus zero (the other
+  convention); values that vary give their per-joint mean as the offset, with a warning naming the
+  largest deviation, and a :class:`MotionFileError` when that deviation exceeds
+  ``position_tolerance`` (default :data:`POSITION_TOLERANCE_M` = 2 cm). The tolerance is absolute,
+  in metres, because a joint's translation error is, unchanged, the position error of every point
+  below it (the hand frames), whatever the bone's length; 2 cm is the order of skin-marker
+  motion in optical mocap, so deviations below it are capture noise, while above it a bone
+  stretches (retargeting, scaling, a translating joint) and using the mean would silently move
+  the hands by more than that.
+* ``end_offset``: the ``End Site`` offset if there is one, else the translation of the only child
+  joint; a joint with several children and no End Site has ``end_offset=None`` (no single tip; the
   children carry the geometry through their own offsets).
 * Units: BVH has no unit field. ``units="auto"`` measures the rest pose (largest bounding-box side,
-  about the standing height or arm span) and picks metres, centimetres or CMU units
-  (``0.0254 / 0.45`` m: the Acclaim ASF unit that CMU's BVH conversions kept) when exactly one gives
-  a plausible human size; otherwise pass ``units`` explicitly.
+  about the standing height or arm span) and picks the one of :data:`UNIT_SCALES` (metres,
+  centimetres, millimetres, inches or CMU units, ``0.0254 / 0.45`` m: the Acclaim ASF unit that
+  CMU's BVH conversions kept) that gives a plausible human size, when exactly one does; otherwise
+  pass ``units`` explicitly.
+* Frame rate: ``1 / Frame Time``, snapped to the integer rate the printed time is the rounding of;
+  any rate (30, 60, 120 Hz, 29.97 Hz) is kept as is and :meth:`Motion.resample` converts it.
 
-Only joint rotation channels are supported below the root (position channels on joints raise).
+:func:`write_bvh` writes a :class:`Motion` in these conventions (3 or 6 channels per joint, any
+unit, Y or Z up, any rotation order, renamed joints), so a prediction can be exported and read back.
 """
 
 from __future__ import annotations
@@ -27,6 +56,7 @@ from __future__ import annotations
 import logging
 import math
 import re
+import warnings
 from dataclasses import dataclass, field
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
@@ -36,17 +66,22 @@ import numpy as np
 from trajopt_nlp.data.errors import MotionFileError
 from trajopt_nlp.data.motion import Motion, motion_from_euler
 from trajopt_nlp.data.skeleton import Bone, Skeleton
-from trajopt_nlp.rotations import (
-    Y_UP_TO_Z_UP,
-    euler_to_matrix,
-)
+from trajopt_nlp.rotations import Y_UP_TO_Z_UP, euler_to_matrix, rotvec_to_matrix
 
 log = logging.getLogger(__name__)
 
-#: Metres per file unit for the named ``units`` of :func:`read_bvh`.
-UNIT_SCALES: dict[str, float] = {"m": 1.0, "cm": 0.01, "cmu": 0.0254 / 0.45}
+#: Metres per file unit for the named ``units`` of :func:`read_bvh` and :func:`write_bvh`.
+UNIT_SCALES: dict[str, float] = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254, "cmu": 0.0254 / 0.45}
 #: Size (m) of the rest pose's largest bounding-box side that ``units="auto"`` accepts as human.
 PLAUSIBLE_SIZE_M = (0.9, 2.5)
+#: ``up="auto"``: the up axis must be this many times longer than the other candidate (module doc).
+UP_RATIO = 1.5
+#: File axes -> Z-up world, per ``up``.
+UP_AXES: dict[str, np.ndarray] = {"y": Y_UP_TO_Z_UP, "z": np.eye(3)}
+#: Position channels within this many metres of their joint's offset are the offset.
+SAME_M = 1e-5
+#: Default ``position_tolerance`` (m): the largest deviation of a joint's position channels from their mean.
+POSITION_TOLERANCE_M = 0.02
 
 _CHANNELS = {f"{a}{kind}": (a.lower(), kind) for a in "XYZ" for kind in ("position", "rotation")}
 
@@ -60,6 +95,7 @@ class BvhJoint:
     offset: np.ndarray
     channels: list[str]  # canonical spelling, e.g. 'Zrotation'
     line: int
+    channels_line: int = 0  # line of its CHANNELS (0: none)
     children: list[int] = field(default_factory=list)
     end_site: np.ndarray | None = None
 
@@ -159,9 +195,8 @@ def _parse_body(tz: _Tokens, joints: list[BvhJoint], idx: int, open_line: int) -
                 if canon in chans:
                     raise tz.error(cl, f"joint {j.name!r}: channel {c!r} twice")
                 chans.append(canon)
-            if j.parent is not None and any(_CHANNELS[c][1] == "position" for c in chans):
-                raise tz.error(ln, f"joint {j.name!r}: position channels below the root are not supported")
             j.channels = chans
+            j.channels_line = ln
             have_channels = True
         elif key in ("JOINT", "ROOT"):
             if key == "ROOT":
@@ -302,8 +337,8 @@ def parse_bvh(path: str | Path) -> BvhFile:
     return BvhFile(spath, joints, frame_time, fps, values)
 
 
-def _rest_size(bvh: BvhFile) -> float:
-    """Largest side of the rest pose's bounding box (file units): ~ standing height or arm span."""
+def _rest_points(bvh: BvhFile) -> np.ndarray:
+    """Rest-pose joint and End Site positions [P, 3] (file units and axes), root at its offset."""
     pos: list[np.ndarray] = []
     pts = []
     for j in bvh.joints:
@@ -312,99 +347,284 @@ def _rest_size(bvh: BvhFile) -> float:
         pts.append(p)
         if j.end_site is not None:
             pts.append(p + j.end_site)
-    a = np.asarray(pts)
-    return float((a.max(axis=0) - a.min(axis=0)).max())
+    return np.asarray(pts)
 
 
-def resolve_units(bvh: BvhFile, units: str | float = "auto") -> float:
-    """Metres per file unit: a named unit, an explicit positive scale, or ``"auto"`` (see module doc)."""
+def _rest_size(bvh: BvhFile) -> float:
+    """Largest side of the rest pose's bounding box (file units): ~ standing height or arm span."""
+    return float(np.ptp(_rest_points(bvh), axis=0).max())
+
+
+def _first_frame_points(bvh: BvhFile) -> np.ndarray:
+    """Joint and tip positions [P, 3] of the first frame, in file units and axes."""
+    from trajopt_nlp.kinematics.skeleton_fk import skeleton_fk
+
+    motion = _to_motion(bvh, 1.0, UP_AXES["z"], frames=slice(0, 1))
+    joints, tips = skeleton_fk(motion.skeleton, motion.states)
+    return np.concatenate([*joints.values(), *tips.values()], axis=0)
+
+
+def unit_scale(units: str | float) -> float:
+    """Metres per file unit of a named unit of :data:`UNIT_SCALES` or an explicit positive scale."""
     if isinstance(units, str):
         key = units.lower()
         if key in UNIT_SCALES:
             return UNIT_SCALES[key]
-        if key != "auto":
-            raise ValueError(f"units must be 'auto', one of {sorted(UNIT_SCALES)} or a scale in metres per "
-                             f"unit, got {units!r}")
-    else:
-        scale = float(units)
-        if not (math.isfinite(scale) and scale > 0):
-            raise ValueError(f"BVH scale must be a positive number of metres per unit, got {units!r}")
-        return scale
+        raise ValueError(f"units must be one of {sorted(UNIT_SCALES)} or a scale in metres per unit"
+                         f"{' (or auto, when reading)' if key != 'auto' else ''}, got {units!r}")
+    scale = float(units)
+    if not (math.isfinite(scale) and scale > 0):
+        raise ValueError(f"BVH scale must be a positive number of metres per unit, got {units!r}")
+    return scale
+
+
+def resolve_units(bvh: BvhFile, units: str | float = "auto") -> float:
+    """Metres per file unit: a named unit, an explicit positive scale, or ``"auto"`` (see module doc)."""
+    if not (isinstance(units, str) and units.lower() == "auto"):
+        return unit_scale(units)
     size = _rest_size(bvh)
     if size <= 1e-9:  # all-zero rest pose: measure the first frame instead
-        size = _first_frame_size(bvh)
+        size = float(np.ptp(_first_frame_points(bvh), axis=0).max())
     lo, hi = PLAUSIBLE_SIZE_M
     fits = [k for k, s in UNIT_SCALES.items() if lo <= size * s <= hi]
     if len(fits) != 1:
         raise ValueError(
             f"{bvh.path}: cannot tell the length unit: the rest pose measures {size:.4g} file units, a plausible "
-            f"human size ({lo}-{hi} m) in {fits or 'none'} of metres, centimetres and CMU units "
-            f"({UNIT_SCALES['cmu']:.5f} m); pass units='m', 'cm', 'cmu' or a scale in metres per unit")
+            f"human size ({lo}-{hi} m) in {fits or 'none'} of {', '.join(UNIT_SCALES)} (cmu = "
+            f"{UNIT_SCALES['cmu']:.5f} m); pass units= one of them or a scale in metres per unit")
     log.info("%s: rest pose %.4g units; reading as %s", bvh.path, size, fits[0])
     return UNIT_SCALES[fits[0]]
 
 
-def _first_frame_size(bvh: BvhFile) -> float:
-    from trajopt_nlp.kinematics.skeleton_fk import skeleton_fk
+def _up_from_points(pts: np.ndarray) -> str | None:
+    ext = np.ptp(pts, axis=0)
+    y, z = float(ext[1]), float(ext[2])
+    if y >= UP_RATIO * z and y > 0:
+        return "y"
+    if z >= UP_RATIO * y and z > 0:
+        return "z"
+    return None
 
-    motion = _to_motion(bvh, 1.0, frames=slice(0, 1))
-    joints, tips = skeleton_fk(motion.skeleton, motion.states)
-    a = np.concatenate([*joints.values(), *tips.values()], axis=0)
-    return float((a.max(axis=0) - a.min(axis=0)).max())
+
+def resolve_up(bvh: BvhFile, up: str = "auto") -> str:
+    """``"y"`` or ``"z"``: the given one, or ``"auto"`` decided from the rest pose, then the first frame."""
+    key = up.lower() if isinstance(up, str) else up
+    if key in UP_AXES:
+        return key
+    if key != "auto":
+        raise ValueError(f"up must be 'auto', 'y' or 'z', got {up!r}")
+    rest = _rest_points(bvh)
+    found = _up_from_points(rest) or _up_from_points(_first_frame_points(bvh))
+    if found is None:
+        ext = np.ptp(rest, axis=0)
+        raise ValueError(f"{bvh.path}: cannot tell the up axis: the rest pose spans {ext[1]:.4g} along Y and "
+                         f"{ext[2]:.4g} along Z (and the first frame does not decide either); pass up='y' or 'z'")
+    log.info("%s: reading with %s up", bvh.path, found.upper())
+    return found
 
 
-def _to_motion(bvh: BvhFile, scale: float, frames: slice = slice(None)) -> Motion:
-    """Convert a parsed file to a Z-up, metric :class:`Motion` with ``scale`` metres per unit."""
-    y = Y_UP_TO_Z_UP
-    names = [j.name for j in bvh.joints]
+def _spread(x: np.ndarray) -> tuple[float, int]:
+    """Largest distance [N, 3] -> (max ‖x - mean‖, frame of it)."""
+    d = np.linalg.norm(x - x.mean(axis=0), axis=1)
+    k = int(np.argmax(d))
+    return float(d[k]), k
+
+
+def _to_motion(bvh: BvhFile, scale: float, axes: np.ndarray, frames: slice = slice(None),
+               position_tolerance: float = POSITION_TOLERANCE_M) -> Motion:
+    """Convert a parsed file to a Z-up, metric :class:`Motion`: ``scale`` m per unit, file -> world ``axes``."""
+    values = bvh.values[frames]
+    n = values.shape[0]
+    joints = bvh.joints
+    names = [j.name for j in joints]
+    trans, rots, has_pos, rot_cols = [], [], [], []
+    for idx, (j, col) in enumerate(zip(joints, bvh.channel_columns(), strict=True)):
+        t = np.broadcast_to(j.offset, (n, 3)).copy()
+        rcols, raxes, pcols = [], [], []
+        for c, k in zip(j.channels, col, strict=True):
+            axis, kind = _CHANNELS[c]
+            if kind == "position":
+                pcols.append(("xyz".index(axis), k))
+            else:
+                rcols.append(k)
+                raxes.append(axis)
+        for a, k in pcols:
+            if idx == 0:
+                t[:, a] += values[:, k]  # the root: added to its OFFSET (the BVH definition)
+            else:
+                t[:, a] = values[:, k]  # joints: the channel is the translation (MotionBuilder)
+        if idx and pcols and np.abs(values[:, [k for _, k in pcols]]).max() * scale <= SAME_M \
+                and np.abs(j.offset).max() * scale > SAME_M:
+            t[:] = j.offset  # all-zero channels on a real offset: offsets plus zero deltas
+        trans.append(t)
+        has_pos.append(bool(pcols))
+        rot_cols.append(rcols[::-1])  # extrinsic order = reversed listed order
+        # R = R(c0) R(c1) ... (intrinsic, listed order) == extrinsic chain over the reversed list
+        rots.append(euler_to_matrix(np.deg2rad(values[:, rcols[::-1]]), "".join(raxes[::-1])))
+
+    # fold a static root (or one whose only child translates) into the base, see the module docstring
+    base, p_base, r_base = 0, trans[0], rots[0]
+    while len(joints[base].children) == 1 and joints[base].end_site is None:
+        c = joints[base].children[0]
+        if not has_pos[c]:
+            break
+        static = (np.abs(p_base - p_base[0]).max() * scale <= SAME_M
+                  and np.abs(r_base - r_base[0]).max() <= 1e-9)
+        if not (static or _spread(trans[c])[0] * scale > position_tolerance):
+            break
+        log.info("%s: joint %r folded into the base below it (%r)", bvh.path, names[base], names[c])
+        p_base = p_base + np.einsum("nij,nj->ni", r_base, trans[c])
+        r_base = r_base @ rots[c]
+        base = c
+
+    const: dict[int, np.ndarray] = {}
+    for idx in range(base + 1, len(joints)):
+        j = joints[idx]
+        t = trans[idx]
+        if not has_pos[idx] or np.abs(t - j.offset).max() * scale <= SAME_M:
+            const[idx] = np.asarray(j.offset, dtype=float)
+            continue
+        dev, k = _spread(t)
+        if dev * scale > position_tolerance:
+            raise MotionFileError(
+                bvh.path, j.channels_line or j.line,
+                f"joint {j.name!r}: its position channels move it by up to {dev * scale * 1000:.1f} mm from their "
+                f"mean (frame {k}), more than position_tolerance={position_tolerance:g} m; bones are rigid in this "
+                "model, so only a constant translation (or small noise) can be read. Fix the export, or pass a "
+                "larger position_tolerance to accept the mean")
+        if dev * scale > SAME_M:
+            log.warning("%s: joint %r: position channels vary by up to %.3g mm around their mean (frame %d); "
+                        "using the mean as its offset", bvh.path, j.name, dev * scale * 1000, k)
+        const[idx] = t.mean(axis=0)
+
     bones = []
-    for j in bvh.joints[1:]:
+    for idx in range(base + 1, len(joints)):
+        j = joints[idx]
         if j.end_site is not None:
             end = j.end_site
         elif len(j.children) == 1:
-            end = bvh.joints[j.children[0]].offset
+            end = const[j.children[0]]
         else:
             end = None
-        rot = [c for c in j.channels if _CHANNELS[c][1] == "rotation"]
-        parent = None if j.parent == 0 else names[j.parent]
+        dofs = tuple(_CHANNELS[c][0] for c in reversed(j.channels) if _CHANNELS[c][1] == "rotation")
         bones.append(Bone(
-            name=j.name, parent=parent, offset=y @ j.offset * scale, axis=y,
-            dofs=tuple(_CHANNELS[c][0] for c in reversed(rot)),
-            end_offset=None if end is None else y @ end * scale,
+            name=j.name, parent=None if j.parent == base else names[j.parent], offset=axes @ const[idx] * scale,
+            axis=axes, dofs=dofs, end_offset=None if end is None else axes @ end * scale,
         ))
     skeleton = Skeleton(name=Path(bvh.path).stem, bones=tuple(bones), source=bvh.path)
-
-    values = bvh.values[frames]
-    n = values.shape[0]
-    cols = bvh.channel_columns()
-    root = bvh.joints[0]
-    rc = cols[0]
-    trans = np.broadcast_to(root.offset, (n, 3)).copy()
-    rot_cols, rot_axes = [], []
-    for c, col in zip(root.channels, rc, strict=True):
-        axis, kind = _CHANNELS[c]
-        if kind == "position":
-            trans[:, "xyz".index(axis)] += values[:, col]
-        else:
-            rot_cols.append(col)
-            rot_axes.append(axis)
-    # R = R(c0) R(c1) ... (intrinsic, listed order) == extrinsic chain over the reversed list
-    m_root = euler_to_matrix(np.deg2rad(values[:, rot_cols[::-1]]), "".join(rot_axes[::-1]))
-    euler = {}
-    for j, col, bone in zip(bvh.joints[1:], cols[1:], bones, strict=True):
-        if bone.dofs:
-            rcols = [k for c, k in zip(j.channels, col, strict=True) if _CHANNELS[c][1] == "rotation"][::-1]
-            euler[bone.name] = np.deg2rad(values[:, rcols])  # in bone.dofs (extrinsic) order
-    return motion_from_euler(skeleton, bvh.fps, trans * scale @ y.T, y @ m_root @ y.T, euler, bvh.path)
+    euler = {b.name: np.deg2rad(values[:, rot_cols[idx]])  # in bone.dofs (extrinsic) order
+             for idx, b in zip(range(base + 1, len(joints)), bones, strict=True) if b.dofs}
+    return motion_from_euler(skeleton, bvh.fps, p_base * scale @ axes.T, axes @ r_base @ axes.T, euler, bvh.path)
 
 
-def read_bvh(path: str | Path, units: str | float = "auto") -> Motion:
+def read_bvh(path: str | Path, units: str | float = "auto", *, up: str = "auto",
+             position_tolerance: float = POSITION_TOLERANCE_M) -> Motion:
     """Read a BVH file into a :class:`Motion` (Z up, metres, radians).
 
-    ``units``: ``"auto"`` (guess from the rest-pose size, see the module docstring), ``"m"``,
-    ``"cm"``, ``"cmu"`` (0.0254/0.45 m, CMU's ASF unit) or a float, metres per file unit.
-    Raises :class:`MotionFileError` (file and line) for corrupt or truncated files and
+    ``units``: ``"auto"`` (guess from the rest-pose size, see the module docstring), a name of
+    :data:`UNIT_SCALES` (``"m"``, ``"cm"``, ``"mm"``, ``"inch"``, ``"cmu"``) or a float, metres per
+    file unit. ``up``: ``"auto"``, ``"y"`` or ``"z"``. ``position_tolerance`` (m): how far a joint's
+    position channels may vary around their mean (module docstring). Raises
+    :class:`MotionFileError` (file and line) for corrupt, truncated or non-rigid files and
     ``ValueError`` when ``"auto"`` cannot decide.
     """
+    if not (math.isfinite(position_tolerance) and position_tolerance >= 0):
+        raise ValueError(f"position_tolerance must be a non-negative number of metres, got {position_tolerance!r}")
     bvh = parse_bvh(path)
-    return _to_motion(bvh, resolve_units(bvh, units))
+    return _to_motion(bvh, resolve_units(bvh, units), UP_AXES[resolve_up(bvh, up)],
+                      position_tolerance=position_tolerance)
+
+
+_BAD_NAME = re.compile(r"[\s{}]")
+
+
+def write_bvh(path: str | Path, motion: Motion, *, channels: str = "rotation", units: str | float = "cm",
+              up: str = "y", names: dict[str, str] | None = None, rotation_order: str = "ZXY",
+              root_name: str = "Hips") -> Path:
+    """Write ``motion`` as a BVH file that :func:`read_bvh` (and the usual tools) read back.
+
+    The base becomes the ``ROOT`` (``root_name``, zero ``OFFSET``, 6 channels: its position and
+    rotation), every bone a ``JOINT`` with 3 rotation channels in ``rotation_order`` (intrinsic, as
+    listed: ``"ZXY"`` writes ``Zrotation Xrotation Yrotation``, ``R = Rz Rx Ry``), whatever its DOF
+    (0-DOF bones get zero angles). ``channels="position+rotation"`` gives every joint 6 channels,
+    its positions constant at its offset (the MotionBuilder layout). ``units``: a name of
+    :data:`UNIT_SCALES` or metres per unit; ``up``: ``"y"`` or ``"z"``; ``names``: new names for
+    bones, ``{bone: joint name}`` (the others keep theirs). A bone's tip is written as an ``End
+    Site`` where it is not the start of its only child (also inside a joint with children, which
+    :func:`read_bvh` reads). Euler angles are unwrapped over time (continuous curves, same rotations).
+    Returns the path.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from trajopt_nlp.kinematics.skeleton_fk import local_rotations
+
+    if channels not in ("rotation", "position+rotation"):
+        raise ValueError(f"channels must be 'rotation' or 'position+rotation', got {channels!r}")
+    order = rotation_order.upper()
+    if sorted(order) != ["X", "Y", "Z"]:
+        raise ValueError(f"rotation_order must be a permutation of XYZ, got {rotation_order!r}")
+    if up not in UP_AXES:
+        raise ValueError(f"up must be 'y' or 'z' when writing, got {up!r}")
+    scale, axes = unit_scale(units), UP_AXES[up]
+    sk = motion.skeleton
+    names = dict(names or {})
+    unknown = sorted(set(names) - set(sk.bone_names))
+    if unknown:
+        raise ValueError(f"names: no bones {unknown} in skeleton {sk.name!r}")
+    out_name = {b.name: names.get(b.name, b.name) for b in sk.bones}
+    all_names = [root_name, *out_name.values()]
+    bad = [x for x in all_names if not x or _BAD_NAME.search(x)]
+    if bad or len(set(all_names)) != len(all_names):
+        raise ValueError(f"BVH joint names must be unique, non-empty and without spaces or braces; got "
+                         f"{bad or sorted({x for x in all_names if all_names.count(x) > 1})}")
+
+    states = motion.states
+    rot_names = " ".join(f"{a}rotation" for a in order)
+
+    def euler(mats: np.ndarray) -> np.ndarray:  # world-aligned rotations [N, 3, 3] -> file-frame degrees
+        file = axes.T @ mats @ axes
+        with warnings.catch_warnings():  # gimbal lock: scipy still returns angles that give the matrix
+            warnings.filterwarnings("ignore", message="Gimbal lock", category=UserWarning)
+            ang = Rotation.from_matrix(file).as_euler(order)
+        return np.rad2deg(np.unwrap(ang, axis=0))
+
+    local = local_rotations(sk, states)
+    children: dict[str | None, list] = {}
+    for b in sk.bones:
+        children.setdefault(b.parent, []).append(b)
+    lines = ["HIERARCHY", f"ROOT {root_name}", "{", "\tOFFSET 0 0 0",
+             f"\tCHANNELS 6 Xposition Yposition Zposition {rot_names}"]
+    cols = [states[:, 0:3] @ axes / scale, euler(rotvec_to_matrix(states[:, 3:6]))]
+    fmt = "{:.10g}".format
+
+    def vec(v: np.ndarray) -> str:
+        return " ".join(fmt(float(x)) for x in np.asarray(v) @ axes / scale)  # world -> file: A.T v
+
+    def write(b: Bone, depth: int) -> None:
+        ind = "\t" * depth
+        lines.extend([f"{ind}JOINT {out_name[b.name]}", f"{ind}{{", f"{ind}\tOFFSET {vec(b.offset)}"])
+        if channels == "position+rotation":
+            lines.append(f"{ind}\tCHANNELS 6 Xposition Yposition Zposition {rot_names}")
+            cols.append(np.broadcast_to(np.asarray(b.offset, float) @ axes / scale, (len(states), 3)))
+        else:
+            lines.append(f"{ind}\tCHANNELS 3 {rot_names}")
+        cols.append(euler(local[b.name]))
+        kids = children.get(b.name, [])
+        for c in kids:
+            write(c, depth + 1)
+        end = b.end_offset
+        implied = len(kids) == 1 and end is not None and np.allclose(kids[0].offset, end, rtol=0, atol=1e-12)
+        if (end is not None and not implied) or not kids:
+            tip = vec(np.zeros(3) if end is None else end)
+            lines.extend([f"{ind}\tEnd Site", f"{ind}\t{{", f"{ind}\t\tOFFSET {tip}", f"{ind}\t}}"])
+        lines.append(f"{ind}}}")
+
+    for b in children.get(None, []):
+        write(b, 1)
+    lines += ["}", "MOTION", f"Frames: {len(states)}", f"Frame Time: {1.0 / motion.fps:.10g}"]
+    data = np.concatenate(cols, axis=1)
+    lines += [" ".join(fmt(x) for x in row) for row in data.tolist()]
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text("\n".join(lines) + "\n", encoding="latin-1")
+    return p

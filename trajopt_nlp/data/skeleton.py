@@ -164,12 +164,16 @@ class Bone:
 class Skeleton:
     """A bone hierarchy on a free-flying base, in metres, Z up.
 
-    ``bones`` is in topological order (parents before children).
+    ``bones`` is in topological order (parents before children). ``frame_map`` (optional): the
+    user's semantic frames, ``{semantic name: ("bone" | "tip" | "joint", name)}`` (see
+    :mod:`trajopt_nlp.kinematics.frames`, which resolves them); it travels with the skeleton into
+    checkpoints.
     """
 
     name: str
     bones: tuple[Bone, ...]
     source: str = ""
+    frame_map: dict[str, tuple[str, str]] | None = None
 
     def __post_init__(self) -> None:
         seen: set[str] = set()
@@ -214,6 +218,7 @@ class Skeleton:
         return {
             "name": self.name,
             "source": self.source,
+            "frame_map": None if self.frame_map is None else {k: list(v) for k, v in self.frame_map.items()},
             "bones": [
                 {
                     "name": b.name,
@@ -242,7 +247,9 @@ class Skeleton:
             )
             for b in d["bones"]
         )
-        return cls(d["name"], bones, d.get("source", ""))
+        fm = d.get("frame_map")
+        return cls(d["name"], bones, d.get("source", ""),
+                   None if fm is None else {k: (str(v[0]), str(v[1])) for k, v in fm.items()})
 
     def same_structure(self, other: Skeleton, atol: float = 1e-6) -> bool:
         """True when both skeletons have the same bones, hierarchy, DOF and geometry."""

@@ -1,6 +1,15 @@
 """Human kinematics: numeric skeleton FK, Pinocchio models and CasADi symbolic FK built from them."""
 
-from trajopt_nlp.kinematics.frames import FRAME_SCHEMES, HAND_FRAMES, KEY_FRAMES, SEMANTIC_NAMES
+from trajopt_nlp.kinematics.frames import (
+    FRAME_SCHEMES,
+    HAND_FRAMES,
+    KEY_FRAMES,
+    SEMANTIC_NAMES,
+    FrameResolution,
+    MissingFrameError,
+    load_frame_map,
+    resolve_frames,
+)
 from trajopt_nlp.kinematics.pinocchio_model import (
     JointMap,
     KinematicModel,
@@ -12,15 +21,19 @@ from trajopt_nlp.kinematics.symbolic import SymbolicKinematics, expmap_so3
 
 __all__ = [
     "FRAME_SCHEMES",
+    "FrameResolution",
     "HAND_FRAMES",
     "KEY_FRAMES",
     "SEMANTIC_NAMES",
     "JointMap",
     "KinematicModel",
+    "MissingFrameError",
     "SymbolicKinematics",
     "example_robot_data_path",
     "expmap_so3",
+    "load_frame_map",
     "local_rotations",
+    "resolve_frames",
     "skeleton_fk",
     "so3_right_jacobian",
 ]

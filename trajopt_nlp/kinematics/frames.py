@@ -1,18 +1,38 @@
-"""Semantic frame names shared by every human model, and the one table that defines them.
+"""Semantic frame names shared by every human model, the one table that defines them, and their resolution.
 
 A semantic frame (``right_wrist``, ``left_knee``, ...) names the same anatomical point on every
-model, so costs and goals can be written once. Each naming scheme of :data:`FRAME_SCHEMES` maps
-semantic names to a reference in the model:
+model, so costs and goals can be written once. Each naming scheme (convention) of
+:data:`FRAME_SCHEMES` maps semantic names to a reference in the model:
 
 * ``("bone", name)``: the joint (start) of skeleton bone ``name`` (ASF/AMC, BVH skeletons);
-* ``("tip", name)``: the tip (end) of skeleton bone ``name``;
+* ``("tip", name)``: the tip (end) of skeleton bone ``name``; only where the bone has one
+  (``Bone.end_offset``: an End Site or a single child), never silently its joint;
 * ``("joint", name)``: the frame of Pinocchio joint ``name`` (URDF models; ``root_joint`` is the
-  free-flyer every model has).
+  free-flyer every model has, the base of a skeleton).
 
-A model uses the scheme that resolves the most entries (the first on ties); entries it cannot
-resolve are simply absent (:meth:`KinematicModel.has_frame` is False). A whole scheme is chosen,
-not entry by entry, because the sources reuse names for different points (CMU-BVH ``LeftShoulder``
-is the clavicle in one naming and the humerus in another; bvh11's ``lhand`` starts at the wrist).
+:func:`resolve_frames` (skeletons) and :func:`resolve_refs` (any set of references, URDF models)
+are the one place a model's semantic frames are decided; the numeric FK
+(:func:`~trajopt_nlp.kinematics.skeleton_fk.semantic_positions`), the torch FK and the Pinocchio
+model (hence the CasADi FK built from it) all use them. The rule:
+
+1. A user frame map (:func:`load_frame_map`, carried as ``Skeleton.frame_map``) wins for the
+   frames it names.
+2. The other frames come from the convention that resolves the most entries (the first on ties);
+   entries it cannot resolve are absent (:meth:`KinematicModel.has_frame` is False). A whole
+   convention is chosen, not entry by entry, because the sources reuse names for different points
+   (CMU-BVH ``LeftShoulder`` is the clavicle in one naming and the humerus in another; bvh11's
+   ``lhand`` starts at the wrist).
+3. Names are matched exactly, else after :func:`canonical_name`: a ``namespace:`` prefix
+   (Mixamo's ``mixamorig:``, Maya namespaces) is dropped and Blender's ``.L``/``.R`` suffixes read
+   as ``_L``/``_R``.
+
+Conventions: ``asf`` (Acclaim ASF: HDM05, CMU), ``bvh_cmu`` (CMU BVH as converted by B. Hahne),
+``bvh_humanik`` (MotionBuilder / HumanIK, and Mixamo after its prefix), ``bvh_bvh11`` (the CMU BVH
+of shared/data/cmu), ``unity`` (Unity-humanoid names with ``_L``/``_R`` suffixes), and the two URDF
+humans. MotionBuilder and Hahne's CMU conversion share the body names (``RightArm`` = upper arm,
+``RightForeArm``, ``RightHand`` = wrist, ``RightUpLeg``, ``RightLeg`` = shin, ``RightFoot``); they
+differ at the hand (HumanIK: ``RightHandMiddle1`` starts at the knuckles; CMU: the tip of
+``RightFingerBase``), so they are two tables and the count rule picks the one that fits.
 
 Decisions for the URDF humans (they have no tip links):
 
@@ -22,9 +42,31 @@ Decisions for the URDF humans (they have no tip links):
 * MoGaze human: the ``...RotZ`` joint of each chain; it sits after the chain's prismatic
   (bone-length) joints, i.e. at the anatomical joint. ``base`` is ``baseRotZ`` (the pelvis, after
   MoGaze's own base chain), not the free-flyer. ``head`` and ``*_hand`` are absent.
+
+Frame map file (TOML), for a skeleton no convention fits (or to correct one)::
+
+    # my_skeleton.frames.toml
+    [frames]
+    right_wrist = "R_Wrist"             # a string: the joint (start) of that bone
+    right_elbow = { bone = "R_Elbow" }  # the same, explicit
+    head = { tip = "HeadTop" }          # the tip (end) of bone HeadTop
+    base = { bone = "Pelvis" }          # default: the skeleton's base (root_joint)
+
+Keys are the semantic names of :data:`SEMANTIC_NAMES`; values a bone name (matched like the
+conventions, so ``"RightHand"`` finds ``mixamorig:RightHand``) or a one-key table
+``{bone|tip|joint = name}``.
 """
 
 from __future__ import annotations
+
+import re
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:
+    from trajopt_nlp.data.skeleton import Skeleton
 
 #: Frames the motion model's costs and plots use, where a model has them.
 KEY_FRAMES: tuple[str, ...] = (
@@ -52,6 +94,9 @@ SEMANTIC_NAMES: tuple[str, ...] = KEY_FRAMES + (
 )
 
 FrameRef = tuple[str, str]  # ("bone" | "tip" | "joint", name)
+FRAME_KINDS = ("bone", "tip", "joint")
+#: The Pinocchio free-flyer of every model; the base of a skeleton.
+ROOT_JOINT = "root_joint"
 
 #: scheme name -> {semantic name: reference}. The one place semantic frames are defined.
 FRAME_SCHEMES: dict[str, dict[str, FrameRef]] = {
@@ -106,6 +151,40 @@ FRAME_SCHEMES: dict[str, dict[str, FrameRef]] = {
         "right_ankle": ("bone", "RightAnkle"),
         "left_ankle": ("bone", "LeftAnkle"),
     },
+    # MotionBuilder / HumanIK and Mixamo (after the 'mixamorig:' prefix): RightArm = upper arm,
+    # RightHand = wrist, RightUpLeg = thigh, RightLeg = shin; the hand ends at the middle knuckle.
+    "bvh_humanik": {
+        "base": ("joint", "root_joint"),
+        "head": ("tip", "Head"),
+        "right_wrist": ("bone", "RightHand"),
+        "left_wrist": ("bone", "LeftHand"),
+        "right_hand": ("bone", "RightHandMiddle1"),
+        "left_hand": ("bone", "LeftHandMiddle1"),
+        "right_elbow": ("bone", "RightForeArm"),
+        "left_elbow": ("bone", "LeftForeArm"),
+        "right_shoulder": ("bone", "RightArm"),
+        "left_shoulder": ("bone", "LeftArm"),
+        "right_knee": ("bone", "RightLeg"),
+        "left_knee": ("bone", "LeftLeg"),
+        "right_ankle": ("bone", "RightFoot"),
+        "left_ankle": ("bone", "LeftFoot"),
+    },
+    # Unity-humanoid names with _L/_R suffixes (Blender's .L/.R read the same). Shoulder_R is the
+    # clavicle; no hand tip (Unity's finger names vary; map right_hand in a frame file if needed).
+    "unity": {
+        "base": ("joint", "root_joint"),
+        "head": ("tip", "Head"),
+        "right_wrist": ("bone", "Hand_R"),
+        "left_wrist": ("bone", "Hand_L"),
+        "right_elbow": ("bone", "LowerArm_R"),
+        "left_elbow": ("bone", "LowerArm_L"),
+        "right_shoulder": ("bone", "UpperArm_R"),
+        "left_shoulder": ("bone", "UpperArm_L"),
+        "right_knee": ("bone", "LowerLeg_R"),
+        "left_knee": ("bone", "LowerLeg_L"),
+        "right_ankle": ("bone", "Foot_R"),
+        "left_ankle": ("bone", "Foot_L"),
+    },
     # example-robot-data human_description/robots/human.urdf (Y up in its own frame).
     "urdf_example_robot_data": {
         "base": ("joint", "root_joint"),
@@ -145,3 +224,191 @@ def _check_schemes() -> None:
 
 
 _check_schemes()
+
+
+class MissingFrameError(KeyError, ValueError):
+    """A semantic frame the model does not have; the message says what was found and how to map it.
+
+    A ``KeyError`` (a failed lookup) and a ``ValueError`` (bad input, reported in one line by the CLI).
+    """
+
+    def __str__(self) -> str:  # KeyError would quote the message
+        return str(self.args[0]) if self.args else ""
+
+
+_SIDE_SUFFIX = re.compile(r"\.([LR])$")
+
+
+def canonical_name(name: str) -> str:
+    """A bone name as the conventions spell it: ``namespace:`` prefixes dropped, ``.L``/``.R`` -> ``_L``/``_R``.
+
+    ``mixamorig:RightHand`` -> ``RightHand``; ``rig:char:Hips`` -> ``Hips``; ``UpperArm.R`` -> ``UpperArm_R``.
+    """
+    return _SIDE_SUFFIX.sub(r"_\1", name.rsplit(":", 1)[-1])
+
+
+@dataclass(frozen=True)
+class FrameResolution:
+    """Which point of a model each semantic frame is, and how that was decided.
+
+    ``frames``: semantic name -> reference with the model's own names (e.g. ``("bone",
+    "mixamorig:RightHand")``). ``scheme``: the convention that supplied the frames not in the
+    user's map (``"frame_map"`` when the map supplied all). ``from_map``: the semantic names the map
+    gave. ``tried``: every convention with the number of its entries this model resolves.
+    ``names``: the model's bone (or joint) names, for error messages.
+    """
+
+    scheme: str
+    frames: dict[str, FrameRef]
+    from_map: tuple[str, ...] = ()
+    tried: dict[str, int] = field(default_factory=dict)
+    names: tuple[str, ...] = ()
+    model: str = ""
+
+    def ref(self, name: str) -> FrameRef:
+        """The reference of semantic frame ``name``; :class:`MissingFrameError` (listing what was found)."""
+        if name not in self.frames:
+            raise MissingFrameError(self.missing_message(name))
+        return self.frames[name]
+
+    def missing_message(self, name: str) -> str:
+        """Why ``name`` is not a frame of this model, and how to fix it."""
+        if name not in SEMANTIC_NAMES:
+            return f"{name!r} is not a semantic frame name; they are {', '.join(SEMANTIC_NAMES)}"
+        tried = ", ".join(f"{k} ({n}/{len(FRAME_SCHEMES[k])})" for k, n in self.tried.items())
+        return (f"{self.model or 'the model'} has no semantic frame {name!r}. Its bones are: "
+                f"{', '.join(self.names) or '(none)'}. Naming conventions tried (entries matched): {tried}; "
+                f"frames found: {', '.join(self.frames) or '(none)'}. Write a TOML frame map naming the bone, e.g. "
+                f"'[frames]' then '{name} = \"<bone that starts at it>\"' (or '{name} = {{ tip = \"<bone>\" }}' for "
+                "a bone's end), and pass it as frame_map= to load_motion or --frame-map on the command line")
+
+
+def _index(available: Iterable[FrameRef]) -> dict[str, dict[str, str | None]]:
+    """kind -> {exact and canonical name: the model's name}; a canonical name two names share maps to None."""
+    idx: dict[str, dict[str, str | None]] = {k: {} for k in FRAME_KINDS}
+    exact: set[FrameRef] = set(available)
+    for kind, name in exact:
+        c = canonical_name(name)
+        if c != name and (kind, c) not in exact:
+            idx[kind][c] = None if c in idx[kind] and idx[kind][c] != name else name
+    for kind, name in exact:
+        idx[kind][name] = name
+    return idx
+
+
+def _lookup(idx: dict[str, dict[str, str | None]], ref: FrameRef) -> FrameRef | None:
+    kind, name = ref
+    got = idx[kind].get(name)
+    if got is None:
+        got = idx[kind].get(canonical_name(name))
+    return None if got is None else (kind, got)
+
+
+def resolve_refs(available: Iterable[FrameRef], frame_map: Mapping[str, FrameRef] | None = None,
+                 names: Iterable[str] = (), model: str = "") -> FrameResolution:
+    """Resolve the semantic frames of a model that has the references ``available`` (see the module doc).
+
+    ``frame_map`` entries must resolve (``ValueError`` listing ``names`` otherwise); convention
+    entries that do not resolve are absent.
+    """
+    idx = _index(available)
+    names = tuple(names)
+    fixed: dict[str, FrameRef] = {}
+    for sem, ref in (frame_map or {}).items():
+        check_frame_ref(sem, ref)
+        got = _lookup(idx, ref)
+        if got is None:
+            raise ValueError(f"frame map: {sem} = {ref[0]} {ref[1]!r}, but {model or 'the model'} has no such "
+                             f"{'joint' if ref[0] == 'joint' else 'bone'} (and no tip there)"
+                             f"; its {'joints' if ref[0] == 'joint' else 'bones'} are: {', '.join(names)}")
+        fixed[sem] = got
+    tried: dict[str, int] = {}
+    found: dict[str, dict[str, FrameRef]] = {}
+    for scheme, table in FRAME_SCHEMES.items():
+        hits = {sem: got for sem, ref in table.items() if (got := _lookup(idx, ref)) is not None}
+        found[scheme] = hits
+        tried[scheme] = len(hits)
+    best = max(FRAME_SCHEMES, key=lambda k: (len(set(found[k]) - set(fixed)), -list(FRAME_SCHEMES).index(k)))
+    adds = {k: v for k, v in found[best].items() if k not in fixed}
+    if fixed and all(sem == "base" for sem in adds):  # the convention adds only the base: the map decides
+        best = "frame_map"
+    frames = {sem: fixed[sem] if sem in fixed else adds[sem] for sem in SEMANTIC_NAMES if sem in fixed or sem in adds}
+    return FrameResolution(best, frames, tuple(s for s in SEMANTIC_NAMES if s in fixed), tried, names, model)
+
+
+def skeleton_refs(skeleton: Skeleton) -> set[FrameRef]:
+    """The references a skeleton has: its base, every bone's joint, the tips of bones that have one."""
+    refs: set[FrameRef] = {("joint", ROOT_JOINT)}
+    for b in skeleton.bones:
+        refs.add(("bone", b.name))
+        if b.end_offset is not None:
+            refs.add(("tip", b.name))
+    return refs
+
+
+def resolve_frames(skeleton: Skeleton) -> FrameResolution:
+    """The semantic frames of a skeleton: its ``frame_map`` first, then the best convention (module doc)."""
+    return resolve_refs(skeleton_refs(skeleton), getattr(skeleton, "frame_map", None), skeleton.bone_names,
+                        f"skeleton {skeleton.name!r}")
+
+
+def check_frame_ref(sem: str, ref: Any) -> FrameRef:
+    """Validate one frame-map entry; returns it as a ``(kind, name)`` tuple."""
+    if sem not in SEMANTIC_NAMES:
+        raise ValueError(f"frame map: unknown semantic frame {sem!r}; the names are {', '.join(SEMANTIC_NAMES)}")
+    if (not isinstance(ref, (tuple, list)) or len(ref) != 2 or ref[0] not in FRAME_KINDS
+            or not isinstance(ref[1], str) or not ref[1]):
+        raise ValueError(f"frame map: {sem} must be (kind, name) with kind one of {FRAME_KINDS}, got {ref!r}")
+    return (str(ref[0]), str(ref[1]))
+
+
+def parse_frame_map(data: Mapping[str, Any], where: str = "frame map") -> dict[str, FrameRef]:
+    """A frame map from its TOML/dict form: ``{semantic: "bone" | {kind: name} | (kind, name)}``.
+
+    Accepts the file's top level (with a ``[frames]`` table) or the ``frames`` table itself.
+    """
+    table = data.get("frames", data) if isinstance(data, Mapping) else data
+    if not isinstance(table, Mapping):
+        raise ValueError(f"{where}: expected a [frames] table, got {type(table).__name__}")
+    out: dict[str, FrameRef] = {}
+    for sem, val in table.items():
+        if isinstance(val, str):
+            ref: Any = ("bone", val)
+        elif isinstance(val, Mapping):
+            if len(val) != 1:
+                raise ValueError(f"{where}: {sem} = {dict(val)!r}: give exactly one of bone, tip or joint")
+            ref = next(iter(val.items()))
+        else:
+            ref = val
+        try:
+            out[sem] = check_frame_ref(sem, ref)
+        except ValueError as e:
+            raise ValueError(f"{where}: {str(e).removeprefix('frame map: ')}") from None
+    return out
+
+
+def load_frame_map(path: str | Path) -> dict[str, FrameRef]:
+    """Read a TOML frame map (format in the module docstring): ``{semantic name: (kind, bone name)}``."""
+    try:
+        import tomllib
+    except ModuleNotFoundError:  # Python 3.10
+        import tomli as tomllib  # type: ignore[no-redef]
+    p = Path(path)
+    if not p.is_file():
+        raise FileNotFoundError(f"frame map not found: {p}")
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{p}: not a valid TOML frame map: {e}") from None
+    if "frames" not in data:
+        raise ValueError(f"{p}: no [frames] table (see trajopt_nlp.kinematics.frames for the format)")
+    return parse_frame_map(data, str(p))
+
+
+def as_frame_map(frame_map: str | Path | Mapping[str, Any] | None) -> dict[str, FrameRef] | None:
+    """``None``, a TOML path or a dict (either form of :func:`parse_frame_map`) as a frame map."""
+    if frame_map is None:
+        return None
+    if isinstance(frame_map, (str, Path)):
+        return load_frame_map(frame_map)
+    return parse_frame_map(frame_map)

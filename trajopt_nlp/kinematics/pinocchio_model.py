@@ -36,9 +36,17 @@ import pinocchio as pin
 from scipy.spatial.transform import Rotation
 
 from trajopt_nlp.data.skeleton import BASE_BLOCKS, Skeleton, StateBlock, StateLayout
-from trajopt_nlp.kinematics.frames import FRAME_SCHEMES, HAND_FRAMES, KEY_FRAMES, SEMANTIC_NAMES
+from trajopt_nlp.kinematics.frames import (
+    HAND_FRAMES,
+    KEY_FRAMES,
+    ROOT_JOINT,
+    SEMANTIC_NAMES,
+    FrameResolution,
+    MissingFrameError,
+    resolve_frames,
+    resolve_refs,
+)
 
-ROOT_JOINT = "root_joint"
 _REVOLUTE = {"JointModelRX": "x", "JointModelRY": "y", "JointModelRZ": "z", "JointModelRevoluteUnaligned": ""}
 _PRISMATIC = {
     "JointModelPX": "x",
@@ -116,6 +124,7 @@ class KinematicModel:
         tip_frames: dict[str, str] | None = None,
         semantic: dict[str, tuple[str, str]] | None = None,
         frame_scheme: str = "",
+        resolution: FrameResolution | None = None,
     ) -> None:
         self.model = model
         self.layout = layout
@@ -126,6 +135,7 @@ class KinematicModel:
         self._tip_frames = dict(tip_frames or {})
         self.semantic = dict(semantic or {})  # semantic name -> its reference, e.g. ("bone", "rwrist")
         self.frame_scheme = frame_scheme  # the FRAME_SCHEMES entry the semantic frames come from
+        self.resolution = resolution  # how the semantic frames were resolved (for error messages)
         self._data = model.createData()
         self._frame_ids: dict[str, int] = {}
         for i, f in enumerate(model.frames):
@@ -215,9 +225,10 @@ class KinematicModel:
                 fname = f"{fname}_joint" if kind == "bone" else f"{fname}_tip"
             model.addFrame(pin.Frame(fname, j, x, pin.FrameType.OP_FRAME))
             (tip_frames if kind == "tip" else bone_frames)[bone] = fname
-        scheme, semantic = _add_semantic_frames(model, placed)
+        res = resolve_frames(skeleton)
+        semantic = _add_semantic_frames(model, placed, res)
         return cls(
-            model, layout, tuple(maps), skeleton.name, skeleton, bone_frames, tip_frames, semantic, scheme
+            model, layout, tuple(maps), skeleton.name, skeleton, bone_frames, tip_frames, semantic, res.scheme, res
         )
 
     @classmethod
@@ -253,7 +264,8 @@ class KinematicModel:
                 f.name += {pin.FrameType.BODY: "_link", pin.FrameType.JOINT: "_joint"}.get(f.type, "_frame")
                 model.frames[i] = f
         placed = {("joint", model.names[j]): (j, pin.SE3.Identity()) for j in range(1, model.njoints)}
-        scheme, semantic = _add_semantic_frames(model, placed)
+        res = resolve_refs(placed, names=list(model.names)[1:], model=f"URDF {path.name}")
+        semantic = _add_semantic_frames(model, placed, res)
         return cls(
             model,
             StateLayout(tuple(blocks)),
@@ -261,7 +273,8 @@ class KinematicModel:
             name or path.stem,
             None,
             semantic=semantic,
-            frame_scheme=scheme,
+            frame_scheme=res.scheme,
+            resolution=res,
         )
 
     @classmethod
@@ -286,6 +299,8 @@ class KinematicModel:
         try:
             return self._frame_ids[name]
         except KeyError:
+            if name in SEMANTIC_NAMES and self.resolution is not None:
+                raise MissingFrameError(self.resolution.missing_message(name)) from None
             raise KeyError(f"model {self.name!r} has no frame {name!r}") from None
 
     def bone_frame(self, bone: str) -> str:
@@ -398,17 +413,12 @@ class KinematicModel:
 def _add_semantic_frames(
     model: pin.Model,
     placed: dict[tuple[str, str], tuple[int, pin.SE3]],
-) -> tuple[str, dict[str, tuple[str, str]]]:
-    """Add the semantic frames of the best-matching FRAME_SCHEMES entry; returns (scheme, {name: ref})."""
-    best, best_n = None, -1
-    for scheme, table in FRAME_SCHEMES.items():
-        n = sum(ref in placed for ref in table.values())
-        if n > best_n:
-            best, best_n = scheme, n
+    resolution: FrameResolution,
+) -> dict[str, tuple[str, str]]:
+    """Add an ``OP_FRAME`` per resolved semantic frame (see :mod:`.frames`); returns {name: ref}."""
     out: dict[str, tuple[str, str]] = {}
-    for sem, ref in FRAME_SCHEMES[best].items():
-        if ref in placed:
-            j, x = placed[ref]
-            model.addFrame(pin.Frame(sem, j, x, pin.FrameType.OP_FRAME))
-            out[sem] = ref
-    return best, out
+    for sem, ref in resolution.frames.items():
+        j, x = placed[ref]
+        model.addFrame(pin.Frame(sem, j, x, pin.FrameType.OP_FRAME))
+        out[sem] = ref
+    return out

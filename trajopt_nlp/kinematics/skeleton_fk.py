@@ -52,18 +52,17 @@ def skeleton_fk(skeleton: Skeleton, states: np.ndarray) -> tuple[dict[str, np.nd
 
 
 def semantic_positions(skeleton: Skeleton, states: np.ndarray, frames: tuple[str, ...] | list[str]) -> np.ndarray:
-    """World positions [N, F, 3] of semantic frames (``right_wrist``, ...) on an ASF-named skeleton.
+    """World positions [N, F, 3] of semantic frames (``right_wrist``, ...) of any skeleton.
 
-    The one numeric lookup of :data:`~trajopt_nlp.kinematics.frames.FRAME_SCHEMES` ``["asf"]``.
+    The frames are those of :func:`~trajopt_nlp.kinematics.frames.resolve_frames` (the skeleton's
+    frame map, then the best naming convention); a missing one raises
+    :class:`~trajopt_nlp.kinematics.frames.MissingFrameError`.
     """
-    from trajopt_nlp.kinematics.frames import FRAME_SCHEMES
+    from trajopt_nlp.kinematics.frames import resolve_frames
 
+    res = resolve_frames(skeleton)
+    refs = [res.ref(f) for f in frames]
     joints, tips = skeleton_fk(skeleton, states)
-    table = FRAME_SCHEMES["asf"]
-    out = []
-    for f in frames:
-        if f not in table:
-            raise KeyError(f"no semantic frame {f!r} in the ASF frame table")
-        kind, name = table[f]
-        out.append(joints["base"] if kind == "joint" else (joints[name] if kind == "bone" else tips[name]))
+    out = [joints["base"] if kind == "joint" else (joints[name] if kind == "bone" else tips[name])
+           for kind, name in refs]
     return np.stack(out, axis=1)

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from trajopt_nlp.data.skeleton import Skeleton
-from trajopt_nlp.kinematics.frames import FRAME_SCHEMES
+from trajopt_nlp.kinematics.frames import resolve_frames
 
 
 def _skew(w: torch.Tensor) -> torch.Tensor:
@@ -49,6 +49,7 @@ class TorchSkeletonFK:
         self.skeleton = skeleton
         self.layout = skeleton.layout()
         self.dtype = dtype
+        self.resolution = resolve_frames(skeleton)  # the semantic frames, as for every FK
         self._axis = {b.name: torch.as_tensor(np.asarray(b.axis), dtype=dtype) for b in skeleton.bones}
         self._offset = {b.name: torch.as_tensor(np.asarray(b.offset), dtype=dtype) for b in skeleton.bones}
         self._end = {b.name: torch.as_tensor(np.zeros(3) if b.end_offset is None else np.asarray(b.end_offset),
@@ -71,7 +72,7 @@ class TorchSkeletonFK:
 
         out = []
         for f in frames:
-            kind, name = FRAME_SCHEMES["asf"][f]
+            kind, name = self.resolution.ref(f)
             if kind == "joint":
                 out.append(states[..., 0:3])
             elif kind == "bone":
