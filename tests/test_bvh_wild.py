@@ -316,3 +316,7 @@ def test_cli_show_takes_a_frame_map(clip, tmp_path, capsys):
     assert main(["show", str(bvh), "--out", str(tmp_path / "b.png"), "--frame-map", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "NoSuchBone" in err and "jnt_00" in err
+    from trajopt_nlp.cli import build_parser
+
+    args = build_parser().parse_args(["predict", str(bvh), "--frame-map", str(frame_map)])
+    assert args.frame_map == frame_map
