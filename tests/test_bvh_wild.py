@@ -18,7 +18,7 @@ import pytest
 import torch
 from _data import require_data
 
-from trajopt_nlp.cli import main
+from trajopt_nlp.cli import build_parser, main
 from trajopt_nlp.data import Motion, MotionFileError, Skeleton, load_motion
 from trajopt_nlp.data.bvh import UP_AXES, parse_bvh, read_bvh, write_bvh
 from trajopt_nlp.kinematics import KEY_FRAMES, KinematicModel, MissingFrameError, load_frame_map, resolve_frames
@@ -316,7 +316,5 @@ def test_cli_show_takes_a_frame_map(clip, tmp_path, capsys):
     assert main(["show", str(bvh), "--out", str(tmp_path / "b.png"), "--frame-map", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "NoSuchBone" in err and "jnt_00" in err
-    from trajopt_nlp.cli import build_parser
-
     args = build_parser().parse_args(["predict", str(bvh), "--frame-map", str(frame_map)])
     assert args.frame_map == frame_map
