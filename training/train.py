@@ -1,6 +1,14 @@
-"""Train the seq2seq GRU on HDM05 (train actors only) and write a checkpoint plus loss curves.
+"""Train the seq2seq GRU on mocap (HDM05 train actors, or any folder of BVH / ASF+AMC files).
 
-Run as ``trajopt-nlp train --out models/hdm05_gru.pt`` or ``python -m training.train --out ...``.
+Run as ``trajopt-nlp train --out models/hdm05_gru.pt`` or ``python -m training.train --out ...``;
+on your own data ``trajopt-nlp train --data DIR --train-files 'subj*/*.bvh' [--val-files ...] --out M.pt
+--max-minutes N`` (:func:`trajopt_nlp.dataset.training_clips`). Clips at any frame rate are resampled to
+``--fps``; all clips must share one skeleton topology (bone lengths may differ per person). The
+checkpoint stores the mean training skeleton, the config, the normalisation, the δ metric's process
+noise and the plausibility statistics, so evaluation and prediction need no dataset. The training
+skeleton's bone names must resolve the key frames (:data:`trajopt_nlp.kinematics.frames.FRAME_SCHEMES`).
+``--device cuda`` (or ``auto``) trains on a GPU when torch sees one; the default recipe (batch 16,
+one 128-unit GRU layer) is small, so the CPU is the default.
 
 Recipe (the defaults; each choice was measured, see the README's model section):
 
@@ -17,7 +25,7 @@ Recipe (the defaults; each choice was measured, see the README's model section):
   step divided by the better baseline's error there, so that no horizon is neglected;
 * optimiser: Adam, lr 0.001 (the paper: 0.005), batch 16 (the paper's), gradient-norm clipping at
   5 (Martinez et al.), lr halved when the validation loss stalls, early stopping on a validation
-  split of clips of the train actors.
+  split of clips of the train actors (or ``--val-files``).
 """
 
 from __future__ import annotations
@@ -39,18 +47,24 @@ from trajopt_nlp.data.skeleton import Bone, Skeleton
 from trajopt_nlp.dataset import (
     TEST_ACTORS,
     TRAIN_ACTORS,
+    check_topology,
     default_data_root,
-    hdm05_clips,
     load_resampled,
     random_base_transform,
     sliding_windows,
+    source_file,
+    split_clips,
+    training_clips,
 )
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
+from trajopt_nlp.kinematics.skeleton_fk import skeleton_frame_table
 from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
 from trajopt_nlp.model import RESIDUALS, GRUConfig, MotionGRU, wrapped_error
 from trajopt_nlp.stats import training_statistics
 
 STEP_WEIGHTINGS = ("uniform", "zerovel", "baseline")
+DEVICES = ("cpu", "cuda", "auto")
+__all__ = ["DEVICES", "STEP_WEIGHTINGS", "TrainConfig", "mean_skeleton", "resolve_device", "split_clips", "train"]
 
 
 @dataclass
@@ -58,6 +72,8 @@ class TrainConfig:
     data: str = str(default_data_root())
     actors: tuple[str, ...] = TRAIN_ACTORS
     classes: tuple[str, ...] | None = None  # None: all 11 classes
+    train_files: tuple[str, ...] | None = None  # glob patterns relative to data (None: the HDM05 actors)
+    val_files: tuple[str, ...] | None = None  # None: split val_fraction of the training clips off
     val_fraction: float = 0.15
     fps: float = 24.0
     observed_frames: int = 24
@@ -87,16 +103,20 @@ class TrainConfig:
     weight_decay: float = 0.0
     seed: int = 0
     threads: int = 1  # batch-16 GRU steps are too small to gain from more
+    device: str = "cpu"  # "cpu", "cuda" or "auto" (cuda when torch sees a GPU)
     extra: dict = field(default_factory=dict)
 
 
-def split_clips(clips: list, val_fraction: float, seed: int) -> tuple[list, list]:
-    """Seeded split of clips (not windows, so no window straddles both sides)."""
-    rng = np.random.default_rng(seed)
-    idx = rng.permutation(len(clips))
-    n_val = max(1, int(round(val_fraction * len(clips))))
-    val = sorted(idx[:n_val].tolist())
-    return [c for i, c in enumerate(clips) if i not in set(val)], [clips[i] for i in val]
+def resolve_device(name: str) -> torch.device:
+    """``cpu``, ``cuda`` (an error unless torch sees a GPU) or ``auto`` (cuda when available, else cpu)."""
+    if name not in DEVICES:
+        raise ValueError(f"device must be one of {DEVICES}, got {name!r}")
+    if name == "auto":
+        name = "cuda" if torch.cuda.is_available() else "cpu"
+    if name == "cuda" and not torch.cuda.is_available():
+        raise ValueError("--device cuda: torch sees no CUDA GPU (torch.cuda.is_available() is False; torch "
+                         f"{torch.__version__}, built for CUDA {torch.version.cuda}); use --device cpu or auto")
+    return torch.device(name)
 
 
 def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:
@@ -106,7 +126,8 @@ def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:
     for i, b in enumerate(ref.bones):
         others = [s.bones[i] for s in skeletons]
         if any((o.name, o.parent, o.dofs) != (b.name, b.parent, b.dofs) for o in others):
-            raise ValueError("training skeletons differ in structure")
+            diff = next(d for d in (ref.topology_difference(s) for s in skeletons) if d)
+            raise ValueError(f"training skeletons differ in structure: {diff}")
         ends = [o.end_offset for o in others if o.end_offset is not None]
         bones.append(Bone(b.name, b.parent, np.mean([o.offset for o in others], axis=0), b.axis, b.dofs,
                           b.limits, None if not ends else np.mean(ends, axis=0)))
@@ -210,7 +231,7 @@ def plot_curves(history: dict, path: Path) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("iteration")
     ax.set_ylabel("loss: step-weighted angle + position MSE")
-    ax.set_title("GRU training on HDM05 (train actors)")
+    ax.set_title(history.get("title", "GRU training"))
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -225,16 +246,20 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
+    device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
     rng = np.random.default_rng(cfg.seed)
     t_start = time.time()
 
-    clips = hdm05_clips(cfg.data, cfg.actors, cfg.classes)
-    train_clips, val_clips = split_clips(clips, cfg.val_fraction, cfg.seed)
+    files = bool(cfg.train_files)
+    train_clips, val_clips = training_clips(cfg.data, list(cfg.train_files or ()) or None,
+                                            list(cfg.val_files or ()) or None, actors=cfg.actors,
+                                            classes=cfg.classes, val_fraction=cfg.val_fraction, seed=cfg.seed)
     length = cfg.observed_frames + cfg.predicted_frames
     train_m = load_resampled(train_clips, cfg.fps, phases=True, speeds=tuple(cfg.speeds))
     val_m = load_resampled(val_clips, cfg.fps, phases=False)
+    check_topology(train_m + val_m, "training and validation clips")
     train_w = sliding_windows(train_m, length)
     ref = cfg.observed_frames - 1
     val_w = canonicalize_windows(random_base_transform(sliding_windows(val_m, length),
@@ -243,7 +268,13 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     skeletons = {}
     for m in train_m:
         skeletons.setdefault(m.skeleton.name, m.skeleton)
-    ref_skeleton = mean_skeleton(list(skeletons.values()), "hdm05_train_mean")
+    ref_skeleton = mean_skeleton(list(skeletons.values()), "train_mean" if files else "hdm05_train_mean")
+    scheme, frames = skeleton_frame_table(ref_skeleton)
+    missing = [f for f in KEY_FRAMES if f not in frames]
+    if missing:
+        raise ValueError(f"the training skeleton ({source_file(train_m[0])}) has no {missing}: its bone names match "
+                         f"the {scheme!r} naming best, which resolves only {sorted(frames)} "
+                         "(see trajopt_nlp.kinematics.frames.FRAME_SCHEMES)")
     layout = ref_skeleton.layout()
     canon_train = canonicalize_windows(
         random_base_transform(train_w, np.random.default_rng(cfg.seed + 2), cfg.max_shift), ref, cfg.canonical)
@@ -254,24 +285,26 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
                      observed_frames=cfg.observed_frames, predicted_frames=cfg.predicted_frames,
                      canonical=cfg.canonical, relative=cfg.relative,
                      residual=cfg.residual, damping_init=cfg.damping_init, dropout=cfg.dropout)
-    model = MotionGRU(mcfg, mean, std, layout.angular_mask(), out_scale)
-    fk = TorchSkeletonFK(ref_skeleton, torch.float32)
+    model = MotionGRU(mcfg, mean, std, layout.angular_mask(), out_scale).to(device)
+    fk = TorchSkeletonFK(ref_skeleton, torch.float32, device)
     weights = torch.as_tensor(step_weights(canon_train, cfg.observed_frames, layout.angular_mask(),
                                            cfg.step_weighting,
                                            TorchSkeletonFK(ref_skeleton) if cfg.position_loss > 0 else None),
-                              dtype=torch.float32)
+                              dtype=torch.float32, device=device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
-    val_t = torch.as_tensor(val_w, dtype=torch.float32)
+    val_t = torch.as_tensor(val_w, dtype=torch.float32, device=device)
+    title = (f"GRU training on {len(train_clips)} clips of {cfg.data}" if files
+             else "GRU training on HDM05 (train actors)")
     history: dict[str, list] = {"iter": [], "train": [], "val": [], "lr": [], "minutes": []}
     best = (math.inf, None, 0)
     bad_evals, lr_bad = 0, 0
     running = []
     stop_reason = "max_iters"
-    bar = tqdm(range(1, cfg.max_iters + 1), desc="train", disable=not progress, dynamic_ncols=True)
+    bar = tqdm(range(1, cfg.max_iters + 1), desc=f"train ({device.type})", disable=not progress, dynamic_ncols=True)
     for it in bar:
         idx = rng.integers(0, len(train_w), size=cfg.batch_size)
         batch = random_base_transform(train_w[idx], rng, cfg.max_shift)
-        batch = torch.as_tensor(canonicalize_windows(batch, ref, cfg.canonical), dtype=torch.float32)
+        batch = torch.as_tensor(canonicalize_windows(batch, ref, cfg.canonical), dtype=torch.float32, device=device)
         obs = batch[:, :cfg.observed_frames]
         if cfg.input_noise > 0:
             obs = obs + cfg.input_noise * model.std * torch.randn_like(obs)
@@ -286,7 +319,8 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
         torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         opt.step()
         running.append(loss.item())
-        if it % cfg.eval_every == 0 or it == cfg.max_iters:
+        out_of_time = (time.time() - t_start) / 60 >= cfg.max_minutes  # evaluate now and stop, not at the next
+        if it % cfg.eval_every == 0 or it == cfg.max_iters or out_of_time:
             val = evaluate_loss(model, val_t, cfg, weights, fk)
             minutes = (time.time() - t_start) / 60
             history["iter"].append(it)
@@ -297,7 +331,7 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
             running = []
             bar.set_postfix(train=f"{history['train'][-1]:.4g}", val=f"{val:.4g}", lr=f"{history['lr'][-1]:.2g}")
             if val < best[0]:
-                best = (val, {k: v.detach().clone() for k, v in model.state_dict().items()}, it)
+                best = (val, {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}, it)
                 bad_evals, lr_bad = 0, 0
             else:
                 bad_evals += 1
@@ -309,15 +343,21 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
             if bad_evals >= cfg.patience:
                 stop_reason = "early_stop"
                 break
-            if minutes >= cfg.max_minutes:
+            if out_of_time or minutes >= cfg.max_minutes:
                 stop_reason = "time_budget"
                 break
     bar.close()
+    model = model.cpu()
     model.load_state_dict(best[1])
     info = {
         "train_config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in asdict(cfg).items()},
         "train_clips": [str(Path(c.path).name) for c in train_clips],
         "val_clips": [str(Path(c.path).name) for c in val_clips],
+        "clip_selection": "files" if files else "hdm05",
+        # resolved paths: evaluation refuses test files the model was trained or validated on
+        "train_files": [str(Path(c.path).resolve()) for c in train_clips],
+        "val_files": [str(Path(c.path).resolve()) for c in val_clips],
+        "device": device.type,
         "n_train_windows": int(len(train_w)),
         "n_val_windows": int(len(val_w)),
         "best_val": float(best[0]),
@@ -325,13 +365,14 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
         "stop_reason": stop_reason,
         "minutes": (time.time() - t_start) / 60,
         "history": history,
-        "data_licence": "HDM05, CC BY-SA 3.0 (Müller et al., Tech. Rep. CG-2007-2, Universität Bonn, 2007)",
     }
+    if not files:
+        info["data_licence"] = "HDM05, CC BY-SA 3.0 (Müller et al., Tech. Rep. CG-2007-2, Universität Bonn, 2007)"
     # the δ metric's process noise and the plausibility ranges, on the training clips (trajopt_nlp.stats)
     noise, stats = training_statistics(model.eval(), load_resampled(train_clips, cfg.fps, phases=True),
                                        f"{len(train_clips)} training clips, every decimation phase")
     save_checkpoint(out, model, ref_skeleton, info, overwrite=overwrite, noise=noise, stats=stats)
-    plot_curves(history, out.with_suffix(".loss.png"))
+    plot_curves({**history, "title": title}, out.with_suffix(".loss.png"))
     out.with_suffix(".history.json").write_text(json.dumps(info, indent=1))
     return info
 
@@ -341,7 +382,17 @@ def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentP
     d = TrainConfig()
     p.add_argument("--out", required=True, type=Path, help="checkpoint path to write (.pt)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing checkpoint")
-    p.add_argument("--data", default=d.data, help="HDM05 folder (default ../shared/data/hdm05)")
+    p.add_argument("--data", default=d.data,
+                   help="data folder: HDM05's actor folders (default ../shared/data/hdm05), or any folder of "
+                        ".bvh / .asf+.amc files chosen with --train-files")
+    p.add_argument("--train-files", nargs="+", default=None, metavar="GLOB",
+                   help="training files: glob patterns relative to --data, '**' recursive (e.g. 'subj*/*.bvh'); "
+                        "default: the HDM05 train actors bd, bk, dg")
+    p.add_argument("--val-files", nargs="+", default=None, metavar="GLOB",
+                   help="validation files for early stopping (patterns relative to --data); default: a seeded "
+                        f"{d.val_fraction:g} of the training clips")
+    p.add_argument("--device", choices=DEVICES, default=d.device,
+                   help="cpu, cuda (an error without a GPU) or auto (cuda when torch sees a GPU)")
     p.add_argument("--hidden-size", type=int, default=d.hidden_size)
     p.add_argument("--num-layers", type=int, default=d.num_layers)
     p.add_argument("--fps", type=float, default=d.fps)
@@ -392,7 +443,9 @@ def run(args: argparse.Namespace) -> int:
                       damping_init=args.damping_init, step_weighting=args.step_weighting,
                       speeds=tuple(args.speeds), dropout=args.dropout,
                       correction_penalty=args.correction_penalty, position_loss=args.position_loss,
-                      threads=args.threads)
+                      threads=args.threads, device=args.device,
+                      train_files=tuple(args.train_files) if args.train_files else None,
+                      val_files=tuple(args.val_files) if args.val_files else None)
     info = train(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     print(f"saved {args.out}: best validation loss {info['best_val']:.5g} at iteration {info['best_iter']} "
           f"({info['stop_reason']}, {info['minutes']:.1f} min)")

@@ -63,11 +63,13 @@ class Checkpoint:
 
     def check_skeleton(self, skeleton: Skeleton, what: str = "the given skeleton") -> None:
         """Bone names, hierarchy and DOF must match; bone lengths may differ (another subject)."""
-        self.check_layout(skeleton.layout(), what)
-        mine = [(b.name, b.parent, b.dofs) for b in self.skeleton.bones]
-        theirs = [(b.name, b.parent, b.dofs) for b in skeleton.bones]
-        if mine != theirs:
-            raise CheckpointError(f"bone hierarchy of {what} does not match the checkpoint's skeleton")
+        diff = self.skeleton.topology_difference(skeleton)
+        try:
+            self.check_layout(skeleton.layout(), what)
+        except CheckpointError as e:
+            raise (CheckpointError(f"{e}; skeleton: {diff}") if diff else e) from None
+        if diff is not None:
+            raise CheckpointError(f"bone hierarchy of {what} does not match the checkpoint's skeleton: {diff}")
 
 
 def save_checkpoint(path: str | Path, model: MotionGRU, skeleton: Skeleton, info: dict | None = None,

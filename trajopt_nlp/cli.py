@@ -96,13 +96,23 @@ def _run_train(args: argparse.Namespace) -> int:
 
 def _add_evaluate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--set", dest="eval_set", choices=("all", "reaching"), default="all",
-                   help="all: every clip of the test actors; reaching: the right-hand reach windows (Table I)")
-    p.add_argument("--data", type=Path, default=None, help="HDM05 folder (default ../shared/data/hdm05)")
+                   help="all: every test clip; reaching: the reach windows (Table I): HDM05's right-hand reaches, "
+                        "or with --test-files every reach the general arrival rule finds")
+    p.add_argument("--data", type=Path, default=None,
+                   help="data folder: HDM05's actor folders (default ../shared/data/hdm05), or any folder of "
+                        ".bvh / .asf+.amc files chosen with --test-files")
+    p.add_argument("--test-files", nargs="+", default=None, metavar="GLOB",
+                   help="test files: glob patterns relative to --data, '**' recursive; default: the HDM05 test "
+                        "actors mm, tr")
+    p.add_argument("--hand", choices=("right", "left"), default="right",
+                   help="reaching only: whose wrist reaches (left needs --test-files; HDM05's reaches are right-hand)")
     p.add_argument("--model", type=Path, default=None, help="checkpoint (default: the shipped model)")
     p.add_argument("--json", type=Path, default=None, help="results JSON to write")
     p.add_argument("--markdown", type=Path, default=None, help="results markdown table to write")
     p.add_argument("--figure", type=Path, default=None, help="reaching only: Figure-3-style PNG to write")
     p.add_argument("--solver", default=None, help="reaching only: solver for the 'ours' row")
+    p.add_argument("--no-ablations", action="store_true",
+                   help="reaching only: just the main rows (zerovel, constvel, gru, ours, interp, minjerk)")
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:
@@ -113,9 +123,11 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     data = args.data or default_data_root()
     if args.eval_set == "all":
         ck = load_checkpoint(args.model)
-        res = evaluate_all(ck, data)
-        write_results(res, args.json, args.markdown, "Unconditioned prediction on all test-actor clips (mm, tr)")
-        print(markdown_table(res, "Unconditioned prediction on all test-actor clips (mm, tr)"))
+        res = evaluate_all(ck, data, test_files=args.test_files)
+        title = (f"Unconditioned prediction on {res['n_windows']} windows of {len(res['clips'])} test files in {data}"
+                 if args.test_files else "Unconditioned prediction on all test-actor clips (mm, tr)")
+        write_results(res, args.json, args.markdown, title)
+        print(markdown_table(res, title))
         return 0
     from trajopt_nlp.table1 import run_reaching
 

@@ -1,4 +1,17 @@
-"""HDM05 clip selection, resampling and training windows (with randomised base transforms)."""
+"""Clip selection (HDM05 actors or file patterns in any folder), resampling and training windows.
+
+Clips are chosen in one of two ways, both giving a list of :class:`ClipInfo`:
+
+* **HDM05** (the default): the cut clips of the given actors in ``DIR/<actor>/HDM_<actor>_<class>_<id>_120.amc``
+  (:func:`hdm05_clips`; train on ``bd``, ``bk``, ``dg``, test on ``mm``, ``tr``);
+* **files**: glob patterns relative to ``DIR`` (``**`` recursive, several allowed) that select
+  ``.bvh`` and ``.amc`` files (an AMC's ASF is found beside it, :func:`trajopt_nlp.data.load_motion`),
+  de-duplicated in pattern order (:func:`folder_clips`). A pattern that matches no motion file is an error.
+
+:func:`training_clips` and :func:`test_clips` pick one of the two; :func:`check_disjoint` refuses a
+test file the model was trained or validated on; :func:`check_topology` refuses clips whose skeleton
+topology (bones, parents, DOF) differs from the first clip's (bone lengths may differ per person).
+"""
 
 from __future__ import annotations
 
@@ -9,21 +22,38 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from trajopt_nlp.data import Motion, load_motion
+from trajopt_nlp.data import Motion, Skeleton, load_motion
 from trajopt_nlp.rotations import make_rotvec_continuous
 
 TRAIN_ACTORS = ("bd", "bk", "dg")
 TEST_ACTORS = ("mm", "tr")
 REACH_CLASSES = ("grabHighR", "depositFloorR")
+#: File suffixes a clip pattern selects (``.amc`` with its ``.asf`` beside it).
+MOTION_SUFFIXES = (".bvh", ".amc")
 _CLIP = re.compile(r"^HDM_(?P<actor>[a-z]+)_(?P<cls>[A-Za-z0-9]+)_(?P<id>\d+)_(?P<fps>\d+)\.amc$")
 
 
 @dataclass(frozen=True)
 class ClipInfo:
+    """One motion file; ``actor``, ``motion_class`` and ``clip_id`` come from an HDM05 file name ("", -1 else)."""
+
     path: Path
-    actor: str
-    motion_class: str
-    clip_id: int
+    actor: str = ""
+    motion_class: str = ""
+    clip_id: int = -1
+
+    @classmethod
+    def of(cls, path: str | Path) -> ClipInfo:
+        """The clip of ``path``, with actor, class and id parsed when it has an HDM05 name."""
+        path = Path(path)
+        m = _CLIP.match(path.name)
+        if m is None:
+            return cls(path)
+        return cls(path, m.group("actor"), m.group("cls"), int(m.group("id")))
+
+
+class TopologyError(ValueError):
+    """Clips of one model whose skeletons differ in bones, hierarchy or DOF."""
 
 
 def default_data_root() -> Path:
@@ -49,6 +79,130 @@ def hdm05_clips(root: str | Path, actors: tuple[str, ...] | list[str],
     if not out:
         raise FileNotFoundError(f"no HDM05 clips for actors {list(actors)} classes {classes} under {root}")
     return out
+
+
+def folder_clips(root: str | Path, patterns: str | list[str] | tuple[str, ...], what: str = "files") -> list[ClipInfo]:
+    """The ``.bvh``/``.amc`` files under ``root`` matched by glob ``patterns`` (relative to ``root``).
+
+    ``**`` matches any number of folders (``"**/*.bvh"``: every BVH below ``root``). Files come in
+    pattern order, sorted within a pattern, each once. Every pattern must match at least one motion
+    file (else :class:`FileNotFoundError`, naming the pattern and ``what``, e.g. ``"--test-files"``).
+    """
+    root = Path(root)
+    if not root.is_dir():
+        raise FileNotFoundError(f"data folder not found: {root}")
+    patterns = [patterns] if isinstance(patterns, str) else list(patterns)
+    if not patterns:
+        raise ValueError(f"{what}: no file pattern given")
+    seen: set[Path] = set()
+    out = []
+    for pat in patterns:
+        if Path(pat).is_absolute() or ".." in Path(pat).parts:
+            raise ValueError(f"{what}: pattern {pat!r} must be relative to the data folder {root} (no '..')")
+        files = sorted(p for p in root.glob(pat) if p.is_file())
+        hits = [p for p in files if p.suffix.lower() in MOTION_SUFFIXES]
+        if not hits:
+            other = f" (only {len(files)} other files, e.g. {files[0].name})" if files else ""
+            raise FileNotFoundError(f"{what}: pattern {pat!r} matches no {'/'.join(MOTION_SUFFIXES)} file under "
+                                    f"{root}{other}")
+        for p in hits:
+            key = p.resolve()
+            if key not in seen:
+                seen.add(key)
+                out.append(ClipInfo.of(p))
+    return out
+
+
+def split_clips(clips: list, val_fraction: float, seed: int) -> tuple[list, list]:
+    """Seeded split of clips (not windows, so no window straddles both sides)."""
+    if len(clips) < 2:
+        raise ValueError(f"need at least 2 training clips to split off a validation set, got {len(clips)} "
+                         "(give more files, or --val-files)")
+    rng = np.random.default_rng(seed)
+    idx = rng.permutation(len(clips))
+    n_val = max(1, int(round(val_fraction * len(clips))))
+    val = sorted(idx[:n_val].tolist())
+    return [c for i, c in enumerate(clips) if i not in set(val)], [clips[i] for i in val]
+
+
+def refuse_test_actors(clips: list[ClipInfo], what: str = "training") -> None:
+    """The guard of the HDM05 protocol: no clip of the test actors ``mm``/``tr`` for training or tuning."""
+    bad = sorted({c.actor for c in clips if c.actor in TEST_ACTORS})
+    if bad:
+        names = [c.path.name for c in clips if c.actor in TEST_ACTORS]
+        raise ValueError(f"refusing to use HDM05 test actors {bad} for {what} ({len(names)} clips, e.g. {names[0]})")
+
+
+def check_disjoint(test: list[ClipInfo], used: list[ClipInfo] | list[str], what: str = "training") -> None:
+    """Refuse test clips that are also ``used`` clips (same file after resolving links), naming them."""
+    keys = {Path(getattr(u, "path", u)).resolve() for u in used}
+    both = [c.path for c in test if c.path.resolve() in keys]
+    if both:
+        shown = ", ".join(str(p) for p in both[:5]) + (f" and {len(both) - 5} more" if len(both) > 5 else "")
+        raise ValueError(f"{len(both)} test files are also {what} files: {shown}")
+
+
+def training_clips(root: str | Path, train_files: list[str] | None = None, val_files: list[str] | None = None, *,
+                   actors: tuple[str, ...] = TRAIN_ACTORS, classes: tuple[str, ...] | None = None,
+                   val_fraction: float = 0.15, seed: int = 0) -> tuple[list[ClipInfo], list[ClipInfo]]:
+    """(train, validation) clips: the files of the patterns, else the HDM05 ``actors`` (and ``classes``).
+
+    Without ``val_files`` the validation clips are split off the training clips (:func:`split_clips`).
+    Train and validation files must be disjoint, and no HDM05 test-actor clip may be among them.
+    """
+    if train_files:
+        if classes:
+            raise ValueError("classes select HDM05 clips by name; with file patterns choose the files by pattern")
+        train = folder_clips(root, train_files, "--train-files")
+    else:
+        if val_files:
+            raise ValueError("--val-files needs --train-files (the HDM05 default splits its train actors' clips)")
+        train = hdm05_clips(root, actors, classes)
+    if val_files:
+        val = folder_clips(root, val_files, "--val-files")
+        keys = {c.path.resolve() for c in val}
+        both = [c.path.name for c in train if c.path.resolve() in keys]
+        if both:
+            raise ValueError(f"{len(both)} files are both training and validation files, e.g. {both[0]}")
+    else:
+        train, val = split_clips(train, val_fraction, seed)
+    refuse_test_actors(train + val)
+    return train, val
+
+
+def test_clips(root: str | Path, test_files: list[str] | None = None, *, actors: tuple[str, ...] = TEST_ACTORS,
+               classes: tuple[str, ...] | None = None) -> list[ClipInfo]:
+    """The evaluation clips: the files of the patterns, else the HDM05 test ``actors`` (and ``classes``)."""
+    if test_files:
+        return folder_clips(root, test_files, "--test-files")
+    return hdm05_clips(root, actors, classes)
+
+
+def source_file(motion: Motion) -> str:
+    """The file a (possibly resampled, phase- or tempo-tagged) motion came from."""
+    return str(motion.source).split("#", 1)[0]
+
+
+def check_topology(motions: list[Motion], what: str = "clips", reference: Skeleton | None = None) -> None:
+    """Refuse motions whose skeleton topology differs from ``reference`` (default: the first motion's).
+
+    The error names the first differing file and what differs (missing/extra bones, other parents or
+    DOF, :meth:`Skeleton.topology_difference`); bone lengths may differ (another person).
+    """
+    if not motions:
+        return
+    ref = reference or motions[0].skeleton
+    ref_name = "the reference skeleton" if reference is not None else source_file(motions[0])
+    checked: set[int] = {id(ref)}
+    for m in motions:
+        if id(m.skeleton) in checked:
+            continue
+        diff = ref.topology_difference(m.skeleton)
+        if diff:
+            raise TopologyError(f"{what}: {source_file(m)} has another skeleton topology than {ref_name} ({diff}); "
+                                "all clips of one model must share one skeleton topology (bone names, hierarchy and "
+                                "DOF; bone lengths may differ)")
+        checked.add(id(m.skeleton))
 
 
 def load_resampled(clips: list[ClipInfo], fps: float, phases: bool = False,

@@ -1,8 +1,12 @@
-"""Evaluation protocol: key-joint position errors at 125 … 1000 ms on the HDM05 test actors.
+"""Evaluation protocol: key-joint position errors at 125 … 1000 ms on the HDM05 test actors (or test files).
 
 ``body`` is the mean Euclidean error over the key joints (base, wrists, elbows, knees, ankles),
-averaged over windows; ``wrist`` is the right wrist alone. The paper's Table I reports a "sum of
-mean distances" over joints: that is ``body_sum`` = number of key joints x ``body``.
+averaged over windows; ``wrist`` is the right wrist alone (on the reaching set: the reach's hand,
+``hand_frame``). The paper's Table I reports a "sum of mean distances" over joints: that is
+``body_sum`` = number of key joints x ``body``. On your own data, ``test_files`` (glob patterns
+relative to the data folder, :func:`trajopt_nlp.dataset.test_clips`) replace the HDM05 test actors;
+each test clip's skeleton must have the model's topology, and no test file may be one the model
+was trained or validated on (the checkpoint records them).
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import numpy as np
 
 from trajopt_nlp.checkpoint import Checkpoint
 from trajopt_nlp.data import Motion
-from trajopt_nlp.dataset import TEST_ACTORS, hdm05_clips, load_resampled
+from trajopt_nlp.dataset import TEST_ACTORS, check_disjoint, load_resampled, test_clips
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
 from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
 from trajopt_nlp.plausibility import PlausibilityStats
@@ -110,15 +114,23 @@ def paired_margin(errors: dict[str, list[np.ndarray]], hframes: list[int], row: 
     return out
 
 
+def model_clips(ck: Checkpoint) -> list[str]:
+    """The files ``ck`` was trained or validated on (resolved paths; empty for older checkpoints)."""
+    return list(ck.info.get("train_files", [])) + list(ck.info.get("val_files", []))
+
+
 def evaluate_all(ck: Checkpoint, data_root: str | Path, observed_s: float = 1.0, predicted_s: float = 1.0,
-                 stride_s: float = 0.5, actors: tuple[str, ...] = TEST_ACTORS) -> dict:
-    """Zero-velocity, constant-velocity and GRU errors on all clips of the test actors."""
+                 stride_s: float = 0.5, actors: tuple[str, ...] = TEST_ACTORS,
+                 test_files: list[str] | None = None) -> dict:
+    """Zero-velocity, constant-velocity and GRU errors on all clips of the test actors (or ``test_files``)."""
     fps = ck.fps
     hframes = horizon_frames(fps)
     n_obs, n_pred, stride = int(round(observed_s * fps)), int(round(predicted_s * fps)), int(round(stride_s * fps))
     if hframes[-1] > n_pred:
         raise ValueError("prediction shorter than the last horizon")
-    motions = load_resampled(hdm05_clips(data_root, actors), fps)
+    clips = test_clips(data_root, test_files, actors=actors)
+    check_disjoint(clips, model_clips(ck), "training or validation")
+    motions = load_resampled(clips, fps)
     for m in motions:
         ck.check_skeleton(m.skeleton, m.source)
     wins = test_windows(motions, n_obs, n_pred, stride)
@@ -133,8 +145,11 @@ def evaluate_all(ck: Checkpoint, data_root: str | Path, observed_s: float = 1.0,
         rows["constvel"].append(position_errors(m.skeleton, constant_velocity(obs[i], n_pred), truth[i]))
         rows["gru"].append(position_errors(m.skeleton, gru[i], truth[i]))
     res = {"horizons_ms": list(HORIZONS_MS), "n_windows": len(wins), "units": "m", "set": "all",
-           "actors": list(actors), "fps": fps, "observed_s": observed_s, "predicted_s": predicted_s,
-           "stride_s": stride_s, "key_joints": list(KEY_FRAMES)}
+           "actors": [] if test_files else list(actors), "fps": fps, "observed_s": observed_s,
+           "predicted_s": predicted_s, "stride_s": stride_s, "key_joints": list(KEY_FRAMES)}
+    if test_files:
+        res["data"], res["test_files"] = str(data_root), list(test_files)
+        res["clips"] = [str(Path(c.path).relative_to(data_root)) for c in clips]
     res.update(summarise(rows, hframes))
     res["gru_minus_best_baseline"] = paired_margin(rows, hframes)
     return res
@@ -213,16 +228,19 @@ def _mean_sem(values: list[list[float]]) -> tuple[list[float | None], list[float
 
 
 def evaluate_reaching(windows: list, rows: dict[str, ReachRow | list[np.ndarray]],
-                      fps: float | None = None, stats: PlausibilityStats | None = None) -> dict:
+                      fps: float | None = None, stats: PlausibilityStats | None = None,
+                      protocol: str | None = None) -> dict:
     """Body and right-wrist errors per horizon on the reaching windows (:mod:`trajopt_nlp.reaching`).
 
     ``rows[name]`` is a callable ``window -> array`` or a list of arrays (one per window, same order).
     An array [t_pred, D] is a state prediction (body and wrist tables); an array [t_pred, 3] is a
-    wrist-only prediction (interp, minjerk: wrist table only). Horizons count from the last observed
+    wrist-only prediction (interp, minjerk: wrist table only); "wrist" is each window's ``hand_frame``
+    (the right wrist unless the reaches are left-hand ones). Horizons count from the last observed
     frame; a window counts at a horizon only if its prediction covers it (``n_per_horizon``).
     Same JSON shape as :func:`evaluate_all`, plus ``n_per_horizon``, ``wrist_only_rows`` and ``windows``;
     with ``stats`` also ``plausibility: {row: {"out_of_range_frac", "max_speed_ratio", ...}}`` for every
-    state row and the ground truth (:mod:`trajopt_nlp.plausibility`).
+    state row and the ground truth (:mod:`trajopt_nlp.plausibility`). ``protocol``: the text of how the
+    windows were chosen (default: the HDM05 rule's, :data:`trajopt_nlp.reaching.PROTOCOL`).
     """
     from trajopt_nlp.reaching import PROTOCOL, wrist_positions
 
@@ -233,7 +251,7 @@ def evaluate_reaching(windows: list, rows: dict[str, ReachRow | list[np.ndarray]
         raise ValueError("all reaching windows must have the same fps")
     hframes = horizon_frames(fps)
     n_per_h = [sum(w.n_pred >= f for w in windows) for f in hframes]
-    k_wrist = list(KEY_FRAMES).index(WRIST)
+    hands = sorted({w.hand_frame for w in windows})
     body: dict[str, list[list[float]]] = {}
     wrist: dict[str, list[list[float]]] = {}
     wrist_only: list[str] = []
@@ -250,16 +268,16 @@ def evaluate_reaching(windows: list, rows: dict[str, ReachRow | list[np.ndarray]
             this = "wrist" if pred.ndim == 2 and pred.shape[1] == 3 and d != 3 else "state"
             if pred.shape != ((w.n_pred, 3) if this == "wrist" else (w.n_pred, d)):
                 raise ValueError(f"row {name!r}, window {w.name}: prediction of shape {pred.shape}, expected "
-                                 f"[{w.n_pred}, {d}] (states) or [{w.n_pred}, 3] (right wrist)")
+                                 f"[{w.n_pred}, {d}] (states) or [{w.n_pred}, 3] ({w.hand_frame})")
             if kind is not None and this != kind:
                 raise ValueError(f"row {name!r} mixes state and wrist-only predictions")
             kind = this
             if this == "state":
                 plaus.setdefault(name, []).append((w.observed[-1], pred, fps))
                 e = position_errors(w.skeleton, pred, w.truth)  # [t_pred, K]
-                eb, ew = e.mean(axis=1), e[:, k_wrist]
+                eb, ew = e.mean(axis=1), e[:, list(KEY_FRAMES).index(w.hand_frame)]
             else:
-                eb, ew = None, np.linalg.norm(pred - wrist_positions(w.skeleton, w.truth), axis=1)
+                eb, ew = None, np.linalg.norm(pred - wrist_positions(w.skeleton, w.truth, w.hand_frame), axis=1)
             for j, f in enumerate(hframes):
                 if w.n_pred >= f:
                     w_h[j].append(float(ew[f - 1]))
@@ -272,7 +290,8 @@ def evaluate_reaching(windows: list, rows: dict[str, ReachRow | list[np.ndarray]
             wrist_only.append(name)
     res: dict = {"horizons_ms": list(HORIZONS_MS), "n_windows": len(windows), "units": "m", "set": "reaching",
                  "fps": fps, "n_per_horizon": n_per_h, "key_joints": list(KEY_FRAMES),
-                 "wrist_only_rows": wrist_only, "protocol": PROTOCOL,
+                 "wrist_only_rows": wrist_only, "protocol": PROTOCOL if protocol is None else protocol,
+                 "hand_frame": ", ".join(hands),
                  "body": {}, "body_sum": {}, "wrist": {}, "body_sem": {}, "wrist_sem": {}}
     for name, vals in body.items():
         m, s = _mean_sem(vals)
@@ -307,7 +326,7 @@ def markdown_reaching(res: dict, title: str) -> str:
              "wrist to the goal; minjerk = the same line with the minimum-jerk profile 10τ³−15τ⁴+6τ⁵.", ""]
     for key, label in (("body", "Body: mean over the key joints"),
                        ("body_sum", f"Body, paper-style sum over the {nk} key joints"),
-                       ("wrist", "Right wrist")):
+                       ("wrist", res.get("hand_frame", WRIST).replace("_", " ").capitalize())):
         lines += [f"## {label}", ""] + head + [n_row]
         sem = res.get(key + "_sem", {})
         for row, vals in res[key].items():

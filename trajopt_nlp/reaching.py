@@ -36,6 +36,33 @@ Results (27 clips): ``grabHighR`` arrival 0.73–1.73 s after the clip start (me
 median 0.33 s; ``depositFloorR`` arrival 0.85–2.88 s (median 1.63 s), hold median 0.18 s; the
 per-clip values are printed by :func:`arrival_table`.
 
+General arrival rule (unlabelled clips, any fps, either hand)
+--------------------------------------------------------------
+For a folder of the user's own clips there are no class labels, so no height band: a **reach**
+is a hand movement with a clear speed peak that ends in a stop (:func:`detect_reaches`). With
+``v(t)`` the hand's (semantic frame ``right_wrist`` or ``left_wrist``, :data:`HAND_FRAMES`) speed,
+smoothed over the same 42 ms as above:
+
+1. **Stops**: the runs of frames with ``v < STOP_SPEED`` (0.2 m/s, as above) that last at least
+   ``STOP_HOLD_S`` (0.05 s); a run cut off by the clip's end counts only if it is that long too.
+2. **Reaches**: each stretch of movement between two stops (or the clip start and the first stop)
+   whose speed peak is at least ``PEAK_SPEED`` (0.8 m/s) is a reach; its **arrival** is the first
+   frame of the stop that ends it (the same "first frame below 0.2 m/s" as the HDM05 stop
+   refinement), its hold as above (5 cm ball). A clip can hold several reaches (``#k`` in the name).
+
+Why these numbers (measured on the *train* actors' 34 ``grabHighR``/``depositFloorR`` clips, never
+on ``mm``/``tr``): the reaches' peak wrist speeds are 1.1–2.3 m/s (median 1.6 m/s), the other
+movements between two stops in these clips (small hand adjustments) peak at 0.29–0.77 m/s, and a
+minimum-jerk 0.3 m reach in 0.7 s peaks at 1.875 · 0.3 / 0.7 = 0.8 m/s; so 0.8 m/s keeps short
+reaches and drops the adjustments. These reaches stop only briefly (below 0.2 m/s for 0.03–0.65 s, often under
+0.1 s, since the hand grabs and returns), so the stop must hold only 0.05 s; 0.08 s already misses
+one clip's reach. With these values the rule finds a reach on all 34 clips; the one nearest the
+HDM05 rule's arrival is the same frame on 27 clips, within 0.1 s on 29, at most 0.92 s away (a
+clip whose HDM05 arrival is a speed minimum above 0.2 m/s); 8 clips have a second reach (the hand
+coming back to rest), which the general rule counts as a reach of its own. What it cannot see: a
+reach that ends without a stop (a throw, or a hand that turns back at once) and a movement that
+reaches twice without stopping in between (one reach, arriving at the final stop).
+
 Window rule (at the model fps, default 24 Hz)
 ---------------------------------------------
 With ``t_a`` the arrival and ``hold`` as above (120 Hz frames):
@@ -51,9 +78,10 @@ With ``t_a`` the arrival and ``hold`` as above (120 Hz frames):
 "At least 0.25 s observed" means the first and last observed frames are 0.25 s apart (7 frames
 at 24 Hz). The window lands on the 24 Hz grid exactly: the 120 Hz clip is decimated with the phase
 ``end mod 5`` (``states[phase::5]``), which puts ``end`` on a frame, so the goal is the true wrist
-position at an original capture frame, never an interpolated one. The **goal** is the true
-right-wrist position (world frame) at ``end``, as in the paper. Horizons are counted from the last
-observed frame.
+position at an original capture frame, never an interpolated one (a clip whose fps is not a
+multiple of the model's is resampled instead, and ``end`` rounded to the nearest model frame). The
+**goal** is the true wrist position (world frame; the right wrist, or the reach's hand) at ``end``,
+as in the paper. Horizons are counted from the last observed frame.
 
 If fewer than ``min_windows`` (25) windows result, a second window per reach is added with
 ``end`` 0.25 s earlier (same phase; same observed/prediction rule, so at least 0.25 s observed; its
@@ -82,6 +110,7 @@ from scipy.ndimage import uniform_filter1d
 
 from trajopt_nlp.data import Motion, Skeleton, load_motion
 from trajopt_nlp.dataset import REACH_CLASSES, TEST_ACTORS, ClipInfo, hdm05_clips
+from trajopt_nlp.kinematics.frames import HAND_FRAMES
 from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
 
 #: +1: the reach goes up (arrival near max height); -1: down (near min height).
@@ -97,6 +126,9 @@ OBSERVED_S = 1.0
 MIN_OBSERVED_S = 0.25
 SHIFT_S = 0.25
 MIN_WINDOWS = 25
+PEAK_SPEED = 0.8  # m/s: general rule, a movement is a reach if its speed peak reaches this
+STOP_HOLD_S = 0.05  # general rule: a stop is speed < STOP_SPEED for at least this long
+SPEED_SMOOTH_S = SPEED_SMOOTH_FRAMES / 120.0  # the 5 frames at HDM05's 120 Hz, for clips at any fps
 
 #: One-paragraph protocol text for tables and JSON.
 PROTOCOL = (
@@ -109,6 +141,18 @@ PROTOCOL = (
     "observed part the up to 1 s before that; the 24 Hz decimation phase puts the end on a frame. Goal = true "
     "right-wrist position at the end. Horizons count from the last observed frame; a window counts only at "
     "the horizons its prediction covers (n per horizon)."
+)
+
+#: The protocol text of reaching windows found by the general arrival rule (:func:`detect_reaches`).
+SPEED_PROTOCOL = (
+    "Reaching test set: every reach the general arrival rule finds in the test files. Reach (clip fps, the hand's "
+    f"wrist from skeleton FK, speed smoothed over 42 ms): a movement between two stops (speed below {STOP_SPEED:g} "
+    f"m/s for at least {STOP_HOLD_S:g} s) whose speed peak is at least {PEAK_SPEED:g} m/s; arrival = the first "
+    "frame of the stop that ends it; the hold is how long the wrist then stays within 5 cm. Window end = "
+    "max(arrival, 1.25 s) if still inside the hold, else the arrival with a shorter prediction (at least 0.25 s "
+    "observed); the prediction is the (up to) 1 s before the end, the observed part the up to 1 s before that. Goal "
+    "= true wrist position at the end. Horizons count from the last observed frame; a window counts only at the "
+    "horizons its prediction covers (n per horizon)."
 )
 
 
@@ -135,6 +179,9 @@ class Arrival:
     speed_at_band: float
     speed_at_arrival: float
     hold_to_clip_end: bool  # the wrist never left the ball before the clip ended
+    #: "height": the HDM05 rule (:func:`detect_arrival`); "speed": the general rule (:func:`detect_reaches`),
+    #: where ``band_frame``/``speed_at_band`` are the speed peak and ``extreme_z`` the wrist height at arrival
+    rule: str = "height"
 
     @property
     def arrival_s(self) -> float:
@@ -165,20 +212,59 @@ def detect_arrival(wrist: np.ndarray, fps: float, motion_class: str) -> Arrival:
     seg = speed[band:stop]
     slow = np.nonzero(seg < STOP_SPEED)[0]
     arr = band + int(slow[0] if len(slow) else np.argmin(seg))
+    hold, to_end = _hold(wrist, arr)
+    return Arrival(band, arr, hold, float(fps), z_ext, float(speed[band]), float(speed[arr]), to_end)
+
+
+def _hold(wrist: np.ndarray, arr: int) -> tuple[int, bool]:
+    """Frames from ``arr`` until the wrist leaves the HOLD_RADIUS_M ball, and whether it never does."""
     dist = np.linalg.norm(wrist[arr:] - wrist[arr], axis=1)
     out = np.nonzero(dist > HOLD_RADIUS_M)[0]
-    hold = int(out[0]) if len(out) else len(wrist) - arr
-    return Arrival(band, arr, hold, float(fps), z_ext, float(speed[band]), float(speed[arr]), not len(out))
+    return (int(out[0]), False) if len(out) else (len(wrist) - arr, True)
+
+
+def detect_reaches(wrist: np.ndarray, fps: float, peak_speed: float = PEAK_SPEED, stop_speed: float = STOP_SPEED,
+                   stop_hold_s: float = STOP_HOLD_S) -> list[Arrival]:
+    """Every reach of the general arrival rule in a hand trajectory [N, 3] (see the module docstring).
+
+    A stop is a run of at least ``stop_hold_s`` below ``stop_speed``; a reach is the movement before
+    a stop (since the previous stop or the clip start) with a speed peak of at least ``peak_speed``.
+    Returns one :class:`Arrival` (``rule="speed"``) per reach, in time order.
+    """
+    wrist = np.asarray(wrist, dtype=float)
+    if wrist.ndim != 2 or wrist.shape[1] != 3 or len(wrist) < 3:
+        raise ValueError(f"wrist trajectory must be [N >= 3, 3], got {wrist.shape}")
+    if not (fps > 0 and peak_speed > stop_speed > 0 and stop_hold_s >= 0):
+        raise ValueError(f"need fps > 0 and peak_speed > stop_speed > 0, got {fps}, {peak_speed}, {stop_speed}")
+    speed = wrist_speed(wrist, fps, max(1, int(round(SPEED_SMOOTH_S * fps))))
+    min_run = max(1, int(round(stop_hold_s * fps)))
+    slow = np.concatenate([[False], speed < stop_speed, [False]])
+    edges = np.diff(slow.astype(int))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]  # runs [start, end)
+    out, prev_end = [], 0
+    for a, b in zip(starts, ends, strict=True):
+        if b - a < min_run:
+            continue
+        if a > prev_end:
+            peak = prev_end + int(np.argmax(speed[prev_end:a]))
+            if speed[peak] >= peak_speed:
+                hold, to_end = _hold(wrist, int(a))
+                out.append(Arrival(peak, int(a), hold, float(fps), float(wrist[a, 2]), float(speed[peak]),
+                                   float(speed[a]), to_end, "speed"))
+        prev_end = int(b)
+    return out
 
 
 @dataclass(frozen=True)
 class Reach:
-    """One reaching clip at its own fps, with its detected arrival."""
+    """One reach at its clip's own fps, with its detected arrival (a clip may hold several)."""
 
     clip: ClipInfo
     motion: Motion
-    wrist: np.ndarray  # [N, 3] at motion.fps
+    wrist: np.ndarray  # [N, 3] at motion.fps, of ``frame``
     arrival: Arrival
+    frame: str = "right_wrist"  # the hand's semantic frame (the goal point)
+    index: int | None = None  # k-th reach of the clip (general rule); None: the clip's one HDM05 reach
 
 
 def reaches(data_root: str | Path, actors: tuple[str, ...] = TEST_ACTORS,
@@ -192,6 +278,19 @@ def reaches(data_root: str | Path, actors: tuple[str, ...] = TEST_ACTORS,
     return out
 
 
+def speed_reaches(clips: list[ClipInfo], hand: str = "right") -> list[Reach]:
+    """Load clips and find every reach of ``hand`` by the general arrival rule (:func:`detect_reaches`)."""
+    if hand not in HAND_FRAMES:
+        raise ValueError(f"hand must be one of {sorted(HAND_FRAMES)}, got {hand!r}")
+    frame = HAND_FRAMES[hand]
+    out = []
+    for c in clips:
+        m = load_motion(c.path)
+        w = wrist_positions(m.skeleton, m.states, frame)
+        out += [Reach(c, m, w, a, frame, k) for k, a in enumerate(detect_reaches(w, m.fps))]
+    return out
+
+
 @dataclass
 class ReachWindow:
     """One evaluation window: observed states, true continuation and the goal (world frame)."""
@@ -202,7 +301,7 @@ class ReachWindow:
     skeleton: Skeleton
     observed: np.ndarray  # [t_obs, D]
     truth: np.ndarray  # [t_pred, D]; truth[-1] is the state at ``end_s``
-    goal: np.ndarray  # (3,) true right wrist at ``end_s``
+    goal: np.ndarray  # (3,) true wrist (of ``hand_frame``) at ``end_s``
     fps: float
     arrival_s: float  # detected arrival (clip time, s)
     end_s: float  # window end (clip time, s)
@@ -211,10 +310,13 @@ class ReachWindow:
     end_rule: str = "hold"  # "hold": end = max(arrival, 1.25 s) inside the hold; "arrival": shortened
     phase: int = 0  # decimation phase at the source fps
     extra: dict = field(default_factory=dict)
+    hand_frame: str = "right_wrist"  # the goal's semantic frame
+    reach_index: int | None = None  # k-th reach of the clip (general rule), None for the HDM05 rule
 
     @property
     def name(self) -> str:
-        return Path(self.path).stem + ("" if self.shift == "none" else f"@{self.shift}")
+        k = "" if self.reach_index is None else f"#{self.reach_index}"
+        return Path(self.path).stem + k + ("" if self.shift == "none" else f"@{self.shift}")
 
     @property
     def n_obs(self) -> int:
@@ -235,18 +337,19 @@ class ReachWindow:
 
     @property
     def last_observed_wrist(self) -> np.ndarray:
-        return wrist_positions(self.skeleton, self.observed[-1:])[0]
+        return wrist_positions(self.skeleton, self.observed[-1:], self.hand_frame)[0]
 
     def truth_wrist(self) -> np.ndarray:
-        """True right-wrist positions [t_pred, 3] over the prediction."""
-        return wrist_positions(self.skeleton, self.truth)
+        """True wrist positions [t_pred, 3] (of ``hand_frame``) over the prediction."""
+        return wrist_positions(self.skeleton, self.truth, self.hand_frame)
 
     def summary(self) -> dict:
         return {"clip": Path(self.path).name, "actor": self.actor, "class": self.motion_class, "shift": self.shift,
                 "end_rule": self.end_rule, "arrival_s": round(self.arrival_s, 4), "hold_s": round(self.hold_s, 4),
                 "end_s": round(self.end_s, 4), "observed_s": round(self.n_obs / self.fps, 4),
                 "predicted_s": round(self.predicted_s, 4), "n_obs": self.n_obs, "n_pred": self.n_pred,
-                "phase": self.phase, "goal": [round(float(g), 4) for g in self.goal]}
+                "phase": self.phase, "goal": [round(float(g), 4) for g in self.goal],
+                **({} if self.reach_index is None else {"reach": self.reach_index, "hand_frame": self.hand_frame})}
 
 
 def _window(reach: Reach, end: int, fps: float, shift: str, end_rule: str) -> ReachWindow | None:
@@ -254,11 +357,16 @@ def _window(reach: Reach, end: int, fps: float, shift: str, end_rule: str) -> Re
     m = reach.motion
     ratio = m.fps / fps
     r = int(round(ratio))
-    if abs(ratio - r) > 1e-9 or r < 1:
-        raise ValueError(f"the model fps {fps} must divide the clip fps {m.fps} (integer decimation)")
-    phase = end % r
-    s = m.states[phase::r]
-    e = (end - phase) // r  # index of the end frame in the decimated sequence
+    if abs(ratio - r) <= 1e-9 and r >= 1:
+        phase = end % r
+        s = m.states[phase::r]
+        e = (end - phase) // r  # index of the end frame in the decimated sequence
+        end_s = end / m.fps
+    else:  # no integer decimation: resample, the end on the nearest model frame
+        phase = 0
+        s = m.resample(fps).states
+        e = min(int(round(end * fps / m.fps)), len(s) - 1)
+        end_s = e / fps
     min_last_obs = int(np.ceil(MIN_OBSERVED_S * fps - 1e-9))  # first/last observed frames >= 0.25 s apart
     n_pred = min(int(round(PREDICTED_S * fps)), e - min_last_obs)
     if n_pred < 1:
@@ -266,12 +374,13 @@ def _window(reach: Reach, end: int, fps: float, shift: str, end_rule: str) -> Re
     last_obs = e - n_pred
     first_obs = max(0, last_obs - int(round(OBSERVED_S * fps)) + 1)
     truth = s[last_obs + 1:e + 1].copy()
-    goal = wrist_positions(m.skeleton, truth[-1:])[0]
+    goal = wrist_positions(m.skeleton, truth[-1:], reach.frame)[0]
     a = reach.arrival
     return ReachWindow(reach.clip.path, reach.clip.actor, reach.clip.motion_class, m.skeleton,
-                       s[first_obs:last_obs + 1].copy(), truth, goal, float(fps), a.arrival_s, end / m.fps,
+                       s[first_obs:last_obs + 1].copy(), truth, goal, float(fps), a.arrival_s, end_s,
                        a.hold_s, shift, end_rule, phase,
-                       {"end_frame_src": end, "src_fps": m.fps, "band_s": a.band_s})
+                       {"end_frame_src": end, "src_fps": m.fps, "band_s": a.band_s, "arrival_rule": a.rule},
+                       reach.frame, reach.index)
 
 
 def window_end(reach: Reach) -> tuple[int, str]:
@@ -305,12 +414,11 @@ def reaching_windows(data_root: str | Path, fps: float = 24.0, *, shifted: bool 
         shifted = len(main) < min_windows
     out = list(main)
     if shifted:
-        shift = int(round(SHIFT_S * rs[0].motion.fps)) if rs else 0
         for r, end in ends:
-            w = _window(r, end - shift, fps, f"-{SHIFT_S:g}s", "shifted")
+            w = _window(r, end - int(round(SHIFT_S * r.motion.fps)), fps, f"-{SHIFT_S:g}s", "shifted")
             if w is not None:
                 out.append(w)
-        out.sort(key=lambda w: (str(w.path), w.shift != "none"))
+        out.sort(key=lambda w: (str(w.path), w.reach_index or 0, w.shift != "none"))
     return out
 
 
@@ -372,7 +480,7 @@ def observed_wrist_velocity(w: ReachWindow) -> np.ndarray:
     """Wrist velocity (m/s) at the last observed frame, backward difference (zero for one frame)."""
     if w.n_obs < 2:
         return np.zeros(3)
-    p = wrist_positions(w.skeleton, w.observed[-2:])
+    p = wrist_positions(w.skeleton, w.observed[-2:], w.hand_frame)
     return (p[1] - p[0]) * w.fps
 
 

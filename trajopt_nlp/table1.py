@@ -7,6 +7,10 @@ default solver, δ metric, ramp and λ), interp and minjerk; then the ablation r
 ours_lam_<λ> (λ sweep), ours_hard (hard goal constraint) and ours_<solver> (the other solvers).
 The metric, ramp and λ are chosen by :func:`select_goal_config` on reaching windows of the *train*
 actors (never on mm/tr). With the checkpoint's statistics the JSON has ``plausibility`` per row.
+
+On your own data, ``--data DIR --test-files GLOB... [--hand left]`` finds the reaches of the test
+files by the general arrival rule (:func:`trajopt_nlp.reaching.detect_reaches`) and gives the same
+windows, rows and JSON (with ``hand_frame`` the reach's wrist, and the general rule's protocol).
 """
 
 from __future__ import annotations
@@ -19,8 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from trajopt_nlp.checkpoint import Checkpoint, load_checkpoint
-from trajopt_nlp.dataset import TRAIN_ACTORS, default_data_root
-from trajopt_nlp.evaluate import evaluate_reaching, markdown_reaching, reaching_rows, write_results
+from trajopt_nlp.dataset import TRAIN_ACTORS, check_disjoint, default_data_root, test_clips
+from trajopt_nlp.evaluate import evaluate_reaching, markdown_reaching, model_clips, reaching_rows, write_results
 
 LAMBDA_GRID = (10.0, 100.0, 1000.0, 10000.0, 100000.0)
 METRIC_GRID = ("identity", "diagonal", "learned")
@@ -35,7 +39,7 @@ def ours_row(pred, lam: float, solver: str, constraint: str = "penalty", log: li
     """A row callable: the goal-conditioned prediction of one reaching window."""
     def row(w) -> np.ndarray:
         r = pred.predict(w.observed, goal=w.goal, skeleton=w.skeleton, horizon_s=w.predicted_s, lam=lam,
-                         solver=solver, constraint=constraint, metric=metric, ramp=ramp)
+                         solver=solver, constraint=constraint, metric=metric, ramp=ramp, frame=w.hand_frame)
         if log is not None:
             log.append({"window": w.name, "status": r.status, "goal_error_m": r.goal_error,
                         "iterations": r.iterations, "ms": 1e3 * r.wall_time_s})
@@ -117,14 +121,21 @@ def select_goal_config(pred, data_root, metrics=METRIC_GRID, ramps=RAMP_GRID, la
 
 
 def reaching_table(ck: Checkpoint, data_root, lam: float | None = None, solver: str = "gauss-newton-adaptive",
-                   ablations: bool = True, figure: Path | None = None) -> dict:
-    """All rows of the reaching table (and optionally the Figure 3 PNG)."""
+                   ablations: bool = True, figure: Path | None = None, reach_list: list | None = None,
+                   protocol: str | None = None, figure_title: str | None = None) -> dict:
+    """All rows of the reaching table (and optionally the Figure 3 PNG).
+
+    ``reach_list``: the reaches to make windows of (default: the HDM05 test actors' reaches);
+    ``protocol``: how they were found (default: the HDM05 rule's text).
+    """
     from trajopt_nlp.predictor import DEFAULT_LAMBDA, DEFAULT_RAMP, Predictor
     from trajopt_nlp.reaching import reaching_windows
 
     pred = Predictor(ck)
     lam = DEFAULT_LAMBDA if lam is None else lam
-    wins = reaching_windows(data_root, pred.fps)
+    wins = reaching_windows(data_root, pred.fps, reach_list=reach_list)
+    if not wins:
+        raise ValueError("no reaching window: every reach is too early in its clip for 0.25 s of observation")
     log: list = []
     rows = reaching_rows(ck)
     rows["ours"] = ours_row(pred, lam, solver, log=log)
@@ -145,7 +156,7 @@ def reaching_table(ck: Checkpoint, data_root, lam: float | None = None, solver: 
         for s in ABLATION_SOLVERS:
             if s != solver:
                 rows[f"ours_{s}"] = ours_row(pred, lam, s)
-    res = evaluate_reaching(wins, rows, stats=ck.stats)
+    res = evaluate_reaching(wins, rows, stats=ck.stats, protocol=protocol)
     res["ours"] = {"solver": solver, "lambda": lam, "metric": metric, "ramp": ramp, "per_window": log,
                    "failures": sum(r["status"] != "solved" for r in log),
                    "median_ms": float(np.median([r["ms"] for r in log]))}
@@ -157,7 +168,8 @@ def reaching_table(ck: Checkpoint, data_root, lam: float | None = None, solver: 
         gru = reaching_rows(ck)["gru"]
         examples = [example_from_window(wins[i], gru(wins[i]), ours_states[i]) for i in picks]
         plot_reaching_examples(examples, figure, labels=[wins[i].name for i in picks],
-                               title="HDM05 test reaches: ground truth (grey), GRU (blue), ours (green), goal (star)")
+                               title=(figure_title or "HDM05 test reaches") + ": ground truth (grey), GRU (blue), "
+                               "ours (green), goal (star)")
     return res
 
 
@@ -170,17 +182,37 @@ def _figure_picks(wins) -> list[int]:
                 if w.motion_class == cls and w.actor == actor and w.n_pred == round(w.fps):
                     picks.append(i)
                     break
-    return picks or [0]
+    return picks or [i for i, w in enumerate(wins) if w.n_pred == round(w.fps)][:4] or [0]
 
 
 def run_reaching(args: argparse.Namespace) -> int:
+    """``trajopt-nlp evaluate --set reaching``: HDM05's test reaches, or the general rule's on ``--test-files``."""
     ck = load_checkpoint(args.model)
     data = args.data or default_data_root()
     from trajopt_nlp.predictor import DEFAULT_SOLVER
+    from trajopt_nlp.reaching import PEAK_SPEED, SPEED_PROTOCOL, STOP_HOLD_S, STOP_SPEED, speed_reaches
 
     solver = args.solver or DEFAULT_SOLVER
-    res = reaching_table(ck, data, solver=solver, figure=args.figure)
-    title = "Table I on HDM05: right-hand reaches of the test actors (mm, tr)"
+    hand = getattr(args, "hand", "right")
+    test_files = getattr(args, "test_files", None)
+    ablations = not getattr(args, "no_ablations", False)
+    if test_files:
+        clips = test_clips(data, test_files)
+        check_disjoint(clips, model_clips(ck), "training or validation")
+        reach_list = speed_reaches(clips, hand)
+        if not reach_list:
+            raise ValueError(f"the general arrival rule found no {hand}-hand reach in the {len(clips)} test files "
+                             f"(a speed peak of at least {PEAK_SPEED:g} m/s followed by a stop below {STOP_SPEED:g} "
+                             f"m/s for {STOP_HOLD_S:g} s)")
+        res = reaching_table(ck, data, solver=solver, figure=args.figure, reach_list=reach_list,
+                             protocol=SPEED_PROTOCOL, ablations=ablations, figure_title=f"{hand}-hand test reaches")
+        title = f"Table I on {data}: {hand}-hand reaches of {len(clips)} test files (general arrival rule)"
+    else:
+        if hand != "right":
+            raise ValueError("HDM05's reaching set is right-hand reaches (grabHighR, depositFloorR); for left-hand "
+                             "reaches give --data DIR --test-files GLOB (general arrival rule)")
+        res = reaching_table(ck, data, solver=solver, figure=args.figure, ablations=ablations)
+        title = "Table I on HDM05: right-hand reaches of the test actors (mm, tr)"
     write_results(res, args.json, args.markdown, title)
     print(markdown_reaching(res, title))
     if args.json:

@@ -244,6 +244,39 @@ class Skeleton:
         )
         return cls(d["name"], bones, d.get("source", ""))
 
+    def topology_difference(self, other: Skeleton, limit: int = 6) -> str | None:
+        """What makes ``other``'s topology differ from this one, or None when it is the same.
+
+        The topology is the bone names and their order, each bone's parent and its DOF (what the
+        state layout and a motion model depend on); bone offsets (lengths, another subject) may differ.
+        The text names missing and extra bones (relative to this skeleton), then re-parented bones
+        and bones with other DOF, at most ``limit`` of each.
+        """
+        def names(xs: list[str]) -> str:
+            return ", ".join(xs[:limit]) + (f" and {len(xs) - limit} more" if len(xs) > limit else "")
+
+        theirs = {b.name: b for b in other.bones}
+        mine = set(self.bone_names)
+        parts = []
+        missing = [n for n in self.bone_names if n not in theirs]
+        extra = [n for n in other.bone_names if n not in mine]
+        if missing:
+            parts.append(f"missing bones: {names(missing)}")
+        if extra:
+            parts.append(f"extra bones: {names(extra)}")
+        common = [b for b in self.bones if b.name in theirs]
+        parent = [f"{b.name} (parent {theirs[b.name].parent}, expected {b.parent})" for b in common
+                  if theirs[b.name].parent != b.parent]
+        dofs = [f"{b.name} ({''.join(theirs[b.name].dofs) or 'none'}, expected {''.join(b.dofs) or 'none'})"
+                for b in common if theirs[b.name].dofs != b.dofs]
+        if parent:
+            parts.append(f"other parents: {names(parent)}")
+        if dofs:
+            parts.append(f"other DOF: {names(dofs)}")
+        if not parts and self.bone_names != other.bone_names:
+            parts.append("the same bones in another order")
+        return "; ".join(parts) or None
+
     def same_structure(self, other: Skeleton, atol: float = 1e-6) -> bool:
         """True when both skeletons have the same bones, hierarchy, DOF and geometry."""
         if self.bone_names != other.bone_names:

@@ -51,19 +51,38 @@ def skeleton_fk(skeleton: Skeleton, states: np.ndarray) -> tuple[dict[str, np.nd
     return joints, tips
 
 
-def semantic_positions(skeleton: Skeleton, states: np.ndarray, frames: tuple[str, ...] | list[str]) -> np.ndarray:
-    """World positions [N, F, 3] of semantic frames (``right_wrist``, ...) on an ASF-named skeleton.
+def skeleton_frame_table(skeleton: Skeleton) -> tuple[str, dict[str, tuple[str, str]]]:
+    """The :data:`~trajopt_nlp.kinematics.frames.FRAME_SCHEMES` entry of a skeleton and its resolved frames.
 
-    The one numeric lookup of :data:`~trajopt_nlp.kinematics.frames.FRAME_SCHEMES` ``["asf"]``.
+    The same rule as :meth:`KinematicModel.from_skeleton`: the scheme that resolves the most entries
+    (the first on ties), where a skeleton has ``("joint", "root_joint")`` (its base) and the joint and
+    tip of every bone. Returns ``(scheme, {semantic name: reference})`` with the resolved entries only.
     """
     from trajopt_nlp.kinematics.frames import FRAME_SCHEMES
 
+    names = set(skeleton.bone_names)
+
+    def resolved(ref: tuple[str, str]) -> bool:
+        return ref == ("joint", "root_joint") if ref[0] == "joint" else ref[1] in names
+
+    best = max(FRAME_SCHEMES, key=lambda s: sum(resolved(r) for r in FRAME_SCHEMES[s].values()))
+    return best, {k: r for k, r in FRAME_SCHEMES[best].items() if resolved(r)}
+
+
+def semantic_positions(skeleton: Skeleton, states: np.ndarray, frames: tuple[str, ...] | list[str]) -> np.ndarray:
+    """World positions [N, F, 3] of semantic frames (``right_wrist``, ...) on a skeleton.
+
+    The one numeric lookup of :data:`~trajopt_nlp.kinematics.frames.FRAME_SCHEMES`, in the scheme
+    :func:`skeleton_frame_table` picks (ASF names for HDM05, BVH names for CMU BVH files, ...).
+    """
+    scheme, table = skeleton_frame_table(skeleton)
+    missing = [f for f in frames if f not in table]
+    if missing:
+        raise KeyError(f"skeleton {skeleton.name!r} has no semantic frame {missing} (its bone names match the "
+                       f"{scheme!r} frame scheme best; see trajopt_nlp.kinematics.frames.FRAME_SCHEMES)")
     joints, tips = skeleton_fk(skeleton, states)
-    table = FRAME_SCHEMES["asf"]
     out = []
     for f in frames:
-        if f not in table:
-            raise KeyError(f"no semantic frame {f!r} in the ASF frame table")
         kind, name = table[f]
         out.append(joints["base"] if kind == "joint" else (joints[name] if kind == "bone" else tips[name]))
     return np.stack(out, axis=1)

@@ -10,7 +10,7 @@ import numpy as np
 import torch
 
 from trajopt_nlp.data.skeleton import Skeleton
-from trajopt_nlp.kinematics.frames import FRAME_SCHEMES
+from trajopt_nlp.kinematics.skeleton_fk import skeleton_frame_table
 
 
 def _skew(w: torch.Tensor) -> torch.Tensor:
@@ -45,14 +45,19 @@ def _elementary(axis: str, angle: torch.Tensor) -> torch.Tensor:
 class TorchSkeletonFK:
     """Positions of semantic frames (default: the right wrist) from states [..., D]."""
 
-    def __init__(self, skeleton: Skeleton, dtype: torch.dtype = torch.float64) -> None:
+    def __init__(self, skeleton: Skeleton, dtype: torch.dtype = torch.float64,
+                 device: torch.device | str | None = None) -> None:
         self.skeleton = skeleton
         self.layout = skeleton.layout()
         self.dtype = dtype
-        self._axis = {b.name: torch.as_tensor(np.asarray(b.axis), dtype=dtype) for b in skeleton.bones}
-        self._offset = {b.name: torch.as_tensor(np.asarray(b.offset), dtype=dtype) for b in skeleton.bones}
-        self._end = {b.name: torch.as_tensor(np.zeros(3) if b.end_offset is None else np.asarray(b.end_offset),
-                                             dtype=dtype) for b in skeleton.bones}
+        self.scheme, self._frames = skeleton_frame_table(skeleton)
+
+        def tensor(x: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(x), dtype=dtype, device=device)
+
+        self._axis = {b.name: tensor(b.axis) for b in skeleton.bones}
+        self._offset = {b.name: tensor(b.offset) for b in skeleton.bones}
+        self._end = {b.name: tensor(np.zeros(3) if b.end_offset is None else b.end_offset) for b in skeleton.bones}
 
     def positions(self, states: torch.Tensor, frames: tuple[str, ...] | list[str]) -> torch.Tensor:
         """Positions [..., F, 3] of several frames, each bone's transform computed once (shared chains)."""
@@ -69,9 +74,13 @@ class TorchSkeletonFK:
                 cache[name] = (p, r_par @ self._local(b, states) if b.dofs else r_par)
             return cache[name]
 
+        missing = [f for f in frames if f not in self._frames]
+        if missing:
+            raise KeyError(f"skeleton {self.skeleton.name!r} has no semantic frame {missing} (frame scheme "
+                           f"{self.scheme!r})")
         out = []
         for f in frames:
-            kind, name = FRAME_SCHEMES["asf"][f]
+            kind, name = self._frames[f]
             if kind == "joint":
                 out.append(states[..., 0:3])
             elif kind == "bone":
