@@ -200,6 +200,8 @@ def run_reaching(args: argparse.Namespace) -> int:
         clips = test_clips(data, test_files)
         check_disjoint(clips, model_clips(ck), "training or validation")
         reach_list = speed_reaches(clips, hand)
+        for r in reach_list:
+            ck.check_skeleton(r.motion.skeleton, str(r.clip.path))
         if not reach_list:
             raise ValueError(f"the general arrival rule found no {hand}-hand reach in the {len(clips)} test files "
                              f"(a speed peak of at least {PEAK_SPEED:g} m/s followed by a stop below {STOP_SPEED:g} "
