@@ -45,15 +45,19 @@ def _elementary(axis: str, angle: torch.Tensor) -> torch.Tensor:
 class TorchSkeletonFK:
     """Positions of semantic frames (default: the right wrist) from states [..., D]."""
 
-    def __init__(self, skeleton: Skeleton, dtype: torch.dtype = torch.float64) -> None:
+    def __init__(self, skeleton: Skeleton, dtype: torch.dtype = torch.float64,
+                 device: torch.device | str | None = None) -> None:
         self.skeleton = skeleton
         self.layout = skeleton.layout()
         self.dtype = dtype
         self.resolution = resolve_frames(skeleton)  # the semantic frames, as for every FK
-        self._axis = {b.name: torch.as_tensor(np.asarray(b.axis), dtype=dtype) for b in skeleton.bones}
-        self._offset = {b.name: torch.as_tensor(np.asarray(b.offset), dtype=dtype) for b in skeleton.bones}
-        self._end = {b.name: torch.as_tensor(np.zeros(3) if b.end_offset is None else np.asarray(b.end_offset),
-                                             dtype=dtype) for b in skeleton.bones}
+
+        def tensor(x: np.ndarray) -> torch.Tensor:
+            return torch.as_tensor(np.asarray(x), dtype=dtype, device=device)
+
+        self._axis = {b.name: tensor(b.axis) for b in skeleton.bones}
+        self._offset = {b.name: tensor(b.offset) for b in skeleton.bones}
+        self._end = {b.name: tensor(np.zeros(3) if b.end_offset is None else b.end_offset) for b in skeleton.bones}
 
     def positions(self, states: torch.Tensor, frames: tuple[str, ...] | list[str]) -> torch.Tensor:
         """Positions [..., F, 3] of several frames, each bone's transform computed once (shared chains)."""
