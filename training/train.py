@@ -56,8 +56,7 @@ from trajopt_nlp.dataset import (
     split_clips,
     training_clips,
 )
-from trajopt_nlp.kinematics.frames import KEY_FRAMES
-from trajopt_nlp.kinematics.skeleton_fk import skeleton_frame_table
+from trajopt_nlp.kinematics.frames import KEY_FRAMES, resolve_frames
 from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
 from trajopt_nlp.model import RESIDUALS, GRUConfig, MotionGRU, wrapped_error
 from trajopt_nlp.stats import training_statistics
@@ -74,6 +73,7 @@ class TrainConfig:
     classes: tuple[str, ...] | None = None  # None: all 11 classes
     train_files: tuple[str, ...] | None = None  # glob patterns relative to data (None: the HDM05 actors)
     val_files: tuple[str, ...] | None = None  # None: split val_fraction of the training clips off
+    frame_map: str | None = None  # TOML frame map for skeletons no naming convention fits (kept in the checkpoint)
     val_fraction: float = 0.15
     fps: float = 24.0
     observed_frames: int = 24
@@ -131,7 +131,10 @@ def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:
         ends = [o.end_offset for o in others if o.end_offset is not None]
         bones.append(Bone(b.name, b.parent, np.mean([o.offset for o in others], axis=0), b.axis, b.dofs,
                           b.limits, None if not ends else np.mean(ends, axis=0)))
-    return Skeleton(name, tuple(bones), "mean of " + ", ".join(s.name for s in skeletons))
+    maps = {repr(s.frame_map) for s in skeletons}
+    if len(maps) > 1:
+        raise ValueError("training skeletons carry different frame maps; load every clip with the same one")
+    return Skeleton(name, tuple(bones), "mean of " + ", ".join(s.name for s in skeletons), ref.frame_map)
 
 
 def normalisation(windows: np.ndarray, floor: float = 1e-2) -> tuple[np.ndarray, np.ndarray]:
@@ -257,8 +260,8 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
                                             list(cfg.val_files or ()) or None, actors=cfg.actors,
                                             classes=cfg.classes, val_fraction=cfg.val_fraction, seed=cfg.seed)
     length = cfg.observed_frames + cfg.predicted_frames
-    train_m = load_resampled(train_clips, cfg.fps, phases=True, speeds=tuple(cfg.speeds))
-    val_m = load_resampled(val_clips, cfg.fps, phases=False)
+    train_m = load_resampled(train_clips, cfg.fps, phases=True, speeds=tuple(cfg.speeds), frame_map=cfg.frame_map)
+    val_m = load_resampled(val_clips, cfg.fps, phases=False, frame_map=cfg.frame_map)
     check_topology(train_m + val_m, "training and validation clips")
     train_w = sliding_windows(train_m, length)
     ref = cfg.observed_frames - 1
@@ -269,12 +272,11 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     for m in train_m:
         skeletons.setdefault(m.skeleton.name, m.skeleton)
     ref_skeleton = mean_skeleton(list(skeletons.values()), "train_mean" if files else "hdm05_train_mean")
-    scheme, frames = skeleton_frame_table(ref_skeleton)
-    missing = [f for f in KEY_FRAMES if f not in frames]
+    frames = resolve_frames(ref_skeleton)
+    missing = [f for f in KEY_FRAMES if f not in frames.frames]
     if missing:
-        raise ValueError(f"the training skeleton ({source_file(train_m[0])}) has no {missing}: its bone names match "
-                         f"the {scheme!r} naming best, which resolves only {sorted(frames)} "
-                         "(see trajopt_nlp.kinematics.frames.FRAME_SCHEMES)")
+        raise ValueError(f"the training skeleton ({source_file(train_m[0])}) lacks the key frames {missing}: "
+                         + frames.missing_message(missing[0]))
     layout = ref_skeleton.layout()
     canon_train = canonicalize_windows(
         random_base_transform(train_w, np.random.default_rng(cfg.seed + 2), cfg.max_shift), ref, cfg.canonical)
@@ -369,7 +371,8 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     if not files:
         info["data_licence"] = "HDM05, CC BY-SA 3.0 (Müller et al., Tech. Rep. CG-2007-2, Universität Bonn, 2007)"
     # the δ metric's process noise and the plausibility ranges, on the training clips (trajopt_nlp.stats)
-    noise, stats = training_statistics(model.eval(), load_resampled(train_clips, cfg.fps, phases=True),
+    stat_m = load_resampled(train_clips, cfg.fps, phases=True, frame_map=cfg.frame_map)
+    noise, stats = training_statistics(model.eval(), stat_m,
                                        f"{len(train_clips)} training clips, every decimation phase")
     save_checkpoint(out, model, ref_skeleton, info, overwrite=overwrite, noise=noise, stats=stats)
     plot_curves({**history, "title": title}, out.with_suffix(".loss.png"))
@@ -393,6 +396,9 @@ def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentP
                         f"{d.val_fraction:g} of the training clips")
     p.add_argument("--device", choices=DEVICES, default=d.device,
                    help="cpu, cuda (an error without a GPU) or auto (cuda when torch sees a GPU)")
+    p.add_argument("--frame-map", default=None, metavar="MAP.toml",
+                   help="TOML map of semantic frames to the clips' bones, for skeletons no naming convention fits "
+                        "(see trajopt_nlp.kinematics.frames); stored in the checkpoint")
     p.add_argument("--hidden-size", type=int, default=d.hidden_size)
     p.add_argument("--num-layers", type=int, default=d.num_layers)
     p.add_argument("--fps", type=float, default=d.fps)
@@ -445,7 +451,8 @@ def run(args: argparse.Namespace) -> int:
                       correction_penalty=args.correction_penalty, position_loss=args.position_loss,
                       threads=args.threads, device=args.device,
                       train_files=tuple(args.train_files) if args.train_files else None,
-                      val_files=tuple(args.val_files) if args.val_files else None)
+                      val_files=tuple(args.val_files) if args.val_files else None,
+                      frame_map=str(args.frame_map) if args.frame_map else None)
     info = train(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     print(f"saved {args.out}: best validation loss {info['best_val']:.5g} at iteration {info['best_iter']} "
           f"({info['stop_reason']}, {info['minutes']:.1f} min)")

@@ -206,8 +206,8 @@ def check_topology(motions: list[Motion], what: str = "clips", reference: Skelet
 
 
 def load_resampled(clips: list[ClipInfo], fps: float, phases: bool = False,
-                   speeds: tuple[float, ...] = (1.0,)) -> list[Motion]:
-    """Load clips and resample to ``fps``.
+                   speeds: tuple[float, ...] = (1.0,), frame_map=None) -> list[Motion]:
+    """Load clips (with the user's ``frame_map``, a TOML path or dict, if any) and resample to ``fps``.
 
     With ``phases``, integer decimation keeps every phase (120 → 24 Hz gives 5 sequences per clip),
     a free 5x data augmentation with exact frames. ``speeds`` replays each clip faster (> 1) or
@@ -217,7 +217,7 @@ def load_resampled(clips: list[ClipInfo], fps: float, phases: bool = False,
         raise ValueError(f"speeds must be factors in [0.25, 4], got {speeds}")
     out = []
     for c in clips:
-        m = load_motion(c.path)
+        m = load_motion(c.path, frame_map=frame_map)
         for speed in speeds:
             fast = m if speed == 1.0 else Motion(m.skeleton, m.fps * speed, m.states, m.source)
             tag = "" if speed == 1.0 else f"#speed{speed:g}"

@@ -130,7 +130,7 @@ def evaluate_all(ck: Checkpoint, data_root: str | Path, observed_s: float = 1.0,
         raise ValueError("prediction shorter than the last horizon")
     clips = test_clips(data_root, test_files, actors=actors)
     check_disjoint(clips, model_clips(ck), "training or validation")
-    motions = load_resampled(clips, fps)
+    motions = load_resampled(clips, fps, frame_map=ck.skeleton.frame_map)
     for m in motions:
         ck.check_skeleton(m.skeleton, m.source)
     wins = test_windows(motions, n_obs, n_pred, stride)

@@ -140,6 +140,7 @@ class Predictor:
         self._nlp: dict[tuple, GoalNLP] = {}
         self._solvers: dict[tuple, object] = {}
         self._metrics: dict[tuple[str, float], DeltaMetric] = {}
+        self._adopted: dict[int, tuple[Skeleton, Skeleton]] = {}  # id(skeleton) -> (it, it with the model's map)
 
     @classmethod
     def load(cls, path: str | Path | None = None, **kw) -> Predictor:
@@ -237,6 +238,7 @@ class Predictor:
             states = np.asarray(observed, dtype=float)
             skeleton = skeleton or self.ck.skeleton
             self.ck.check_skeleton(skeleton)
+        skeleton = self._with_model_frames(skeleton)
         if states.ndim != 2 or states.shape[1] != self.ck.layout.dim:
             raise ValueError(f"observed states must be [t, {self.ck.layout.dim}], got {states.shape}")
         if len(states) < 2:
@@ -245,6 +247,19 @@ class Predictor:
             raise ValueError("observed states contain NaN or inf")
         n = self.model.cfg.observed_frames
         return states[-n:], skeleton
+
+    def _with_model_frames(self, skeleton: Skeleton) -> Skeleton:
+        """``skeleton`` with the checkpoint's frame map when it has none (a model trained with
+        ``--frame-map`` predicts on files of the same naming without the map again); cached, so that
+        the kinematics built for it are reused."""
+        if skeleton.frame_map is not None or self.ck.skeleton.frame_map is None:
+            return skeleton
+        key = id(skeleton)
+        if key not in self._adopted:
+            from dataclasses import replace
+
+            self._adopted[key] = (skeleton, replace(skeleton, frame_map=dict(self.ck.skeleton.frame_map)))
+        return self._adopted[key][1]
 
     def key_joint_positions(self, skeleton: Skeleton, states: np.ndarray) -> dict[str, np.ndarray]:
         km, _ = self.kinematics(skeleton)

@@ -278,14 +278,15 @@ def reaches(data_root: str | Path, actors: tuple[str, ...] = TEST_ACTORS,
     return out
 
 
-def speed_reaches(clips: list[ClipInfo], hand: str = "right") -> list[Reach]:
-    """Load clips and find every reach of ``hand`` by the general arrival rule (:func:`detect_reaches`)."""
+def speed_reaches(clips: list[ClipInfo], hand: str = "right", frame_map=None) -> list[Reach]:
+    """Load clips (with the user's ``frame_map``, if any) and find every reach of ``hand`` by the general
+    arrival rule (:func:`detect_reaches`)."""
     if hand not in HAND_FRAMES:
         raise ValueError(f"hand must be one of {sorted(HAND_FRAMES)}, got {hand!r}")
     frame = HAND_FRAMES[hand]
     out = []
     for c in clips:
-        m = load_motion(c.path)
+        m = load_motion(c.path, frame_map=frame_map)
         w = wrist_positions(m.skeleton, m.states, frame)
         out += [Reach(c, m, w, a, frame, k) for k, a in enumerate(detect_reaches(w, m.fps))]
     return out

@@ -199,7 +199,7 @@ def run_reaching(args: argparse.Namespace) -> int:
     if test_files:
         clips = test_clips(data, test_files)
         check_disjoint(clips, model_clips(ck), "training or validation")
-        reach_list = speed_reaches(clips, hand)
+        reach_list = speed_reaches(clips, hand, frame_map=ck.skeleton.frame_map)
         for r in reach_list:
             ck.check_skeleton(r.motion.skeleton, str(r.clip.path))
         if not reach_list:
