@@ -108,7 +108,7 @@ def test_predict_main_job_runs_on_the_shipped_model(tmp_path, capsys) -> None:
     out, js = tmp_path / "p.png", tmp_path / "p.json"
     assert main(["predict", "--out", str(out), "--json", str(js)]) == 0
     text = capsys.readouterr().out
-    assert "status: solved" in text and "neutral standing pose" in text
+    assert "status: solved" in text and "demo clip" in text
     assert out.stat().st_size > 20000
     res = json.loads(js.read_text())
     assert res["status"] == "solved" and res["goal_error_m"] <= 0.01

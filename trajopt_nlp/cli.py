@@ -127,14 +127,17 @@ def _run_evaluate(args: argparse.Namespace) -> int:
 
 def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", type=Path, nargs="?", default=None,
-                   help="observed motion (.amc/.bvh); default: a neutral standing pose made from the model")
+                   help="observed motion (.amc/.bvh); default: the shipped demo, 1 s of a person stepping to a "
+                        "shelf and reaching (HDM05, CC BY-SA 3.0; trajopt_nlp/demo/README.md)")
     p.add_argument("--model", type=Path, default=None, help="checkpoint (default: the shipped model)")
     p.add_argument("--asf", type=Path, default=None, help="ASF skeleton for an AMC (default: found beside it)")
     p.add_argument("--start", type=float, default=None,
-                   help="prediction start time in the file, seconds (default: 1 s in, or the clip's end - 1 s)")
+                   help="prediction start time in the file, seconds (default: 1 s in, or the clip's end - 1 s; "
+                        "for the demo its end)")
     p.add_argument("--goal", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
                    help="goal of the hand in world metres (default: the true wrist position 1 s later when the "
-                        "file has it, else 0.4 m up and 0.2 m forward of the unconditioned prediction)")
+                        "file has it, else a hand-over point in front of the shoulder: 0.8 arm lengths ahead, "
+                        "20 degrees up)")
     p.add_argument("--no-goal", action="store_true", help="only the unconditioned GRU prediction")
     p.add_argument("--hand", choices=("right", "left"), default="right")
     p.add_argument("--solver", default="gauss-newton")
@@ -146,6 +149,8 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ramp", type=float, default=None, help="time profile γ of the δ metric (default: the predictor's)")
     p.add_argument("--horizon", type=float, default=1.0, help="seconds to predict")
     p.add_argument("--out", type=Path, default=Path("prediction.png"), help="PNG to write")
+    p.add_argument("--gif", type=Path, default=None, help="also write an animated GIF: the observed, then the "
+                                                          "predicted frames")
     p.add_argument("--json", type=Path, default=None, help="write the prediction as JSON")
 
 
@@ -154,30 +159,32 @@ def _run_predict(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from trajopt_nlp.data import load_motion
     from trajopt_nlp.predictor import DEFAULT_LAMBDA, Predictor
 
     pred = Predictor.load(args.model)
     fps = pred.fps
     n_obs = pred.model.cfg.observed_frames
     steps = int(round(args.horizon * fps))
-    truth = None
     if args.file is None:
-        observed = pred.neutral_observation()
-        skeleton = pred.skeleton
-        source = "neutral standing pose from the model's normalisation statistics"
-    else:
-        from trajopt_nlp.data import load_motion
+        from trajopt_nlp.demo import ATTRIBUTION, demo_motion
 
+        motion = demo_motion().resample(fps)
+        default_start = len(motion) / fps  # all of it observed
+        name = f"demo clip ({ATTRIBUTION})"
+    else:
         motion = load_motion(args.file, asf=args.asf).resample(fps)
-        start = args.start if args.start is not None else min(n_obs / fps, max(2 / fps, motion.duration - args.horizon))
-        k = int(round(start * fps))
-        if not 2 <= k < len(motion):
-            raise ValueError(f"--start {start} s is outside the clip (0..{motion.duration:.2f} s, need 2 frames)")
-        observed = motion.states[max(0, k - n_obs):k]
-        skeleton = motion.skeleton
-        if k + steps <= len(motion):
-            truth = motion.states[k:k + steps]
-        source = f"{args.file} frames {max(0, k - n_obs)}..{k - 1} at {fps:g} Hz"
+        default_start = min(n_obs / fps, max(2 / fps, motion.duration - args.horizon))
+        name = str(args.file)
+    start = args.start if args.start is not None else default_start
+    k = int(round(start * fps))
+    if not 2 <= k <= len(motion):
+        raise ValueError(f"--start {start} s is outside the clip (0..{len(motion) / fps:.2f} s, need 2 frames "
+                         "before it)")
+    observed = motion.states[max(0, k - n_obs):k]
+    skeleton = motion.skeleton
+    truth = motion.states[k:k + steps] if k + steps <= len(motion) else None
+    source = f"{name} frames {max(0, k - n_obs)}..{k - 1} at {fps:g} Hz"
     goal = None
     if not args.no_goal:
         if args.goal is not None:
@@ -186,16 +193,19 @@ def _run_predict(args: argparse.Namespace) -> int:
             goal = pred.key_joint_positions(skeleton, truth[-1:])["right_wrist" if args.hand == "right"
                                                                  else "left_wrist"][0]
         else:
-            goal = pred.default_goal(observed, skeleton, args.hand, args.horizon)
+            goal = pred.default_goal(observed, skeleton, args.hand)
     result = pred.predict(observed, goal=goal, hand=args.hand, solver=args.solver, skeleton=skeleton,
                           lam=DEFAULT_LAMBDA if args.lam is None else args.lam, constraint=args.constraint,
                           horizon_s=args.horizon, metric=args.metric, ramp=args.ramp)
     print(f"observed: {source}")
     print(result.summary())
-    from trajopt_nlp.plotting import plot_prediction
+    from trajopt_nlp.plotting import plot_prediction, write_prediction_gif
 
     plot_prediction(skeleton, observed, result, truth, args.out)
     print(f"wrote {args.out}")
+    if args.gif:
+        write_prediction_gif(skeleton, observed, result, truth, args.gif)
+        print(f"wrote {args.gif}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result.to_dict(), indent=1))

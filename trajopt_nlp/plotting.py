@@ -8,11 +8,14 @@ Limbs are coloured by side so a mirrored skeleton or swapped arms are obvious.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from matplotlib.animation import FuncAnimation, PillowWriter
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
+from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
 from trajopt_nlp.data.motion import Motion
 from trajopt_nlp.data.skeleton import Skeleton
@@ -169,73 +172,215 @@ def plot_skeleton_frames(motion: Motion, frames: Sequence[int] | None, out: str 
     return out
 
 
-#: Colours of the prediction plots (as in the paper's Figure 3).
+#: Colours of the prediction plots (as in the paper's Figure 3); the observed second is purple.
 TRUTH_COLOUR, GRU_COLOUR, OURS_COLOUR, GOAL_COLOUR = "#9a9a9a", "#1f5fd6", "#1a9a3a", "#e0a000"
+OBSERVED_COLOUR = "#7b4fa0"
+#: Opacity of the oldest and the newest observed pose drawn behind a prediction (a linear ramp).
+OBSERVED_ALPHA = (0.06, 0.35)
+#: Observed poses drawn behind a prediction panel (evenly spaced, the last observed frame included).
+OBSERVED_POSES = 5
+
+
+def set_equal_axes(ax, lo: np.ndarray, hi: np.ndarray, *, pad: float = 0.05, min_span: float = 0.6,
+                   zoom: float = 1.0) -> None:
+    """Limits of the 3D axes ``ax`` that hold the box ``[lo, hi]`` (m), at one scale on all three axes.
+
+    Each axis gets the data range plus ``pad`` (m) on both sides, horizontal ranges at least
+    ``min_span`` and the floor (z = 0) always inside; the box aspect is set to the three spans, so
+    a metre is as long along x, y and z and a standing person keeps their height in the picture.
+    """
+    lo = np.asarray(lo, dtype=float) - pad
+    hi = np.asarray(hi, dtype=float) + pad
+    lo[2] = min(lo[2], 0.0)
+    for k in (0, 1):
+        grow = max(0.0, min_span - (hi[k] - lo[k]))
+        lo[k] -= 0.5 * grow
+        hi[k] += 0.5 * grow
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_zlim(lo[2], hi[2])
+    ax.set_box_aspect(tuple(hi - lo), zoom=zoom)
+
+
+def _plain_axes(ax) -> None:
+    """Heights are worth reading; horizontal ticks only crowd a 3D skeleton picture."""
+    ax.set_xticklabels([])
+    ax.set_yticklabels([])
+    ax.set_zlabel("z [m]", fontsize=7, labelpad=-4)
+    ax.tick_params(labelsize=6, pad=-2)
+    for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
+        axis.pane.set_alpha(0.0)
+
+
+def _floor(ax) -> None:
+    """A light floor at z = 0, drawn first (below every bone: depth sorting would put it over the feet)."""
+    ax.computed_zorder = False
+    (x0, x1), (y0, y1) = ax.get_xlim(), ax.get_ylim()
+    xx, yy = np.meshgrid([x0, x1], [y0, y1])
+    ax.plot_surface(xx, yy, np.zeros_like(xx), color="#e4e4e4", alpha=0.6, shade=False, zorder=0)
+
+
+@dataclass
+class _Layer:
+    """One drawn trajectory of a prediction plot."""
+
+    name: str
+    colour: str
+    segs: list  # skeleton_segments of its states
+    hand: np.ndarray  # [T, 3] hand path
+
+
+def _draw_pose(ax, layer: _Layer, i: int, lw: float, alpha: float) -> None:
+    """All bones of ``layer`` at frame ``i`` as one line collection (one artist: fast to draw)."""
+    segs = np.stack([np.stack([a[i], b[i]]) for _, a, b in layer.segs])  # [S, 2, 3]
+    ax.add_collection3d(Line3DCollection(segs, colors=layer.colour, linewidths=lw, alpha=alpha))
+
+
+class _PredictionScene:
+    """What the prediction PNG and GIF draw: the observed second, the trajectories, the goal, the view."""
+
+    def __init__(self, skeleton: Skeleton, observed: np.ndarray, prediction, truth: np.ndarray | None,
+                 hand_frame: str) -> None:
+        observed = np.asarray(observed, dtype=float)
+        self.fps = prediction.fps
+        self.steps = len(prediction.states)
+        self.goal = None if prediction.goal is None else np.asarray(prediction.goal, dtype=float)
+        self.hand = prediction.hand_frame or hand_frame
+        runs = [("GRU", GRU_COLOUR, prediction.gru_states)]
+        if self.goal is not None:
+            runs.append(("goal-conditioned", OURS_COLOUR, prediction.states))
+        if truth is not None:
+            runs.insert(0, ("ground truth", TRUTH_COLOUR, np.asarray(truth)[: self.steps]))
+        self.layers = [self._layer(skeleton, n, c, st) for n, c, st in runs]
+        self.observed = self._layer(skeleton, "observed", OBSERVED_COLOUR, observed)
+        self.n_obs = len(observed)
+        pts = [np.concatenate([a, b]) for layer in (self.observed, *self.layers) for _, a, b in layer.segs]
+        pts = np.concatenate(pts + ([self.goal[None]] if self.goal is not None else []))
+        self.lo, self.hi = pts.min(axis=0), pts.max(axis=0)
+        self.view = (12.0, facing_azimuth(skeleton, observed[-1:]) - 70.0)
+
+    def _layer(self, skeleton: Skeleton, name: str, colour: str, states: np.ndarray) -> _Layer:
+        hand = semantic_positions(skeleton, states, (self.hand,))[:, 0]
+        return _Layer(name, colour, skeleton_segments(skeleton, states), hand)
+
+    def axes(self, ax, zoom: float) -> None:
+        set_equal_axes(ax, self.lo, self.hi, zoom=zoom)
+        ax.view_init(elev=self.view[0], azim=self.view[1])
+        _floor(ax)
+        _plain_axes(ax)
+
+    def draw_observed(self, ax, upto: int | None = None, poses: int = OBSERVED_POSES,
+                      alpha: tuple[float, float] = OBSERVED_ALPHA) -> None:
+        """The observed poses up to frame ``upto`` (default: all), oldest faintest, and the hand's path."""
+        last = self.n_obs - 1 if upto is None else upto
+        idx = sorted({int(round(x)) for x in np.linspace(0, last, min(poses, last + 1))})
+        ramp = np.linspace(alpha[0], alpha[1], len(idx)) if len(idx) > 1 else np.array([alpha[1]])
+        for i, a in zip(idx, ramp, strict=True):
+            _draw_pose(ax, self.observed, i, lw=1.6, alpha=float(a))
+        ax.plot(*self.observed.hand[: last + 1].T, color=OBSERVED_COLOUR, lw=1.0, ls=":", alpha=alpha[1])
+
+    def draw_step(self, ax, i: int) -> None:
+        """Every trajectory at prediction step ``i`` (0-based) and the hand paths up to it."""
+        for layer in self.layers:
+            _draw_pose(ax, layer, i, lw=2.0, alpha=0.9)
+            ax.plot(*np.concatenate([self.observed.hand[-1:], layer.hand[: i + 1]]).T, color=layer.colour, lw=1.0,
+                    ls=":")
+        self.draw_goal(ax)
+
+    def draw_goal(self, ax) -> None:
+        if self.goal is not None:
+            ax.scatter(*self.goal, marker="*", s=160, color=GOAL_COLOUR, edgecolor="black", zorder=10)
+
+    def legend(self, fig: Figure, ncol: int | None = None) -> None:
+        handles = [Line2D([], [], color=OBSERVED_COLOUR, lw=2.5, alpha=0.5, label="observed (faded: older)")]
+        handles += [Line2D([], [], color=layer.colour, lw=2.5, label=layer.name) for layer in self.layers]
+        if self.goal is not None:
+            handles.append(Line2D([], [], marker="*", ls="", color=GOAL_COLOUR, markeredgecolor="black",
+                                  markersize=12, label="goal"))
+        fig.legend(handles=handles, loc="lower center", ncol=ncol or len(handles), fontsize=9, frameon=False)
+
+
+def _status_line(prediction) -> str:
+    if prediction.goal is None:
+        return "Predicted motion (no goal)"
+    return (f"Predicted motion  —  {prediction.solver}: {prediction.status}, goal error "
+            f"{100 * prediction.goal_error:.1f} cm, {1e3 * prediction.wall_time_s:.0f} ms")
+
+
+def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, truth: np.ndarray | None = None,
+                      times: Sequence[float] = (0.25, 0.5, 0.75, 1.0), hand_frame: str = "right_wrist") -> Figure:
+    """The prediction as a row of 3D panels at ``times`` (s) after the last observed frame.
+
+    Each panel shows the observed second faded (:data:`OBSERVED_POSES` poses, older ones fainter),
+    the ground truth grey (when known), the GRU blue, the goal-conditioned prediction green, the
+    goal as a star and the hand paths up to that time. All panels share one view and equal-scale
+    axes (:func:`set_equal_axes`), so heights and distances read true.
+    """
+    scene = _PredictionScene(skeleton, observed, prediction, truth, hand_frame)
+    idx = sorted({min(scene.steps, max(1, int(round(t * scene.fps)))) - 1 for t in times})
+    k = len(idx)
+    fig = Figure(figsize=(3.0 * k + 0.4, 5.2), dpi=110)
+    for p, i in enumerate(idx):
+        ax = fig.add_subplot(1, k, p + 1, projection="3d")
+        scene.axes(ax, zoom=1.3)
+        scene.draw_observed(ax)
+        scene.draw_step(ax, i)
+        ax.set_title(f"t = +{(i + 1) / scene.fps:.2f} s", fontsize=9)
+    scene.legend(fig)
+    fig.suptitle(_status_line(prediction), fontsize=11)
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.1, top=0.9, wspace=0.0)
+    return fig
 
 
 def plot_prediction(skeleton: Skeleton, observed: np.ndarray, prediction, truth: np.ndarray | None,
                     out: str | Path, times: Sequence[float] = (0.25, 0.5, 0.75, 1.0),
                     hand_frame: str = "right_wrist") -> Path:
-    """Panels at ``times`` after the last observed frame: ground truth grey (when known), GRU blue,
-    goal-conditioned green, the goal as a star, and the hand paths up to that time."""
-    fps = prediction.fps
-    steps = len(prediction.states)
-    idx = sorted({min(steps, max(1, int(round(t * fps)))) - 1 for t in times})
-    layers = [("GRU", GRU_COLOUR, prediction.gru_states)]
-    if prediction.goal is not None:
-        layers.append(("goal-conditioned", OURS_COLOUR, prediction.states))
-    if truth is not None:
-        layers.insert(0, ("ground truth", TRUTH_COLOUR, np.asarray(truth)[:steps]))
-    hand = prediction.hand_frame or hand_frame
-    all_pts = []
-    drawn = []
-    for name, colour, st in layers:
-        segs = skeleton_segments(skeleton, st)
-        hand_path = semantic_positions(skeleton, st, (hand,))[:, 0]
-        drawn.append((name, colour, st, segs, hand_path))
-        all_pts += [np.concatenate([a, b]) for _, a, b in segs]
-    pts = np.concatenate(all_pts)
-    if prediction.goal is not None:
-        pts = np.concatenate([pts, prediction.goal[None]])
-    lo, hi = pts.min(axis=0), pts.max(axis=0)
-    z_lo = min(0.0, float(lo[2]))
-    half = 0.5 * max(float((hi[:2] - lo[:2]).max()), float(hi[2]) - z_lo) * 1.05
-    cx, cy = 0.5 * (lo[:2] + hi[:2])
-    view = (12.0, facing_azimuth(skeleton, np.asarray(observed)[-1:]) - 70.0)
-    k = len(idx)
-    fig = Figure(figsize=(3.4 * k + 0.4, 4.8), dpi=110)
-    for p, i in enumerate(idx):
-        ax = fig.add_subplot(1, k, p + 1, projection="3d")
-        ax.set_xlim(cx - half, cx + half)
-        ax.set_ylim(cy - half, cy + half)
-        ax.set_zlim(z_lo, z_lo + 2 * half)
-        ax.set_box_aspect((1, 1, 1), zoom=1.1)
-        ax.view_init(elev=view[0], azim=view[1])
-        xx, yy = np.meshgrid([cx - half, cx + half], [cy - half, cy + half])
-        ax.plot_surface(xx, yy, np.zeros_like(xx), color="#ececec", alpha=0.5, shade=False)
-        for _name, colour, _, segs, hand_path in drawn:
-            for _, a, b in segs:
-                ax.plot(*np.stack([a[i], b[i]], axis=1), color=colour, lw=2.0, alpha=0.9)
-            ax.plot(*hand_path[: i + 1].T, color=colour, lw=1.0, ls=":")
-        if prediction.goal is not None:
-            ax.scatter(*prediction.goal, marker="*", s=160, color=GOAL_COLOUR, edgecolor="black", zorder=10)
-        ax.set_title(f"t = +{(i + 1) / fps:.2f} s", fontsize=9)
-        ax.set_xticklabels([])
-        ax.set_yticklabels([])
-        ax.tick_params(labelsize=6, pad=-2)
-        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
-            axis.pane.set_alpha(0.0)
-    handles = [Line2D([], [], color=c, lw=2.5, label=n) for n, c, *_ in drawn]
-    if prediction.goal is not None:
-        handles.append(Line2D([], [], marker="*", ls="", color=GOAL_COLOUR, markeredgecolor="black", markersize=12,
-                              label="goal"))
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=9, frameon=False)
-    status = "" if prediction.goal is None else (
-        f"  —  {prediction.solver}: {prediction.status}, goal error {100 * prediction.goal_error:.1f} cm, "
-        f"{1e3 * prediction.wall_time_s:.0f} ms")
-    fig.suptitle(f"Predicted motion{status}", fontsize=11)
-    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.1, top=0.88, wspace=0.06)
+    """Write :func:`prediction_figure` to the PNG ``out``; returns the path."""
+    fig = prediction_figure(skeleton, observed, prediction, truth, times, hand_frame)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
+    return out
+
+
+def prediction_animation(skeleton: Skeleton, observed: np.ndarray, prediction, truth: np.ndarray | None = None,
+                         hand_frame: str = "right_wrist", fps: float | None = None) -> FuncAnimation:
+    """An animation of the observed frames, then the predicted ones (one frame each, ``fps``: the model's).
+
+    While observed, the person is drawn solid over a faded trail of the earlier observed poses;
+    while predicted, the trajectories as in :func:`prediction_figure` over the faded observed second.
+    """
+    scene = _PredictionScene(skeleton, observed, prediction, truth, hand_frame)
+    fig = Figure(figsize=(4.6, 5.6), dpi=90)
+    ax = fig.add_subplot(1, 1, 1, projection="3d")
+    scene.legend(fig, ncol=2)
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.14, top=0.93)
+    n_obs = scene.n_obs
+
+    def draw(f: int):
+        ax.cla()
+        scene.axes(ax, zoom=1.1)
+        if f < n_obs:
+            if f > 0:
+                scene.draw_observed(ax, upto=f - 1)
+            _draw_pose(ax, scene.observed, f, lw=2.0, alpha=1.0)
+            scene.draw_goal(ax)
+            ax.set_title(f"observed  t = {(f - n_obs + 1) / scene.fps:+.2f} s", fontsize=10)
+        else:
+            scene.draw_observed(ax)
+            scene.draw_step(ax, f - n_obs)
+            ax.set_title(f"predicted  t = +{(f - n_obs + 1) / scene.fps:.2f} s", fontsize=10)
+        return []
+
+    return FuncAnimation(fig, draw, frames=n_obs + scene.steps, interval=1000.0 / (fps or scene.fps),
+                         blit=False)
+
+
+def write_prediction_gif(skeleton: Skeleton, observed: np.ndarray, prediction, truth: np.ndarray | None,
+                         out: str | Path, hand_frame: str = "right_wrist", fps: float | None = None) -> Path:
+    """Write :func:`prediction_animation` as an animated GIF (Pillow); one GIF frame per motion frame."""
+    anim = prediction_animation(skeleton, observed, prediction, truth, hand_frame, fps)
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    anim.save(out, writer=PillowWriter(fps=fps or prediction.fps))
     return out

@@ -40,6 +40,11 @@ BATCH_MIN_ACTIVE = 16
 STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "torch-gauss-newton")
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
 MAX_BASE_SPEED = 2.0  # m/s
+#: :meth:`Predictor.default_goal`: how far in front of the shoulder (fraction of the arm's length) and how
+#: high (degrees above the horizontal) the default goal lies. 0.8 keeps it in reach of the arm alone; a
+#: goal at full stretch is reached by lifting the whole body instead (the pelvis rose 10-20 cm).
+REACH_FRACTION = 0.8
+REACH_ELEVATION_DEG = 20.0
 
 
 @dataclass
@@ -196,21 +201,32 @@ class Predictor:
         arm = sum(b.length for b in skeleton.bones if b.name in ("rhumerus", "rradius")) or 0.6
         return 2.0 * arm + MAX_BASE_SPEED * horizon_s
 
-    def neutral_observation(self) -> np.ndarray:
-        """A standing-still observation made from the model itself (no data needed): the mean
-        training state in the canonical frame, held for ``observed_frames`` frames."""
-        s = self.model.mean.numpy().astype(float).copy()
-        s[0:2] = 0.0
-        return np.repeat(s[None], self.model.cfg.observed_frames, axis=0)
+    def default_goal(self, observed: Motion | np.ndarray, skeleton: Skeleton | None = None,
+                     hand: str = "right") -> np.ndarray:
+        """A natural goal when none is given: a hand-over point in front of the ``hand``'s shoulder.
 
-    def default_goal(self, observed: np.ndarray, skeleton: Skeleton, hand: str = "right",
-                     horizon_s: float = 1.0) -> np.ndarray:
-        """A reachable demo goal: 0.4 m above and 0.2 m in front of where the GRU puts the hand."""
-        unc = self.predict(observed, skeleton=skeleton, horizon_s=horizon_s)
-        frame = HAND_FRAMES[hand]
-        base = BaseFrame.of_state(np.asarray(observed)[-1], "yaw_translation")
-        end_c = base.point_to_canonical(unc.key_joints[frame][-1])
-        return base.point_to_world(end_c + np.array([0.2, 0.0, 0.4]))
+        At the last observed frame: :data:`REACH_FRACTION` of the arm's length (shoulder–elbow plus
+        elbow–wrist) from the shoulder, straight ahead, raised :data:`REACH_ELEVATION_DEG` above the
+        horizontal. "Ahead" is the body's facing: horizontal and perpendicular to the line between the
+        shoulders, so it does not depend on how a skeleton's base frame is oriented. The point is in
+        reach of the arm alone, so reaching it needs no step, lean or jump.
+        """
+        states, skeleton = self._observed(observed, skeleton)
+        if hand not in HAND_FRAMES:
+            raise ValueError(f"hand must be one of {sorted(HAND_FRAMES)}, got {hand!r}")
+        km, _ = self.kinematics(skeleton)
+        frames = (f"{hand}_shoulder", f"{hand}_elbow", HAND_FRAMES[hand], "right_shoulder", "left_shoulder")
+        missing = [f for f in frames if not km.has_frame(f)]
+        if missing:
+            raise ValueError(f"no default goal for skeleton {skeleton.name!r}: it lacks the frames {missing}; "
+                             "give the goal explicitly")
+        shoulder, elbow, wrist, right, left = km.frame_positions(states[-1], frames)
+        arm = float(np.linalg.norm(elbow - shoulder) + np.linalg.norm(wrist - elbow))
+        forward = np.cross(left - right, [0.0, 0.0, 1.0])  # left x up = forward (right-handed, Z up)
+        forward[2] = 0.0
+        forward /= np.linalg.norm(forward)
+        e = np.radians(REACH_ELEVATION_DEG)
+        return shoulder + REACH_FRACTION * arm * (np.cos(e) * forward + np.array([0.0, 0.0, np.sin(e)]))
 
     # -- inputs --------------------------------------------------------------------------------
     def _observed(self, observed: Motion | np.ndarray, skeleton: Skeleton | None) -> tuple[np.ndarray, Skeleton]:

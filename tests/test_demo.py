@@ -1,0 +1,147 @@
+"""The first-run demo: the shipped HDM05 excerpt, ``trajopt-nlp predict`` on it, and its PNG/GIF.
+
+Oracles: the original clip in ../shared/data (the excerpt must be its frames, unchanged), the numpy
+skeleton FK (``semantic_positions``, not the Pinocchio kinematics the predictor uses) for the body
+and the hand, PIL for the written images, and matplotlib's own axes limits for the equal scale.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from _data import require_data
+from PIL import Image
+
+from trajopt_nlp.cli import main
+from trajopt_nlp.data import load_motion
+from trajopt_nlp.demo import DEMO_AMC, DEMO_ASF, DEMO_DIR, FRAMES, SOURCE_CLIP, START, demo_motion, write_excerpt
+from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
+from trajopt_nlp.plotting import facing_azimuth, prediction_figure, write_prediction_gif
+from trajopt_nlp.predictor import REACH_ELEVATION_DEG, REACH_FRACTION, Predictor
+
+STEPS = 24  # 1 s at the model's 24 Hz
+
+
+def test_excerpt_is_the_source_clip_trimmed(shared_data, tmp_path) -> None:
+    """Regenerating from the original data gives the shipped files byte for byte, and the same states."""
+    amc, asf = write_excerpt(require_data("hdm05"), tmp_path)
+    assert amc.name == DEMO_AMC.name and asf.name == DEMO_ASF.name
+    assert amc.read_bytes() == DEMO_AMC.read_bytes()
+    assert asf.read_bytes() == DEMO_ASF.read_bytes() == (shared_data / "hdm05" / SOURCE_CLIP).parent.joinpath(
+        asf.name).read_bytes()
+    source = load_motion(shared_data / "hdm05" / SOURCE_CLIP)
+    demo = demo_motion()
+    assert demo.fps == source.fps == 120.0 and len(demo) == FRAMES
+    np.testing.assert_array_equal(demo.states, source.states[START:START + FRAMES])
+    with pytest.raises(ValueError, match="does not fit"):
+        write_excerpt(shared_data / "hdm05", tmp_path / "x", start=len(source) - 10, frames=20)
+
+
+def test_excerpt_is_small_and_attributed() -> None:
+    assert DEMO_AMC.stat().st_size + DEMO_ASF.stat().st_size < 200_000
+    readme = (DEMO_DIR / "README.md").read_text(encoding="utf-8")
+    for needed in ("CC BY-SA 3.0", "Müller", "Röder", "Clausen", "Eberhardt", "Krüger", "Weber", "CG-2007-2",
+                   "HDM_dg_grabHighR_012_120.amc", "trimmed", "python -m trajopt_nlp.demo"):
+        assert needed in readme, needed
+    assert "CC BY-SA 3.0" in DEMO_AMC.read_text(encoding="latin-1").splitlines()[1]
+
+
+def test_demo_observation_stands_upright() -> None:
+    """The observed second is a standing person: pelvis at standing height, head 0.65 m or more above it."""
+    m = demo_motion()
+    p = semantic_positions(m.skeleton, m.states, ("base", "head", "right_ankle", "left_ankle"))
+    assert np.ptp(p[:, 0, 2]) < 0.03 and p[:, 0, 2].min() > 0.9
+    assert (p[:, 1, 2] - p[:, 0, 2]).min() > 0.65
+    assert p[:, 2:, 2].min() > -0.05  # feet on the floor, not below it
+
+
+@pytest.fixture(scope="module")
+def demo_run(tmp_path_factory):
+    """``trajopt-nlp predict`` with no file, once: its stdout, JSON, PNG and GIF."""
+    out = tmp_path_factory.mktemp("demo")
+    png, gif, js = out / "p.png", out / "p.gif", out / "p.json"
+    import contextlib
+    import io
+
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):
+        assert main(["predict", "--out", str(png), "--gif", str(gif), "--json", str(js)]) == 0
+    return buf.getvalue(), json.loads(js.read_text()), png, gif
+
+
+def test_predict_demo_stays_upright_and_reaches_the_goal(demo_run) -> None:
+    text, res, _, _ = demo_run
+    assert "demo clip" in text and "CC BY-SA 3.0" in text and "status: solved" in text
+    m = demo_motion().resample(24.0)
+    sk, obs = m.skeleton, m.states[-24:]
+    frames = ("base", "head", "right_wrist", "right_elbow", "right_shoulder", "left_shoulder")
+    po = semantic_positions(sk, obs, frames)
+    states = np.asarray(res["states"])
+    assert states.shape == (STEPS, obs.shape[1])
+    pp = semantic_positions(sk, states, frames)
+    goal = np.asarray(res["goal"])
+    # the default goal: REACH_FRACTION arm lengths from the shoulder, REACH_ELEVATION_DEG up, straight ahead
+    sh, el, wr = po[-1, 4], po[-1, 3], po[-1, 2]
+    d = goal - sh
+    arm = np.linalg.norm(el - sh) + np.linalg.norm(wr - el)
+    assert np.linalg.norm(d) == pytest.approx(REACH_FRACTION * arm, rel=1e-9)
+    assert np.degrees(np.arcsin(d[2] / np.linalg.norm(d))) == pytest.approx(REACH_ELEVATION_DEG, abs=1e-6)
+    lateral = po[-1, 5] - po[-1, 4]
+    assert abs(np.dot(d[:2], lateral[:2])) < 1e-9  # straight ahead of the shoulder line...
+    facing = np.radians(facing_azimuth(sk, obs[-1:]))  # ...on the side the body faces (all limbs' left-right)
+    assert np.dot(d[:2] / np.linalg.norm(d[:2]), [np.cos(facing), np.sin(facing)]) > np.cos(np.radians(45))
+    assert np.linalg.norm(goal - wr) > 0.25  # a real reach away from where the hand is
+    # the hand gets there (numpy FK of the returned states), the GRU alone does not
+    assert np.linalg.norm(pp[-1, 2] - goal) < 0.01
+    gru = semantic_positions(sk, np.asarray(res["gru_states"]), ("right_wrist",))[-1, 0]
+    assert np.linalg.norm(gru - goal) > 0.2
+    # the body stays upright: pelvis height within 3 cm of the last observed, head well above the pelvis
+    z0 = po[-1, 0, 2]
+    assert np.abs(pp[:, 0, 2] - z0).max() < 0.03
+    assert (pp[:, 1, 2] - pp[:, 0, 2]).min() > 0.95 * (po[-1, 1, 2] - po[-1, 0, 2])
+    assert np.linalg.norm(pp[:, 0, :2] - po[-1, 0, :2], axis=1).max() < 0.3  # no walking off
+
+
+def test_predict_writes_png_and_gif(demo_run) -> None:
+    _, _, png, gif = demo_run
+    with Image.open(png) as im:
+        assert im.format == "PNG" and im.size[0] > 1000 and im.size[1] > 400
+    with Image.open(gif) as im:
+        assert im.format == "GIF" and im.is_animated
+        assert im.n_frames == 24 + STEPS  # the observed second, then the predicted one
+
+
+@pytest.fixture(scope="module")
+def demo_prediction():
+    pred = Predictor.load()
+    m = demo_motion().resample(pred.fps)
+    obs = m.states[-24:]
+    return m.skeleton, obs, pred.predict(obs, goal=pred.default_goal(obs, m.skeleton), skeleton=m.skeleton)
+
+
+def test_prediction_axes_have_one_scale(demo_prediction, tmp_path) -> None:
+    """Every panel: one metre is as long on x, y and z (limits' spans proportional to the box aspect)."""
+    sk, obs, res = demo_prediction
+    fig = prediction_figure(sk, obs, res, None, times=(0.5, 1.0))
+    axes = [ax for ax in fig.axes if ax.name == "3d"]
+    assert len(axes) == 2
+    pts = semantic_positions(sk, np.concatenate([obs, res.states, res.gru_states]), ("head", "right_wrist"))
+    for ax in axes:
+        spans = np.array([np.ptp(ax.get_xlim()), np.ptp(ax.get_ylim()), np.ptp(ax.get_zlim())])
+        scale = spans / np.asarray(ax.get_box_aspect())
+        np.testing.assert_allclose(scale, scale[0], rtol=1e-9)
+        assert ax.get_zlim()[0] <= 0.0 <= pts[..., 2].min() and ax.get_zlim()[1] >= pts[..., 2].max()
+        assert ax.get_xlim()[0] <= res.goal[0] <= ax.get_xlim()[1]
+        assert ax.get_ylim()[0] <= res.goal[1] <= ax.get_ylim()[1]
+        assert spans[2] > 1.6  # the whole standing person, floor to head
+
+
+def test_gif_frames_follow_observed_then_predicted(demo_prediction, tmp_path) -> None:
+    sk, obs, res = demo_prediction
+    short = obs[-6:]
+    out = write_prediction_gif(sk, short, res, None, tmp_path / "a.gif", fps=12)
+    with Image.open(out) as im:
+        assert im.n_frames == len(short) + len(res.states)
+        assert im.info["duration"] == pytest.approx(1000 / 12, abs=10)  # GIF stores centiseconds
