@@ -8,16 +8,15 @@ order, and ``dof`` order. Files are read as Latin-1 (HDM05 headers are not UTF-8
 
 from __future__ import annotations
 
-import math
 import re
 from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
-from trajopt_nlp.data.errors import MotionFileError
+from trajopt_nlp.data.errors import MAX_ABS_VALUE, MotionFileError, decode_lines, read_lines
 from trajopt_nlp.data.motion import Motion, motion_from_euler
-from trajopt_nlp.data.skeleton import Bone, Skeleton
+from trajopt_nlp.data.skeleton import RESERVED_BONE_NAMES, Bone, Skeleton
 from trajopt_nlp.rotations import (
     Y_UP_TO_Z_UP,
     euler_to_matrix,
@@ -47,12 +46,18 @@ def _floats(tokens: list[str], path: Path, line: int, n: int | None = None) -> l
         raise MotionFileError(str(path), line, f"expected numbers, got {' '.join(tokens)!r}") from e
     if n is not None and len(vals) != n:
         raise MotionFileError(str(path), line, f"expected {n} numbers, got {len(vals)}")
-    if not all(np.isfinite(vals)):
-        raise MotionFileError(str(path), line, "non-finite number")
+    if not all(abs(v) <= MAX_ABS_VALUE for v in vals):
+        raise MotionFileError(str(path), line, f"non-finite number or beyond +-{MAX_ABS_VALUE:g}")
     return vals
 
 
-def _axis_matrix(angles: list[float], order: str, to_rad: float, path: Path, line: int) -> np.ndarray:
+def _check_bone_name(name: str, path: Path, line: int) -> None:
+    """A bone name the AMC lines and the state layout can tell apart from the root."""
+    if name == "root" or name in RESERVED_BONE_NAMES:
+        raise MotionFileError(str(path), line, f"bone name {name!r} is reserved for the root")
+
+
+def _axis_matrix(angles: list[float], order: str, to_rad: float, path: Path, line: int | None) -> np.ndarray:
     order = order.lower()
     if sorted(order) != ["x", "y", "z"]:
         raise MotionFileError(str(path), line, f"bad axis order {order!r}")
@@ -60,25 +65,30 @@ def _axis_matrix(angles: list[float], order: str, to_rad: float, path: Path, lin
 
 
 @lru_cache(maxsize=64)
-def _read_asf_cached(path: str, mtime: float) -> AsfSkeleton:
-    return _parse_asf(Path(path))
+def _read_asf_cached(path: str, data: bytes) -> AsfSkeleton:
+    return _parse_asf(Path(path), decode_lines(data))
 
 
 def read_asf(path: str | Path) -> AsfSkeleton:
-    """Parse an ASF skeleton file (cached per path and modification time)."""
+    """Parse an ASF skeleton file (cached per path and content).
+
+    Keyed on the content, not the modification time: a file rewritten within the file system's
+    timestamp resolution, or replaced by a copy that kept its timestamp, must not return the old
+    skeleton.
+    """
     p = Path(path)
     if not p.is_file():
         raise FileNotFoundError(f"ASF file not found: {p}")
-    return _read_asf_cached(str(p.resolve()), p.stat().st_mtime)
+    return _read_asf_cached(str(p.resolve()), p.read_bytes())
 
 
-def _parse_asf(path: Path) -> AsfSkeleton:
-    lines = path.read_text(encoding="latin-1").splitlines()
+def _parse_asf(path: Path, lines: list[str]) -> AsfSkeleton:
     length_unit, angle_unit = 1.0, "deg"
     root_order: list[str] = []
-    root_axis_order, root_orient = "xyz", [0.0, 0.0, 0.0]
+    root_axis_order, root_orient, root_axis_line = "xyz", [0.0, 0.0, 0.0], None
     raw_bones: dict[str, dict] = {}
     hierarchy: dict[str, list[str]] = {}
+    hierarchy_line: dict[str, int] = {}
     section = None
     cur: dict | None = None
     i = 0
@@ -98,8 +108,8 @@ def _parse_asf(path: Path) -> AsfSkeleton:
         if section == ":units":
             if key == "length":
                 length_unit = _floats(toks[1:2], path, ln, 1)[0]
-                if length_unit <= 0:
-                    raise MotionFileError(str(path), ln, "length unit must be positive")
+                if not 1.0 / MAX_ABS_VALUE <= length_unit:  # metres = value * 0.0254 / length_unit
+                    raise MotionFileError(str(path), ln, f"length unit must be at least {1.0 / MAX_ABS_VALUE:g}")
             elif key == "angle":
                 if len(toks) < 2 or toks[1].lower() not in ("deg", "rad"):
                     raise MotionFileError(str(path), ln, "angle unit must be deg or rad")
@@ -113,9 +123,10 @@ def _parse_asf(path: Path) -> AsfSkeleton:
             elif key == "axis":
                 if len(toks) != 2:
                     raise MotionFileError(str(path), ln, "root axis needs one Euler order, e.g. XYZ")
-                root_axis_order = toks[1].lower()
+                root_axis_order, root_axis_line = toks[1].lower(), ln
             elif key == "orientation":
                 root_orient = _floats(toks[1:], path, ln, 3)
+                root_axis_line = root_axis_line or ln
         elif section == ":bonedata":
             if key == "begin":
                 cur = {"line": ln, "dof": [], "limits": []}
@@ -130,6 +141,11 @@ def _parse_asf(path: Path) -> AsfSkeleton:
             elif cur is None:
                 raise MotionFileError(str(path), ln, f"{toks[0]!r} outside a begin/end bone block")
             elif key == "name":
+                if len(toks) != 2:
+                    raise MotionFileError(str(path), ln, "a bone name is one word")
+                _check_bone_name(toks[1], path, ln)
+                if toks[1] in raw_bones:
+                    raise MotionFileError(str(path), ln, f"bone {toks[1]!r} defined twice")
                 cur["name"] = toks[1]
             elif key == "direction":
                 cur["direction"] = _floats(toks[1:], path, ln, 3)
@@ -155,13 +171,17 @@ def _parse_asf(path: Path) -> AsfSkeleton:
                 if len(pairs) != len(cur["dof"]):
                     raise MotionFileError(str(path), ln, f"{len(pairs)} limits for {len(cur['dof'])} DOF")
                 try:
-                    cur["limits"] = [(float(a), float(b)) for a, b in pairs]
+                    limits = [(float(a), float(b)) for a, b in pairs]
                 except ValueError as e:
                     raise MotionFileError(str(path), ln, f"bad limits {text!r}") from e
+                if not all(abs(v) <= MAX_ABS_VALUE for pair in limits for v in pair):
+                    raise MotionFileError(str(path), ln, f"non-finite limits {text!r}")
+                cur["limits"] = limits
         elif section == ":hierarchy":
             if key in ("begin", "end"):
                 continue
-            hierarchy[toks[0]] = toks[1:]
+            hierarchy.setdefault(toks[0], []).extend(toks[1:])
+            hierarchy_line.setdefault(toks[0], ln)
     if not raw_bones:
         raise MotionFileError(str(path), None, "no :bonedata found (not an ASF file?)")
     if not root_order:
@@ -173,13 +193,17 @@ def _parse_asf(path: Path) -> AsfSkeleton:
     to_rad = np.pi / 180.0 if angle_unit == "deg" else 1.0
     parent_of: dict[str, str | None] = {}
     for parent, children in hierarchy.items():
+        hl = hierarchy_line[parent]
         if parent != "root" and parent not in raw_bones:
-            raise MotionFileError(str(path), None, f"hierarchy names unknown bone {parent!r}")
+            raise MotionFileError(str(path), hl, f"hierarchy names unknown bone {parent!r}")
         for c in children:
             if c not in raw_bones:
-                raise MotionFileError(str(path), None, f"hierarchy names unknown bone {c!r}")
+                raise MotionFileError(str(path), hl, f"hierarchy names unknown bone {c!r}")
+            if c in parent_of:
+                raise MotionFileError(str(path), hl, f"bone {c!r} has two parents in the hierarchy")
             parent_of[c] = None if parent == "root" else parent
-    # topological order: walk from the root in hierarchy order
+    # topological order: walk from the root in hierarchy order; one parent per bone makes it a
+    # tree, so this ends, and bones on a cycle are never reached (reported as not in the hierarchy)
     order: list[str] = []
     stack = list(reversed(hierarchy.get("root", [])))
     while stack:
@@ -218,7 +242,7 @@ def _parse_asf(path: Path) -> AsfSkeleton:
             end_offset=Y_UP_TO_Z_UP @ end_src,
         ))
     skel = Skeleton(name=path.stem, bones=tuple(bones), source=str(path))
-    root_axis = _axis_matrix(root_orient, root_axis_order, to_rad, path, 0)
+    root_axis = _axis_matrix(root_orient, root_axis_order, to_rad, path, root_axis_line)
     dof_names = {n: raw_bones[n]["dof"] for n in order}
     return AsfSkeleton(skel, root_order, root_axis, dof_names, to_m, to_rad)
 
@@ -259,7 +283,7 @@ def read_amc(path: str | Path, asf: str | Path | None = None, fps: float | None 
     needed = {"root": len(sk.root_order), **{b.name: len(b.dofs) for b in bones_with_dof}}
     known = {"root"} | set(sk.skeleton.bone_names)
 
-    lines = path.read_text(encoding="latin-1").splitlines()
+    lines = read_lines(path)
     fast = _parse_amc_fast(lines, needed, known)
     if fast is not None:
         return _frames_to_motion(sk, fast, fps, str(path))
@@ -280,7 +304,7 @@ def read_amc(path: str | Path, asf: str | Path | None = None, fps: float | None 
         frames.append(frame)
 
     # hot loop (HDM05: ~70k frames, 2M lines): plain Python, no numpy call per line
-    isfinite = math.isfinite
+    big = MAX_ABS_VALUE
     for ln, raw in enumerate(lines, 1):
         toks = raw.split()
         if not toks:
@@ -290,7 +314,7 @@ def read_amc(path: str | Path, asf: str | Path | None = None, fps: float | None 
             continue
         if len(toks) == 1 and name.isdigit():
             close(cur, cur_line)
-            if int(name) != len(frames) + 1:
+            if name.lstrip("0") != str(len(frames) + 1):  # no int(): '\xb2'.isdigit(), 5000 digits
                 raise MotionFileError(spath, ln, f"frame number {name}, expected {len(frames) + 1}")
             cur, cur_line = {}, ln
             continue
@@ -309,8 +333,8 @@ def read_amc(path: str | Path, asf: str | Path | None = None, fps: float | None 
             vals = [float(t) for t in toks[1:]]
         except ValueError as e:
             raise MotionFileError(spath, ln, f"expected numbers, got {' '.join(toks[1:])!r}") from e
-        if not all(map(isfinite, vals)):
-            raise MotionFileError(spath, ln, f"non-finite number in {raw.strip()!r}")
+        if not all(-big <= v <= big for v in vals):  # False for nan and inf too
+            raise MotionFileError(spath, ln, f"non-finite number or beyond +-{big:g} in {raw.strip()!r}")
         cur[name] = vals
     close(cur, cur_line if cur is not None else len(lines))
     if not frames:
@@ -356,7 +380,7 @@ def _parse_amc_fast(lines: list[str], needed: dict[str, int], known: set[str]) -
             vals = np.asarray(toks, dtype=object).reshape(n_frames, k + 1)[:, 1:].astype(float)
         except ValueError:
             return None
-        if not np.all(np.isfinite(vals)):
+        if not np.all(np.abs(vals) <= MAX_ABS_VALUE):
             return None
         if name in needed:
             out[name] = vals

@@ -33,9 +33,9 @@ from pathlib import Path
 
 import numpy as np
 
-from trajopt_nlp.data.errors import MotionFileError
+from trajopt_nlp.data.errors import MAX_ABS_VALUE, MotionFileError, read_lines
 from trajopt_nlp.data.motion import Motion, motion_from_euler
-from trajopt_nlp.data.skeleton import Bone, Skeleton
+from trajopt_nlp.data.skeleton import RESERVED_BONE_NAMES, Bone, Skeleton
 from trajopt_nlp.rotations import (
     Y_UP_TO_Z_UP,
     euler_to_matrix,
@@ -49,6 +49,17 @@ UNIT_SCALES: dict[str, float] = {"m": 1.0, "cm": 0.01, "cmu": 0.0254 / 0.45}
 PLAUSIBLE_SIZE_M = (0.9, 2.5)
 
 _CHANNELS = {f"{a}{kind}": (a.lower(), kind) for a in "XYZ" for kind in ("position", "rotation")}
+#: Deepest joint nesting read (a human skeleton is ~20 deep); bounds the recursive-descent parser.
+MAX_DEPTH = 128
+
+
+def _count(text: str) -> int | None:
+    """A non-negative count in at most 18 ASCII digits, else ``None``.
+
+    ``str.isdigit`` also accepts superscripts such as ``'\\xb2'``, which ``int`` rejects, and ``int``
+    refuses strings of thousands of digits: both raised ``ValueError`` before.
+    """
+    return int(text) if text.isascii() and text.isdigit() and len(text) <= 18 else None
 
 
 @dataclass
@@ -121,8 +132,8 @@ def _numbers(tz: _Tokens, n: int, what: str, line: int) -> np.ndarray:
             v = float(tok)
         except ValueError as e:
             raise tz.error(ln, f"{what}: expected a number, got {tok!r}") from e
-        if not math.isfinite(v):
-            raise tz.error(ln, f"{what}: non-finite number {tok!r}")
+        if not abs(v) <= MAX_ABS_VALUE:
+            raise tz.error(ln, f"{what}: non-finite number or beyond +-{MAX_ABS_VALUE:g}: {tok!r}")
         vals.append(v)
     return np.asarray(vals)
 
@@ -148,10 +159,11 @@ def _parse_body(tz: _Tokens, joints: list[BvhJoint], idx: int, open_line: int) -
             if have_channels:
                 raise tz.error(ln, f"joint {j.name!r} has two CHANNELS lines")
             ctok, cln = tz.next("a channel count")
-            if not ctok.isdigit():
-                raise tz.error(cln, f"CHANNELS of {j.name!r}: expected a count, got {ctok!r}")
+            n_chans = _count(ctok)
+            if n_chans is None or n_chans > len(_CHANNELS):
+                raise tz.error(cln, f"CHANNELS of {j.name!r}: expected a count up to {len(_CHANNELS)}, got {ctok!r}")
             chans = []
-            for _ in range(int(ctok)):
+            for _ in range(n_chans):
                 c, cl = tz.next("a channel name")
                 canon = c[0].upper() + c[1:].lower()
                 if canon not in _CHANNELS:
@@ -199,6 +211,13 @@ def _parse_joint(tz: _Tokens, joints: list[BvhJoint], parent: int | None, line: 
     name = " ".join(name_toks)
     if any(j.name == name for j in joints):
         raise tz.error(line, f"duplicate joint name {name!r}")
+    if parent is not None and name in RESERVED_BONE_NAMES:
+        raise tz.error(line, f"joint name {name!r} is reserved for the root")
+    depth, up = 0, parent
+    while up is not None:
+        depth, up = depth + 1, joints[up].parent
+    if depth >= MAX_DEPTH:
+        raise tz.error(line, f"joints nested more than {MAX_DEPTH} deep")
     b, bl = tz.next(f"'{{' after joint {name!r}")
     if b != "{":
         raise tz.error(bl, f"expected '{{' after joint {name!r}, got {b!r}")
@@ -235,10 +254,10 @@ def parse_bvh(path: str | Path) -> BvhFile:
     if not p.is_file():
         raise FileNotFoundError(f"BVH file not found: {p}")
     spath = str(p)
-    lines = p.read_text(encoding="latin-1").splitlines()
+    lines = read_lines(p)
     motion_at = next((i for i, ln in enumerate(lines) if ln.strip().upper() == "MOTION"), None)
     if motion_at is None:
-        raise MotionFileError(spath, len(lines), "no MOTION section (truncated or not a BVH file?)")
+        raise MotionFileError(spath, len(lines) or None, "no MOTION section (truncated or not a BVH file?)")
     tz = _Tokens(spath, lines[:motion_at])
     tok = tz.peek()
     if tok is None or tok[0].upper() != "HIERARCHY":
@@ -264,15 +283,15 @@ def parse_bvh(path: str | Path) -> BvhFile:
         raise MotionFileError(spath, len(lines), "MOTION needs 'Frames:' and 'Frame Time:' lines")
     (fl, ftext), (tl, ttext) = body[0], body[1]
     m = re.fullmatch(r"\s*Frames\s*:\s*(\S+)\s*", ftext, flags=re.IGNORECASE)
-    if not m or not m.group(1).isdigit() or int(m.group(1)) < 1:
+    n_frames = _count(m.group(1)) if m else None
+    if not n_frames:
         raise MotionFileError(spath, fl, f"expected 'Frames: <positive integer>', got {ftext.strip()!r}")
-    n_frames = int(m.group(1))
     m = re.fullmatch(r"\s*Frame\s*Time\s*:\s*(\S+)\s*", ttext, flags=re.IGNORECASE)
     try:
         frame_time = float(m.group(1)) if m else float("nan")
     except ValueError:
         frame_time = float("nan")
-    if not (math.isfinite(frame_time) and frame_time > 0):
+    if not (math.isfinite(frame_time) and frame_time > 0 and math.isfinite(1.0 / frame_time)):
         raise MotionFileError(spath, tl, f"expected 'Frame Time: <positive seconds>', got {ttext.strip()!r}")
     fps = _fps_from_frame_time(m.group(1), frame_time)
 
@@ -296,9 +315,10 @@ def parse_bvh(path: str | Path) -> BvhFile:
             except ValueError as e:
                 raise MotionFileError(spath, ln_no, f"non-numeric value in frame line: {e}") from e
         raise
-    bad = ~np.isfinite(values).all(axis=1)
+    bad = ~(np.abs(values) <= MAX_ABS_VALUE).all(axis=1)
     if bad.any():
-        raise MotionFileError(spath, rows[int(np.argmax(bad))][0], "non-finite value in frame line")
+        raise MotionFileError(spath, rows[int(np.argmax(bad))][0],
+                              f"non-finite value or beyond +-{MAX_ABS_VALUE:g} in frame line")
     return BvhFile(spath, joints, frame_time, fps, values)
 
 

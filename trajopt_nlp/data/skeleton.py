@@ -129,6 +129,8 @@ BASE_BLOCKS = (
     StateBlock("base.translation", "translation", 0, 3),
     StateBlock("base.rotation", "rotvec", 3, 3),
 )
+#: Names of the base in states and forward kinematics (``joints["base"]``); no bone may take one.
+RESERVED_BONE_NAMES = frozenset({"base", *(b.name for b in BASE_BLOCKS)})
 
 
 @dataclass(frozen=True)
@@ -176,6 +178,8 @@ class Skeleton:
         for b in self.bones:
             if b.name in seen:
                 raise ValueError(f"skeleton {self.name!r}: duplicate bone {b.name!r}")
+            if b.name in RESERVED_BONE_NAMES:
+                raise ValueError(f"skeleton {self.name!r}: {b.name!r} names the base, not a bone")
             if b.parent is not None and b.parent not in seen:
                 raise ValueError(f"skeleton {self.name!r}: bone {b.name!r} comes before its parent {b.parent!r}")
             seen.add(b.name)
