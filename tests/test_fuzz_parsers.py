@@ -303,7 +303,8 @@ def mutated(draw, seed: bytes, words: list[str]) -> bytes:
             lines = [b""]
         i = draw(st.integers(0, len(lines) - 1))
         op = draw(st.sampled_from(["delete", "duplicate", "swap", "replace_token", "insert_token", "delete_token",
-                                   "garbage_line", "number_garbage", "truncate", "newlines", "bytes"]))
+                                   "duplicate_token", "garbage_line", "number_garbage", "truncate", "newlines",
+                                   "bytes"]))
         toks = lines[i].split(b" ")
         if op == "delete":
             del lines[i]
@@ -312,12 +313,14 @@ def mutated(draw, seed: bytes, words: list[str]) -> bytes:
         elif op == "swap":
             j = draw(st.integers(0, len(lines) - 1))
             lines[i], lines[j] = lines[j], lines[i]
-        elif op in ("replace_token", "insert_token", "delete_token"):
+        elif op in ("replace_token", "insert_token", "delete_token", "duplicate_token"):
             k = draw(st.integers(0, len(toks) - 1))
             if op == "replace_token":
                 toks[k] = draw(garbage)
             elif op == "insert_token":
                 toks.insert(k, draw(garbage))
+            elif op == "duplicate_token":
+                toks.insert(k, toks[draw(st.integers(0, len(toks) - 1))])
             else:
                 del toks[k]
             lines[i] = b" ".join(toks)
@@ -536,6 +539,8 @@ _ASF_REGRESSIONS = {
     "huge direction": (_asf_with(b"direction 0 1 0", b"direction 0 1e308 0"), b"     direction 0 1e308", "beyond"),
     # NaN joint limits were accepted
     "nan limits": (_asf_with(b"(-10.0 170.0)", b"(nan 170.0)"), b"    limits (nan", "non-finite limits"),
+    # ValueError from the Bone ("bad dofs")
+    "dof twice": (_asf_with(b"dof rx ry rz", b"dof rx rx rz"), b"    dof rx rx", "twice"),
     # hierarchy errors had no line
     "unknown child": (_asf_with(b"    hip shin\n", b"    hip shin tail\n"), b"    hip shin tail", "unknown bone"),
 }

@@ -160,6 +160,8 @@ def _parse_asf(path: Path, lines: list[str]) -> AsfSkeleton:
                 bad = [d for d in dofs if d not in _ROT_DOFS]
                 if bad:
                     raise MotionFileError(str(path), ln, f"unsupported bone DOF {bad} (only rx, ry, rz)")
+                if len(set(dofs)) != len(dofs):
+                    raise MotionFileError(str(path), ln, f"a DOF listed twice: {toks[1:]}")
                 cur["dof"] = dofs
             elif key == "limits":
                 text = " ".join(toks[1:])
