@@ -12,7 +12,7 @@ Inputs: arbitrary bytes, token soups of the formats' keywords and nasty numbers,
 mutations (delete / duplicate / swap / replace lines and tokens, truncate, change line endings) of
 small valid files, synthetic and real (HDM05 ``bd``, CMU 131), since random bytes rarely get past a
 header. The AMC fast parser is checked against the careful one on every mutated file (same states or
-the same error). ``derandomize=True`` keeps CI reproducible; the budget keeps the file ~30 s.
+the same error). ``derandomize=True`` keeps CI reproducible; 600 examples per test keep the file ~15 s on 2 cores.
 """
 
 from __future__ import annotations
