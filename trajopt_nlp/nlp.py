@@ -95,19 +95,22 @@ class GoalParameters:
     obstacles: np.ndarray = field(default_factory=lambda: np.zeros(0))  # OBSTACLE_PARAMS per obstacle
     margin: float = DEFAULT_MARGIN  # m, the clearance every body point keeps from every obstacle
     penalty_weight: float = DEFAULT_PENALTY_WEIGHT  # μ of the inequality penalty (ProblemSpec.inequality)
+    #: augmented-Lagrangian multipliers of the clearances (vec of the [points x obstacles, T] clearance matrix);
+    #: empty means zero (the plain penalty)
+    multipliers: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
-    FIELDS = ("h0", "x0", "offset", "goal", "lam", "obstacles", "margin", "penalty_weight")
+    FIELDS = ("h0", "x0", "offset", "goal", "lam", "obstacles", "margin", "penalty_weight", "multipliers")
     SCALARS = ("lam", "margin", "penalty_weight")
 
     @staticmethod
-    def sizes(nh: int, d: int, n_obstacles: int = 0) -> dict[str, int]:
+    def sizes(nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0) -> dict[str, int]:
         return {"h0": nh, "x0": d, "offset": d, "goal": 3, "lam": 1, "obstacles": OBSTACLE_PARAMS * n_obstacles,
-                "margin": 1, "penalty_weight": 1}
+                "margin": 1, "penalty_weight": 1, "multipliers": n_clearances}
 
     @classmethod
-    def from_vector(cls, p, nh: int, d: int, n_obstacles: int = 0) -> GoalParameters:
+    def from_vector(cls, p, nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0) -> GoalParameters:
         """Split a packed vector (numpy or CasADi) into its named blocks."""
-        sizes = cls.sizes(nh, d, n_obstacles)
+        sizes = cls.sizes(nh, d, n_obstacles, n_clearances)
         if p.shape[0] != sum(sizes.values()):
             raise ValueError(f"parameter vector has {p.shape[0]} entries, expected {sum(sizes.values())}")
         out, start = {}, 0
@@ -184,7 +187,15 @@ class GoalNLP:
         self.mean, self.std = ca.DM(np.asarray(mean, float)), ca.DM(np.asarray(std, float))
         self.hand = kin.frame_function(spec.frame)
         self.n_obstacles = len(spec.obstacles)
-        self.np = sum(GoalParameters.sizes(nh, d, self.n_obstacles).values())
+        # stage inequalities (obstacles): clearance[K n, T] >= 0 at every predicted step
+        self.body_points: BodyPoints | None = None
+        self.clearance_stage: ca.Function | None = None
+        if self.n_obstacles:
+            self.body_points = BodyPoints.of(kin.kin.has_frame)
+            self.clearance_stage = clearance_function(spec.obstacles, self.body_points,
+                                                      kin.fk_function(self.body_points.frames))
+        self.n_clearances = 0 if self.clearance_stage is None else self.clearance_stage.size1_out(0) * self.T
+        self.np = sum(GoalParameters.sizes(nh, d, self.n_obstacles, self.n_clearances).values())
         p = ca.MX.sym("p", self.np)
         self.p = p
         prm = self.unpack(p)
@@ -224,27 +235,22 @@ class GoalNLP:
                                                                                                     self.T)
         s_t = s_raw[:, -1]
         residual = self.hand(s_t)[0] - goal
-        # stage inequalities (obstacles): clearance[K n, T] >= 0 at every predicted step
-        self.body_points: BodyPoints | None = None
-        self.clearance_stage: ca.Function | None = None
         clearance = ca.MX(0, self.T)
         if self.n_obstacles:
-            self.body_points = BodyPoints.of(kin.kin.has_frame)
-            self.clearance_stage = clearance_function(spec.obstacles, self.body_points,
-                                                      kin.fk_function(self.body_points.frames))
             clearance = self.clearance_stage.map(self.T)(s_raw, prm.obstacles, prm.margin)
         hard_ineq = self.n_obstacles > 0 and spec.inequality == "constraint"
         f = cost_delta + (lam * ca.sumsqr(residual) if spec.constraint == "penalty" else 0)
         self.extra_cost: ca.Function | None = None  # the penalty terms beyond the goal, for the Newton solvers
         if self.n_obstacles and not hard_ineq:
-            extra = penalty(clearance, prm.penalty_weight)
+            extra = penalty(ca.vec(clearance), prm.penalty_weight, prm.multipliers)
             f = f + extra
             self.extra_cost = ca.Function("extra_cost", [w, p], [extra, ca.gradient(extra, w)], ["w", "p"],
                                           ["P", "grad"])
             v_dir = ca.MX.sym("v", w.numel())
             self.extra_hess_vec = ca.Function("extra_hess_vec", [w, p, v_dir],
                                               [ca.jtimes(ca.gradient(extra, w), w, v_dir)], ["w", "p", "v"], ["Hv"])
-        # the constraints, in stage order (fatrop's structure detection reads ocp's: path_k before dyn_k)
+        # the constraints, in stage order: fatrop's structure detection reads ocp's as dyn_k, then stage k's path
+        # constraints (X_0's initial value, then the clearances of X_k), then X_T's (clearances, a hard goal)
         g, lbg, ubg = [], [], []
         self.g_index: dict[str, np.ndarray] = {}
 
@@ -257,11 +263,14 @@ class GoalNLP:
                                                  np.arange(start, start + int(expr.numel()))]).astype(int)
 
         if spec.formulation == "ocp":
-            add("dynamics", dyn_blocks[0], 0.0, 0.0)
             for k in range(self.T):
                 add("dynamics", dyn_blocks[k + 1], 0.0, 0.0)
-                if hard_ineq:
-                    add("clearance", clearance[:, k], 0.0, np.inf)
+                if k == 0:
+                    add("initial", dyn_blocks[0], 0.0, 0.0)
+                elif hard_ineq:
+                    add("clearance", clearance[:, k - 1], 0.0, np.inf)
+            if hard_ineq:
+                add("clearance", clearance[:, self.T - 1], 0.0, np.inf)
         else:
             for blk in dyn_blocks:
                 add("dynamics", blk, 0.0, 0.0)
@@ -363,7 +372,7 @@ class GoalNLP:
                                 [ca.densify(ca.hessian(ell, ca.vertcat(xp, hp))[0])])
             starts = np.arange(T) * (nx + d)
             xk = ca.horzcat(*[x[b:b + nx] for b in starts])
-            mus = ca.reshape(lam_g[self.g_index["dynamics"][nx:].tolist()], nx, T)
+            mus = ca.reshape(lam_g[self.g_index["dynamics"].tolist()], nx, T)
             hk = stage.map(T)(xk[:d, :], xk[d:, :], mus[:d, :], mus[d:, :])
             for k, b in enumerate(starts):
                 blocks.append((np.arange(b, b + nx), hk[:, k * nx:(k + 1) * nx]))
@@ -389,12 +398,12 @@ class GoalNLP:
             if self.spec.inequality == "constraint":
                 ell_c = ca.dot(mu_k, c_k)
             else:
-                ell_c = lam_f * penalty(c_k, prm.penalty_weight)
+                ell_c = lam_f * penalty(c_k, prm.penalty_weight, mu_k)
             stage_c = ca.Function("stage_clearance_hess", [s_t, mu_k, pp, lam_f],
                                   [ca.densify(ca.hessian(ell_c, s_t)[0])])
             xs_all = ca.horzcat(*[x[i.tolist()] for i in state_idx])
-            mus_c = (ca.reshape(lam_g[self.g_index["clearance"].tolist()], m, T)
-                     if self.spec.inequality == "constraint" else ca.DM.zeros(m, T))
+            mus_c = ca.reshape(lam_g[self.g_index["clearance"].tolist()] if self.spec.inequality == "constraint"
+                               else prm.multipliers, m, T)
             hc = stage_c.map(T)(xs_all, mus_c, pp, lam_f)
             for k, i in enumerate(state_idx):
                 blocks.append((i, hc[:, k * d:(k + 1) * d]))
@@ -413,11 +422,11 @@ class GoalNLP:
     # -- parameters and initial guesses ----------------------------------------------------
     def unpack(self, p) -> GoalParameters:
         """The named blocks of a parameter vector of this problem (numpy or symbolic)."""
-        return GoalParameters.from_vector(p, self.nh, self.d, self.n_obstacles)
+        return GoalParameters.from_vector(p, self.nh, self.d, self.n_obstacles, self.n_clearances)
 
     def pack(self, prm: GoalParameters) -> np.ndarray:
         """The parameter vector of this problem, checked block by block."""
-        sizes = GoalParameters.sizes(self.nh, self.d, self.n_obstacles)
+        sizes = GoalParameters.sizes(self.nh, self.d, self.n_obstacles, self.n_clearances)
         for name in GoalParameters.FIELDS:
             n = np.size(getattr(prm, name))
             if n != sizes[name]:
@@ -435,7 +444,7 @@ class GoalNLP:
         obstacles = np.zeros(0) if obstacles is None else obstacles
         return self.pack(GoalParameters(np.asarray(h0, float), np.asarray(x0_n, float), np.asarray(offset, float),
                                         np.asarray(goal, float), float(lam), np.ravel(np.asarray(obstacles, float)),
-                                        float(margin), float(penalty_weight)))
+                                        float(margin), float(penalty_weight), np.zeros(self.n_clearances)))
 
     def initial_guess(self, p: np.ndarray) -> np.ndarray:
         """δ = 0, i.e. the unconditioned GRU prediction (feasible for the dynamics)."""

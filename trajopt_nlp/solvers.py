@@ -37,6 +37,7 @@ import casadi as ca
 import numpy as np
 
 from trajopt_nlp.nlp import GoalNLP
+from trajopt_nlp.terms import AL_ROUNDS
 
 SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "ipopt", "fatrop", "ipopt-lbfgs",
            "scipy-lbfgsb", "alpaqa", "sqpmethod")
@@ -44,6 +45,8 @@ DEFAULT_TOL = 1e-6
 GOAL_TOL = 0.01  # m: the goal counts as reached below this
 #: m: a body point may come this much closer to an obstacle than the margin (a penalty's O(1/μ) slack)
 CLEARANCE_TOL = 0.005
+#: m: the augmented-Lagrangian Newton solver stops once every clearance holds to this
+INEQUALITY_TOL = 1e-4
 SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1 and -adaptive
 SLOW_RATE = 0.5  # gauss-newton-adaptive turns the secant term on when moves shrink by less than this
 
@@ -309,6 +312,9 @@ class NewtonKrylov:
     def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 50, cg_iter: int = 20) -> None:
         if nlp.spec.formulation != "single":
             raise ValueError("newton works on the single-shooting formulation")
+        if nlp.n_clearances and (nlp.spec.constraint == "hard" or nlp.spec.inequality != "penalty"):
+            raise ValueError("newton takes obstacles with the penalty goal (an augmented Lagrangian); for a hard "
+                             "goal with obstacles use ipopt")
         self.nlp, self.tol, self.max_iter, self.cg_iter = nlp, tol, max_iter, cg_iter
         self.hard = nlp.spec.constraint == "hard"
 
@@ -387,10 +393,42 @@ class NewtonKrylov:
             w = w_try
         return w, Termination.MAX_ITER, it, "max_iter reached"
 
+    def _solve_inequalities(self, p: np.ndarray, w: np.ndarray, t0: float) -> SolveResult:
+        """Stage inequalities (obstacles) by an augmented Lagrangian around the inner Newton solver: after
+        each solve y ← max(0, y − ρ c), and ρ grows tenfold when the largest violation did not shrink
+        fourfold, until every clearance holds to :data:`INEQUALITY_TOL` and the inner solve converged
+        (:func:`trajopt_nlp.terms.penalty`); each round has ``max_iter`` iterations."""
+        nlp = self.nlp
+        prm = nlp.unpack(p)
+        weight = prm.penalty_weight
+        y = np.zeros(nlp.n_clearances)
+        total, term, msg, rounds, worst_prev = 0, Termination.MAX_ITER, "max_iter reached", 0, np.inf
+        for rounds in range(1, AL_ROUNDS + 1):  # noqa: B007 (reported after the loop)
+            p_y = nlp.pack(prm.replace(multipliers=y, penalty_weight=weight))
+            w, inner, it, msg = self._inner(w, p_y, np.zeros(3), 2.0 * prm.lam, self.tol, self.max_iter)
+            total += it
+            c = np.asarray(nlp.clearance(w, p)).ravel(order="F")
+            worst = max(0.0, -float(c.min()))
+            if inner is Termination.FAILED:
+                term = inner
+                break
+            if inner is Termination.CONVERGED and worst <= INEQUALITY_TOL:
+                term, msg = Termination.CONVERGED, f"converged: clearances hold to {INEQUALITY_TOL:g} m"
+                break
+            y = np.maximum(0.0, y - 2.0 * weight * c)
+            if worst > 0.25 * worst_prev:
+                weight *= 10.0
+            worst_prev = worst
+        res = _finish(nlp, "newton", w, p, term, total, t0, msg + f" ({rounds} multiplier rounds)")
+        res.extra.update(multipliers=y, penalty_weight=weight)
+        return res
+
     def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
         nlp = self.nlp
         t0 = time.perf_counter()
         w = np.zeros(nlp.w.numel()) if w0 is None else np.array(w0, dtype=float)
+        if nlp.n_clearances and not self.hard:
+            return self._solve_inequalities(p, w, t0)
         if not self.hard:
             w, term, it, msg = self._inner(w, p, np.zeros(3), 2.0 * self.nlp.unpack(p).lam, self.tol, self.max_iter)
             return _finish(nlp, "newton", w, p, term, it, t0, msg)
@@ -431,7 +469,8 @@ class NlpsolSolver:
         elif name == "fatrop":
             if nlp.spec.formulation != "ocp":
                 raise ValueError("fatrop needs the stage-wise 'ocp' formulation")
-            opts = {"structure_detection": "auto", "equality": [True] * nlp.ng, "print_time": verbose,
+            lbg, ubg = nlp.bounds_g()
+            opts = {"structure_detection": "auto", "equality": [bool(e) for e in lbg == ubg], "print_time": verbose,
                     "fatrop": {"tol": tol, "max_iter": max_iter, "print_level": 10 if verbose else 0}}
             plugin = "fatrop"
         elif name == "alpaqa":

@@ -58,6 +58,8 @@ SEGMENTS: tuple[tuple[str, str], ...] = (
     ("base", "head"),
 )
 SEGMENT_FRACTIONS = (0.25, 0.5, 0.75)
+#: Augmented-Lagrangian rounds of the Newton solver on stage inequalities (multiplier updates).
+AL_ROUNDS = 12
 INEQUALITY_FORMS = ("penalty", "constraint")
 
 
@@ -206,6 +208,15 @@ def clearance_function(kinds: tuple[str, ...], body: BodyPoints, fk: ca.Function
     return ca.Function("clearance", [s, theta, margin], [ca.vertcat(*rows)], ["s", "theta", "margin"], ["c"])
 
 
-def penalty(c: ca.MX, weight: ca.MX) -> ca.MX:
-    """``μ Σ min(c, 0)²``: zero where every clearance holds, C¹ at the boundary."""
-    return weight * ca.sumsqr(ca.fmin(c, 0))
+def penalty(c: ca.MX, weight: ca.MX, multipliers: ca.MX | None = None) -> ca.MX:
+    """The augmented-Lagrangian term of ``c ≥ 0`` (Powell–Hestenes–Rockafellar), ρ = 2 ``weight``:
+
+        ψ = Σ [max(0, y − ρ c)² − y²] / (2ρ),
+
+    which is ``weight Σ min(c, 0)²`` at multipliers y = 0 (the plain penalty), C¹ everywhere. With
+    the update y ← max(0, y − ρ c) after each solve the iterates approach ``c ≥ 0`` exactly at a
+    finite weight (:class:`~trajopt_nlp.solvers.NewtonKrylov`)."""
+    if multipliers is None:
+        return weight * ca.sumsqr(ca.fmin(c, 0))
+    rho = 2 * weight
+    return (ca.sumsqr(ca.fmax(0, multipliers - rho * c)) - ca.sumsqr(multipliers)) / (2 * rho)

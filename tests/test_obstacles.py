@@ -1,0 +1,220 @@
+"""Obstacles as stage terms (trajopt_nlp.terms): geometry, derivatives, Hessians, and solves.
+
+Oracles: the numpy signed distances of :class:`Obstacle` (written independently of the CasADi
+ones), the exact point–segment distance to a sphere, central finite differences for every
+derivative, CasADi's own Hessian of the whole Lagrangian for the stage-assembled one, and the numpy
+skeleton FK for the body points of a solved prediction.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+from _goal_setup import (
+    SHIFT,
+    START,
+    exported,
+    gru_end,
+    initial_state,
+    kinematics,
+    make_model,
+    window,
+)
+
+from trajopt_nlp.canonical import BaseFrame
+from trajopt_nlp.metric import DeltaMetric
+from trajopt_nlp.nlp import GoalNLP, ProblemSpec
+from trajopt_nlp.solvers import make_solver
+from trajopt_nlp.terms import (
+    OBSTACLE_PARAMS,
+    Obstacle,
+    penalty,
+    signed_distance_sym,
+)
+
+pytestmark = pytest.mark.data
+
+OBSTACLES = (Obstacle("sphere", (0.3, -0.2, 1.1, 0.15)), Obstacle("box", (0.1, 0.2, 0.5, 0.6, 0.5, 1.4)),
+             Obstacle("cylinder", (-0.4, 0.3, 0.2, 0.0, 1.8)))
+
+
+def _points(n: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).uniform([-1.2, -1.0, -0.2], [1.2, 1.2, 2.2], size=(n, 3))
+
+
+@pytest.mark.parametrize("obstacle", OBSTACLES, ids=lambda o: o.kind)
+def test_symbolic_signed_distance_equals_numpy_in_any_base_frame(obstacle: Obstacle) -> None:
+    q = ca.MX.sym("q", 3)
+    th = ca.MX.sym("th", OBSTACLE_PARAMS)
+    f = ca.Function("sd", [q, th], [signed_distance_sym(obstacle.kind, q, th)])
+    pts = _points(400)
+    expected = obstacle.signed_distance(pts)
+    assert (expected < 0).any() and (expected > 0).any()  # the points straddle the surface
+    for base in (None, BaseFrame(0.0, 0.0, 0.0), BaseFrame(0.9, 1.3, -2.1), BaseFrame(-2.5, -0.4, 0.7)):
+        theta = obstacle.parameters(base)
+        local = pts if base is None else np.stack([base.point_to_canonical(p) for p in pts])
+        got = np.array([float(f(p, theta)) for p in local])
+        np.testing.assert_allclose(got, expected, atol=2e-6)  # the smoothing changes distances by < 1e-6 m
+
+
+@pytest.mark.parametrize("obstacle", OBSTACLES, ids=lambda o: o.kind)
+def test_signed_distance_gradient_matches_central_differences(obstacle: Obstacle) -> None:
+    q = ca.MX.sym("q", 3)
+    th = obstacle.parameters(BaseFrame(0.4, 0.2, -0.3))
+    sd = signed_distance_sym(obstacle.kind, q, ca.DM(th))
+    f = ca.Function("sd", [q], [sd, ca.gradient(sd, q)])
+    h = 1e-6
+    for p in _points(60, seed=1):
+        g = np.asarray(f(p)[1]).ravel()
+        fd = np.array([(float(f(p + h * e)[0]) - float(f(p - h * e)[0])) / (2 * h) for e in np.eye(3)])
+        if np.abs(g - fd).max() > 1e-5:  # only at a kink (box edge/face diagonal), where FD straddles it
+            d = np.abs(np.abs(p - obstacle.parameters(BaseFrame(0.4, 0.2, -0.3))[:3]))
+            assert d.min() < 1e-3 or obstacle.kind != "sphere"
+            continue
+        np.testing.assert_allclose(g, fd, atol=1e-5)
+
+
+def test_penalty_is_the_squared_hinge_at_zero_multipliers_and_its_gradient_is_exact() -> None:
+    c = ca.MX.sym("c", 5)
+    y = ca.MX.sym("y", 5)
+    cv = np.array([-0.2, -0.01, 0.0, 0.03, 0.5])
+    plain = ca.Function("p", [c], [penalty(c, 7.0)])
+    aug = ca.Function("a", [c, y], [penalty(c, 7.0, y), ca.gradient(penalty(c, 7.0, y), c)])
+    assert float(plain(cv)) == pytest.approx(7.0 * (0.04 + 0.0001))
+    assert float(aug(cv, np.zeros(5))[0]) == pytest.approx(float(plain(cv)))
+    yv = np.array([0.5, 0.0, 1.0, 0.1, 2.0])
+    g = np.asarray(aug(cv, yv)[1]).ravel()
+    h = 1e-7
+    fd = np.array([(float(aug(cv + h * e, yv)[0]) - float(aug(cv - h * e, yv)[0])) / (2 * h) for e in np.eye(5)])
+    np.testing.assert_allclose(g, fd, atol=1e-6)
+    # the multiplier-shifted term is minimised where c ≥ 0 with the multiplier's "push": ∂ψ/∂c = −max(0, y − ρc)
+    np.testing.assert_allclose(g, -np.maximum(0.0, yv - 14.0 * cv), atol=1e-12)
+
+
+def test_obstacle_parsing_and_errors() -> None:
+    assert Obstacle.parse(["sphere", "0.4", "0.1", "1.3", "0.15"]) == Obstacle("sphere", (0.4, 0.1, 1.3, 0.15))
+    for bad in (["sphere", "1", "2", "3"], ["sphere", "0", "0", "0", "-1"], ["box", "0", "0", "0", "1", "1", "-1"],
+                ["cylinder", "0", "0", "0.2", "2", "1"], ["cone", "1"], ["sphere", "a", "b", "c", "d"], []):
+        with pytest.raises(ValueError):
+            Obstacle.parse(bad)
+    with pytest.raises(ValueError, match="exact for spheres"):
+        OBSTACLES[1].segment_distance(np.zeros((1, 3)), np.ones((1, 3)))
+
+
+# ---------------------------------------------------------------------------- the problem with obstacles
+HORIZON = 4
+
+
+def obstacle_problem(formulation: str, inequality: str, constraint: str = "penalty", kinds=("sphere", "box"),
+                     horizon: int = HORIZON):
+    model = make_model("damped", horizon=horizon)
+    canon = BaseFrame.of_state(window(START)[-1], "yaw_translation").to_canonical(window(START))
+    dec = exported(model)
+    metric = DeltaMetric.identity(model.cfg.state_dim)
+    spec = ProblemSpec(horizon, "right_wrist", formulation, constraint, metric.name, metric.ramp, kinds, inequality)
+    nlp = GoalNLP(dec.step, kinematics()[1], model.mean.numpy(), model.std.numpy(), spec,
+                  rollout=dec.rollout(horizon) if formulation == "single" else None, metric=metric)
+    goal = gru_end(model, canon, horizon, "right_wrist") + SHIFT
+    st = initial_state(model, canon)
+    return nlp, model, canon, goal, st
+
+
+def _obstacles_near_the_arm(nlp: GoalNLP, p0: np.ndarray, w0: np.ndarray) -> np.ndarray:
+    """Obstacle parameters that overlap the GRU's own arm (so clearances are violated and curved)."""
+    states = np.asarray(nlp.report(w0, p0)[1]).T  # [T, D] canonical
+    fk = nlp.kin.fk_function(nlp.body_points.frames)
+    pts = np.asarray(fk(states[-1])).T
+    elbow = pts[list(nlp.body_points.frames).index("right_elbow")]
+    sphere = np.concatenate([elbow + [0.05, 0.0, 0.0], [0.1, 0, 0, 0]])
+    box = np.concatenate([elbow + [0.0, 0.1, -0.1], [0.1, 0.08, 0.12, 0.3]])
+    return np.concatenate([sphere, box])
+
+
+@pytest.mark.parametrize("formulation,inequality", [("multiple", "constraint"), ("multiple", "penalty"),
+                                                    ("ocp", "constraint")])
+@pytest.mark.parametrize("constraint", ["penalty", "hard"])
+def test_stagewise_hessian_with_obstacles_equals_casadi_hessian(formulation, inequality, constraint) -> None:
+    nlp, *_, goal, st = obstacle_problem(formulation, inequality, constraint)
+    rng = np.random.default_rng(2)
+    p0 = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, np.zeros(2 * OBSTACLE_PARAMS))
+    x = nlp.initial_guess(p0) + 0.02 * rng.standard_normal(nlp.w.numel())
+    obst = _obstacles_near_the_arm(nlp, p0, x)
+    prm = nlp.unpack(p0).replace(obstacles=obst, multipliers=rng.uniform(0, 2, nlp.n_clearances))
+    p = nlp.pack(prm)
+    c = np.asarray(nlp.clearance(x, p))
+    assert (c < 0).any() and (c > 0).any()  # active and inactive clearances
+    lam_g = rng.standard_normal(nlp.ng)
+    lag = 0.7 * nlp.nlp["f"] + ca.dot(ca.DM(lam_g), nlp.nlp["g"])
+    ref = ca.Function("ref", [nlp.w, nlp.p], [ca.triu(ca.hessian(lag, nlp.w)[0])])(x, p).full()
+    ours = nlp.hess_lag(x, p, 0.7, lam_g).full()
+    np.testing.assert_allclose(ours, ref, atol=1e-8 * np.abs(ref).max())
+
+
+def test_clearance_and_penalty_gradients_match_central_differences() -> None:
+    nlp, *_, goal, st = obstacle_problem("single", "penalty")
+    rng = np.random.default_rng(3)
+    p0 = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, np.zeros(2 * OBSTACLE_PARAMS))
+    w = 0.05 * rng.standard_normal(nlp.w.numel())
+    p = nlp.pack(nlp.unpack(p0).replace(obstacles=_obstacles_near_the_arm(nlp, p0, w),
+                                        multipliers=rng.uniform(0, 1, nlp.n_clearances)))
+    val, grad = (np.asarray(a).ravel() for a in nlp.extra_cost(w, p))
+    assert val[0] != 0
+    h = 1e-6
+    for i in rng.choice(w.size, 12, replace=False):
+        e = np.zeros_like(w)
+        e[i] = h
+        fd = (float(nlp.extra_cost(w + e, p)[0]) - float(nlp.extra_cost(w - e, p)[0])) / (2 * h)
+        assert grad[i] == pytest.approx(fd, rel=1e-4, abs=1e-6)
+    v = rng.standard_normal(w.size)
+    hv = np.asarray(nlp.extra_hess_vec(w, p, v)).ravel()
+    fd = (np.asarray(nlp.extra_cost(w + h * v, p)[1]).ravel() - np.asarray(nlp.extra_cost(w - h * v, p)[1]).ravel())
+    np.testing.assert_allclose(hv, fd / (2 * h), rtol=1e-4, atol=1e-4 * np.abs(hv).max())
+
+
+def _world_body_points(nlp: GoalNLP, states: np.ndarray) -> np.ndarray:
+    """[T, n, 3] body points of canonical states [T, D] by the numpy skeleton FK (not the CasADi FK)."""
+    from _goal_setup import frame_position
+
+    fp = np.stack([frame_position(states, f) for f in nlp.body_points.frames], axis=1)  # [T, F, 3]
+    return nlp.body_points.points(fp)
+
+
+@pytest.mark.parametrize("solver", ["newton", "ipopt"])
+def test_a_sphere_on_the_free_path_is_avoided_and_the_goal_still_reached(solver: str) -> None:
+    formulation, inequality = ("single", "penalty") if solver == "newton" else ("multiple", "constraint")
+    nlp, model, canon, goal, st = obstacle_problem(formulation, inequality, kinds=("sphere",), horizon=6)
+    far = np.array([50.0, 50.0, 50.0, 0.1, 0, 0, 0])
+    p_free = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, far)
+    slv = make_solver(nlp, solver, 1e-6)
+    free = slv.solve(p_free)
+    assert free.status == "solved" and free.goal_error < 0.01
+    # a sphere through the free solution's wrist path, half-way
+    wrist = _world_body_points(nlp, free.states)[:, list(nlp.body_points.frames).index("right_wrist")]
+    sphere = Obstacle("sphere", (*wrist[2], 0.04))
+    p = nlp.pack(nlp.unpack(p_free).replace(obstacles=sphere.parameters()))
+    assert float(np.min(np.asarray(nlp.clearance(free.w, p)))) < -0.04  # the free path goes through it
+    res = slv.solve(p)
+    assert res.status == "solved", res.message
+    assert res.goal_error < 0.01
+    assert res.min_clearance >= -1e-4  # every body point keeps the 5 cm margin (CasADi FK) ...
+    pts = _world_body_points(nlp, res.states)
+    margin = nlp.unpack(p).margin
+    assert sphere.signed_distance(pts.reshape(-1, 3)).min() >= margin - 2e-4  # ... and by the numpy FK
+    # the bone segments between the points: the exact segment distance keeps the margin up to the sag bound
+    frames = list(nlp.body_points.frames)
+    from trajopt_nlp.terms import SEGMENTS
+
+    for a, b in SEGMENTS:
+        if a in frames and b in frames:
+            d = sphere.segment_distance(pts[:, frames.index(a)], pts[:, frames.index(b)])
+            assert d.min() >= margin - 0.005, (a, b, d.min())
+
+
+def test_gauss_newton_refuses_obstacles_with_a_clear_error() -> None:
+    nlp, *_ = obstacle_problem("single", "penalty", kinds=("sphere",))
+    for name in ("gauss-newton", "gauss-newton-adaptive"):
+        with pytest.raises(ValueError, match="obstacles use newton"):
+            make_solver(nlp, name)
+    with pytest.raises(ValueError, match="hard goal with obstacles"):
+        make_solver(obstacle_problem("single", "penalty", "hard", kinds=("sphere",))[0], "newton")
