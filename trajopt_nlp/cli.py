@@ -158,9 +158,21 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                    help="goal of the hand in world metres (default: the true wrist position 1 s later when the "
                         "file has it, else a hand-over point in front of the shoulder: 0.8 arm lengths ahead, "
                         "20 degrees up)")
+    p.add_argument("--goals", type=float, nargs="+", metavar="X Y Z", default=None,
+                   help="several candidate goals (three numbers each): predicts for each and infers which one the "
+                        "person reaches for (goal_probabilities in the JSON); the PNG shows the most probable")
+    p.add_argument("--tau", type=float, default=None,
+                   help="temperature of the goal posterior P ∝ exp(-V/τ) (default: chosen on the train actors)")
     p.add_argument("--no-goal", action="store_true", help="only the unconditioned GRU prediction")
+    p.add_argument("--obstacle", nargs="+", action="append", default=None, metavar="KIND",
+                   help="an obstacle every body point keeps --margin from, world metres: 'sphere X Y Z R', "
+                        "'box X0 Y0 Z0 X1 Y1 Z1' (axis-aligned corners) or 'cylinder X Y R Z0 Z1' (vertical); "
+                        "repeatable")
+    p.add_argument("--margin", type=float, default=None, help="obstacle margin in metres (default 0.05)")
     p.add_argument("--hand", choices=("right", "left"), default="right")
-    p.add_argument("--solver", default="gauss-newton")
+    p.add_argument("--solver", default=None,
+                   help="default: gauss-newton-adaptive; with obstacles newton (penalty, augmented Lagrangian); "
+                        "ipopt or fatrop take obstacles as hard constraints")
     p.add_argument("--lam", type=float, default=None, help="goal weight λ (default: the predictor's)")
     p.add_argument("--constraint", choices=("penalty", "hard"), default="penalty")
     p.add_argument("--metric", default=None,
@@ -210,8 +222,19 @@ def _run_predict(args: argparse.Namespace) -> int:
     skeleton = motion.skeleton
     truth = motion.states[k:k + steps] if k + steps <= len(motion) else None
     source = f"{name} frames {max(0, k - n_obs)}..{k - 1} at {fps:g} Hz"
+    from trajopt_nlp.terms import DEFAULT_MARGIN, Obstacle
+
+    obstacles = [Obstacle.parse(tokens) for tokens in (args.obstacle or [])]
+    margin = DEFAULT_MARGIN if args.margin is None else args.margin
+    goals = None
+    if args.goals is not None:
+        if args.goal is not None or args.no_goal:
+            raise ValueError("--goals replaces --goal (and needs goals): give one of --goal, --goals, --no-goal")
+        if len(args.goals) % 3 or not args.goals:
+            raise ValueError(f"--goals takes three numbers per goal (x y z), got {len(args.goals)} numbers")
+        goals = np.reshape(args.goals, (-1, 3))
     goal = None
-    if not args.no_goal:
+    if goals is None and not args.no_goal:
         if args.goal is not None:
             goal = np.asarray(args.goal, dtype=float)
         elif truth is not None:
@@ -219,11 +242,26 @@ def _run_predict(args: argparse.Namespace) -> int:
                                                                  else "left_wrist"][0]
         else:
             goal = pred.default_goal(observed, skeleton, args.hand)
-    result = pred.predict(observed, goal=goal, hand=args.hand, solver=args.solver, skeleton=skeleton,
-                          lam=DEFAULT_LAMBDA if args.lam is None else args.lam, constraint=args.constraint,
-                          horizon_s=args.horizon, metric=args.metric, ramp=args.ramp)
+    kw = dict(hand=args.hand, solver=args.solver, skeleton=skeleton,
+              lam=DEFAULT_LAMBDA if args.lam is None else args.lam, constraint=args.constraint,
+              horizon_s=args.horizon, metric=args.metric, ramp=args.ramp, obstacles=obstacles, margin=margin)
+    goal_set = None
+    if goals is not None:
+        from trajopt_nlp.goal_inference import DEFAULT_TAU, predict_goal_set
+
+        goal_set = predict_goal_set(pred, observed, goals, DEFAULT_TAU if args.tau is None else args.tau, **kw)
+        result = goal_set.best
+    else:
+        result = pred.predict(observed, goal=goal, **kw)
     print(f"observed: {source}")
+    if goal_set is not None:
+        print(goal_set.summary())
+        print("most probable goal:")
     print(result.summary())
+    if "obstacles" in result.extra:
+        ob = result.extra["obstacles"]
+        print(f"smallest obstacle distance: {ob['min_distance_m']:.4f} m (margin {ob['margin_m']:g} m; the "
+              f"unconditioned GRU's: {ob['gru_min_distance_m']:.4f} m)")
     from trajopt_nlp.plotting import plot_prediction, write_prediction_gif
 
     plot_prediction(skeleton, observed, result, truth, args.out)
@@ -233,7 +271,8 @@ def _run_predict(args: argparse.Namespace) -> int:
         print(f"wrote {args.gif}")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result.to_dict(), indent=1))
+        out = result.to_dict() if goal_set is None else goal_set.to_dict()
+        args.json.write_text(json.dumps(out, indent=1))
         print(f"wrote {args.json}")
     return 0 if result.status in ("solved", "unconditioned") else 1
 

@@ -51,7 +51,7 @@ DEFAULT_STOP = "practical"
 #: CasADi iterate 2 ms, so below ~16 windows one at a time is cheaper
 BATCH_MIN_ACTIVE = 16
 #: The solvers that take a stopping rule (the others stop at their first-order tolerance).
-STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "torch-gauss-newton")
+STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "torch-gauss-newton", "newton")
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
 MAX_BASE_SPEED = 2.0  # m/s
 #: :meth:`Predictor.default_goal`: how far in front of the shoulder (fraction of the arm's length) and how
@@ -100,7 +100,8 @@ class Prediction:
                 "cost": self.cost, "iterations": self.iterations, "wall_time_s": self.wall_time_s,
                 "times_s": self.times.tolist(), "states": arr(self.states), "gru_states": arr(self.gru_states),
                 "delta": arr(self.delta), "key_joints": {k: arr(v) for k, v in self.key_joints.items()},
-                "gru_key_joints": {k: arr(v) for k, v in self.gru_key_joints.items()}}
+                "gru_key_joints": {k: arr(v) for k, v in self.gru_key_joints.items()},
+                "obstacles": self.extra.get("obstacles")}
 
     def summary(self) -> str:
         lines = [f"status: {self.status}" + (f" ({self.message})" if self.message else "")]

@@ -307,9 +307,16 @@ class GaussNewton:
 
 
 class NewtonKrylov:
-    """Exact Newton with preconditioned CG (penalty), or an augmented Lagrangian around it (hard)."""
+    """Exact Newton with preconditioned CG (penalty), or an augmented Lagrangian around it (hard goal, or
+    obstacles). ``stop="practical"`` ends the obstacles' multiplier rounds once every clearance holds,
+    the hand is at the goal and no key joint moved more than :data:`KEY_JOINT_TOL` over a round (the
+    Gauss–Newton solvers' practical rule, applied per round); otherwise every solve is strict."""
 
-    def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 50, cg_iter: int = 20) -> None:
+    def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 50, cg_iter: int = 20,
+                 stop: str = "strict") -> None:
+        if stop not in STOPS:
+            raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
+        self.stop = stop
         if nlp.spec.formulation != "single":
             raise ValueError("newton works on the single-shooting formulation")
         if nlp.n_clearances and (nlp.spec.constraint == "hard" or nlp.spec.inequality != "penalty"):
@@ -395,28 +402,42 @@ class NewtonKrylov:
 
     def _solve_inequalities(self, p: np.ndarray, w: np.ndarray, t0: float) -> SolveResult:
         """Stage inequalities (obstacles) by an augmented Lagrangian around the inner Newton solver: after
-        each solve y ← max(0, y − ρ c), and ρ grows tenfold when the largest violation did not shrink
-        fourfold, until every clearance holds to :data:`INEQUALITY_TOL` and the inner solve converged
-        (:func:`trajopt_nlp.terms.penalty`); each round has ``max_iter`` iterations."""
+        each solve y ← max(0, y − ρ c), and ρ grows tenfold while the largest violation is above
+        :data:`INEQUALITY_TOL` and did not shrink fourfold (:func:`trajopt_nlp.terms.penalty`). The
+        inner solves start loose (‖∇‖∞ ≤ 1e-2) and tighten tenfold per round down to ``tol``, the usual
+        AL schedule: early rounds only need to place the multipliers. It has converged when every
+        clearance holds to :data:`INEQUALITY_TOL` and the last inner solve reached ``tol``; each round
+        has ``max_iter`` iterations."""
         nlp = self.nlp
         prm = nlp.unpack(p)
         weight = prm.penalty_weight
         y = np.zeros(nlp.n_clearances)
         total, term, msg, rounds, worst_prev = 0, Termination.MAX_ITER, "max_iter reached", 0, np.inf
+        key_prev = None
         for rounds in range(1, AL_ROUNDS + 1):  # noqa: B007 (reported after the loop)
             p_y = nlp.pack(prm.replace(multipliers=y, penalty_weight=weight))
-            w, inner, it, msg = self._inner(w, p_y, np.zeros(3), 2.0 * prm.lam, self.tol, self.max_iter)
+            omega = max(self.tol, 1e-2 * 0.1 ** (rounds - 1))
+            w, inner, it, msg = self._inner(w, p_y, np.zeros(3), 2.0 * prm.lam, omega, self.max_iter)
             total += it
             c = np.asarray(nlp.clearance(w, p)).ravel(order="F")
             worst = max(0.0, -float(c.min()))
             if inner is Termination.FAILED:
                 term = inner
                 break
-            if inner is Termination.CONVERGED and worst <= INEQUALITY_TOL:
+            if inner is Termination.CONVERGED and worst <= INEQUALITY_TOL and omega <= self.tol:
                 term, msg = Termination.CONVERGED, f"converged: clearances hold to {INEQUALITY_TOL:g} m"
                 break
+            if self.stop == "practical":
+                r, _, key, _ = nlp.iterate_numeric(w, p)
+                moved = np.inf if key_prev is None else float(np.max(np.linalg.norm(key - key_prev, axis=0)))
+                key_prev = key
+                if worst <= INEQUALITY_TOL and moved < KEY_JOINT_TOL and np.linalg.norm(r) <= GOAL_TOL:
+                    term = Termination.CONVERGED
+                    msg = (f"converged: clearances hold to {INEQUALITY_TOL:g} m, key joints moved < "
+                           f"{1e3 * KEY_JOINT_TOL:g} mm over a round, goal reached")
+                    break
             y = np.maximum(0.0, y - 2.0 * weight * c)
-            if worst > 0.25 * worst_prev:
+            if worst > INEQUALITY_TOL and worst > 0.25 * worst_prev:
                 weight *= 10.0
             worst_prev = worst
         res = _finish(nlp, "newton", w, p, term, total, t0, msg + f" ({rounds} multiplier rounds)")
