@@ -5,7 +5,7 @@ reads the shared data goes through :func:`_data.require_data` (skip locally, fai
 
 The models are untrained (random weights) but realistic in every other way: 62-DOF HDM05 states,
 24 Hz, a canonical base frame, and normalisation / output scale computed from the canonical
-windows of a real clip, exactly as ``training/train.py`` does. Also here: the goal-cost oracle
+windows of a real clip, exactly as ``trajopt_nlp/training.py`` does. Also here: the goal-cost oracle
 written in plain torch (``model.decode`` + :class:`TorchSkeletonFK`), independent of the CasADi
 export and of the Pinocchio-derived symbolic kinematics.
 """
@@ -63,7 +63,7 @@ def window(start: int = START, n: int = N_OBS) -> np.ndarray:
 
 @cache
 def normalisation(horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mean, std and per-DOF output scale of canonical windows of :data:`NORM_CLIPS` (as training/train.py)."""
+    """Mean, std and per-DOF output scale of canonical windows of :data:`NORM_CLIPS` (as trajopt_nlp/training.py)."""
     length = N_OBS + horizon
     windows = []
     for rel in NORM_CLIPS:

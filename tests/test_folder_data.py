@@ -17,7 +17,6 @@ import numpy as np
 import pytest
 from _data import require_data
 
-from training.train import resolve_device
 from trajopt_nlp.checkpoint import load_checkpoint
 from trajopt_nlp.cli import main
 from trajopt_nlp.data import Skeleton, load_motion
@@ -40,6 +39,7 @@ from trajopt_nlp.reaching import (
     reaches,
     speed_reaches,
 )
+from trajopt_nlp.training import resolve_device
 
 # ----------------------------------------------------------------------------- BVH files for the tests
 

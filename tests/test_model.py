@@ -155,7 +155,7 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path):
 
 def test_tiny_training_run_loss_goes_down(tmp_path):
     root = require_data("hdm05")
-    from training.train import TrainConfig, train
+    from trajopt_nlp.training import TrainConfig, train
 
     cfg = TrainConfig(data=str(root), actors=("bd",), classes=("grabHighR",), hidden_size=32, max_iters=240,
                       eval_every=80, patience=10, seed=1, observed_frames=12, predicted_frames=6)

@@ -19,8 +19,11 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-#: What the build reads (pyproject.toml lists the packages; README.md is the long description).
+#: What the build reads (pyproject.toml lists the packages; README.md is the long description), plus the
+#: source tree's training/ and benchmarks/ script folders, which must stay out of the wheel.
 BUILD_INPUTS = ("pyproject.toml", "README.md", "trajopt_nlp", "models", "training", "benchmarks")
+#: Top-level names the wheel may install (generic ones like ``training`` would clash in site-packages).
+TOP_LEVEL = {"trajopt_nlp"}
 IGNORE = shutil.ignore_patterns("__pycache__", "*.pyc", "*.egg-info", "build", "dist")
 
 
@@ -59,6 +62,8 @@ def test_wheel_ships_model_demo_and_every_module(wheel: Path) -> None:
     missing = sorted(source - names)
     assert not missing, f"modules not in the wheel (add their package to pyproject.toml): {missing}"
     assert not any(n.startswith(("tests/", "models/")) for n in names)
+    top = {n.split("/", 1)[0] for n in names if not n.split("/", 1)[0].endswith((".dist-info", ".data"))}
+    assert top == TOP_LEVEL, f"the wheel installs other top-level packages: {sorted(top - TOP_LEVEL)}"
 
 
 def test_installed_wheel_predicts_from_an_empty_folder(wheel: Path, tmp_path: Path) -> None:

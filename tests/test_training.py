@@ -7,13 +7,13 @@ import pytest
 import torch
 from _data import require_data
 
-from training.train import TrainConfig, position_mse, step_weights, train, weighted_loss
 from trajopt_nlp.checkpoint import load_checkpoint
 from trajopt_nlp.dataset import hdm05_clips, load_resampled
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
 from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
 from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
 from trajopt_nlp.model import GRUConfig, MotionGRU, wrapped_mse
+from trajopt_nlp.training import TrainConfig, position_mse, step_weights, train, weighted_loss
 
 
 def _windows(seed: int = 0, n: int = 40, t: int = 10, d: int = 8) -> tuple[np.ndarray, np.ndarray]:

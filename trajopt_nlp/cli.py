@@ -88,13 +88,13 @@ def _run_show(args: argparse.Namespace) -> int:
 
 
 def _add_train(p: argparse.ArgumentParser) -> None:
-    from training.train import build_parser as train_parser
+    from trajopt_nlp.training import build_parser as train_parser
 
     train_parser(p)
 
 
 def _run_train(args: argparse.Namespace) -> int:
-    from training.train import run
+    from trajopt_nlp.training import run
 
     return run(args)
 
@@ -242,13 +242,13 @@ def _run_predict(args: argparse.Namespace) -> int:
 
 
 def _add_bench(p: argparse.ArgumentParser) -> None:
-    from benchmarks.bench_solvers import add_arguments
+    from trajopt_nlp.benchmark import add_arguments
 
     add_arguments(p)
 
 
 def _run_bench(args: argparse.Namespace) -> int:
-    from benchmarks.bench_solvers import run
+    from trajopt_nlp.benchmark import run
 
     return run(args)
 

@@ -3,7 +3,7 @@
 * the process-noise covariance Σ of the δ metric (:func:`trajopt_nlp.metric.estimate_process_noise`);
 * the DOF ranges and speeds of the plausibility measures (:class:`trajopt_nlp.plausibility.PlausibilityStats`).
 
-``training/train.py`` computes both at the end of training. For a checkpoint without them,
+:func:`trajopt_nlp.training.train` computes both at the end of training. For a checkpoint without them,
 ``python -m trajopt_nlp.stats MODEL --out NEW_MODEL`` adds them from the checkpoint's own training
 clips (``info["train_clips"]``), so nothing is re-trained and the weights are unchanged.
 """

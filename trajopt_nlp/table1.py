@@ -29,7 +29,7 @@ from trajopt_nlp.evaluate import evaluate_reaching, markdown_reaching, model_cli
 LAMBDA_GRID = (10.0, 100.0, 1000.0, 10000.0, 100000.0)
 METRIC_GRID = ("identity", "diagonal", "learned")
 RAMP_GRID = (0.0, 0.25, 0.5, 1.0, 2.0)
-ABLATION_SOLVERS = ("gauss-newton", "newton", "scipy-lbfgsb")  # the exact-Hessian ones: benchmarks/bench_solvers.py
+ABLATION_SOLVERS = ("gauss-newton", "newton", "scipy-lbfgsb")  # the exact-Hessian ones: trajopt_nlp/benchmark.py
 #: A configuration may exceed the GRU's out-of-range fraction by at most this (issue: plausible poses).
 PLAUSIBILITY_SLACK = 0.02
 
