@@ -6,12 +6,17 @@ FK), V+∇V, the 3 x T*D Jacobian of A s_T (what Gauss-Newton needs) and one Hes
 for every variant and for torch in the same run; plus export/build time and the matvec FLOPs of
 one forward sweep (2 * multiply-adds). The machine is noisy: compare ratios within one run.
 
-    python benchmarks/bench_export.py --hidden 64 128 256 --steps 24 --repeats 20
+    python -m benchmarks.bench_export --hidden 64 128 256 --steps 24 --repeats 20
 """
 
 from __future__ import annotations
 
 import os
+import sys
+from pathlib import Path
+
+if __package__ in (None, ""):  # run as a file: import the library of this source tree, not another install
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 for _v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS"):
     os.environ.setdefault(_v, "1")
@@ -23,7 +28,6 @@ import statistics  # noqa: E402
 import tempfile  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import casadi as ca  # noqa: E402
 import numpy as np  # noqa: E402

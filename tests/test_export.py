@@ -165,7 +165,7 @@ def test_jacobian_matches_torch(variant: str, num_layers: int) -> None:
     assert np.abs(J - Jt.numpy()).max() <= 1e-8 * max(1.0, np.abs(J).max())
 
 
-@pytest.mark.parametrize("variant", ["mx", "sx", "blas", "kernel"])
+@pytest.mark.parametrize("variant", VARIANTS)
 def test_gauss_newton_jacobian_and_gradient(variant: str) -> None:
     """J = d(A s_T)/dδ (3 reverse directions: the cached mat-mat path) and ∇V vs torch."""
     m, g = make_model(2), exported(variant, 2)
@@ -274,10 +274,12 @@ def test_api_and_default() -> None:
     R = g.rollout(T)
     assert R.name_in() == ["h0", "x0_n", "delta_n"] and R.size_out(0) == (D, T)
     assert g.rollout(T) is R
-    with pytest.raises(ValueError):
-        export_decoder(make_model(1), "nope")
-    with pytest.raises(ValueError):
-        exported("sx", 1).rollout(T, "inline")
+    assert VARIANTS == ("mx", "blas", "kernel")  # "sx" and "jit" never won (benchmarks/results/export.md)
+    for gone in ("nope", "sx", "jit"):
+        with pytest.raises(ValueError, match="variant must be one of"):
+            export_decoder(make_model(1), gone)
+    with pytest.raises(ValueError, match="unroll must be"):
+        exported("mx", 1).rollout(T, "unrolled")
     mx_inline = np.array(exported("mx", 1).rollout(T, "inline")(*point(1)))
     assert np.abs(mx_inline - np.array(exported("mx", 1).rollout(T)(*point(1)))).max() <= 1e-12
 

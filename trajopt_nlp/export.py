@@ -17,10 +17,8 @@ The decoder of :class:`~trajopt_nlp.model.MotionGRU` (``model.cells``, ``model.o
 Variants (all exact: same equations, derivatives are CasADi AD or the exact adjoint of a
 constant linear map; they differ only in how the dense mat-vecs and their derivatives run):
 
-* ``"mx"``: MX graph, ``ca.DM`` weights, CasADi's reference dense product, ``mapaccum``.
-* ``"sx"``: the same step ``expand()``-ed to SX (scalar VM), ``mapaccum``.
-* ``"jit"``: the MX step C-generated and compiled (``"jit"``, compiler ``"shell"``, gcc
-  ``-O3 -march=native``), derivatives too (``der_options``), ``mapaccum``.
+* ``"mx"``: MX graph, ``ca.DM`` weights, CasADi's reference dense product, ``mapaccum`` (the
+  plain-CasADi reference the other two are tested against).
 * ``"blas"``: every ``W @ X`` is a call to a small Function using the BLASFEO kernel
   (``ca.mtimes(..., "blasfeo")``) whose forward/reverse derivatives, for 1..8 directions, are
   pre-seeded in its ``cache`` as the same kind of Function for ``W`` / ``Wᵀ`` applied to all
@@ -32,31 +30,36 @@ constant linear map; they differ only in how the dense mat-vecs and their deriva
   compiled once per model with gcc ``-O3 -march=native`` (cached on disk by content hash), loaded
   with ``ca.external``. Falls back to ``"blas"`` with a warning when no C compiler works.
 
-Measured (benchmarks/bench_export.py, D=62, T=24, 1 layer, float64, one thread, medians on this
-noisy 2-core machine; full table in benchmarks/results/export.md). V+∇V in ms, torch autograd in
-the same run in brackets:
+Measured (``python -m benchmarks.bench_export``, D=62, T=24, 1 layer, float64, one thread, medians
+on this noisy 2-core machine, where ratios move by up to 2x between runs; full table in
+benchmarks/results/export.md). V+∇V in ms, torch autograd in the same run in brackets:
 
-    H     mx     sx    jit   blas  kernel   (torch)   kernel: J(3xN)  Hv   GFLOP/s fwd
-    64   4.8   28.2    4.0    2.1    1.1    (14.6)            1.2    2.4   2.6
-    128 15.9   83.8   13.3    5.0    2.0    (15.7)            2.2    4.5   4.6
-    256  263    268    127   16.6    5.6    (26.2)            6.4   12.3   6.0
-    512    -      -      -    150   19.1    (89.8)           21.0   43.6   (separate run)
+    H     mx   blas  kernel   (torch)   kernel: J(3xN)  Hv   GFLOP/s fwd
+    64   3.8    1.3    0.54   (11.4)            0.60   1.3   5.8
+    128 12.8    3.1    1.2     (7.8)            1.2    2.8   8.6
+    256 64.3   27.6    6.7    (25.8)            6.5   15.8   5.5
+    512    -    150   19.1    (89.8)           21.0   43.6   (an earlier, separate run)
 
-Why: CasADi's reference dense product runs at 0.2-1.2 GFLOP/s (0.24 at H=256), its reverse
-mode transposes the constant on every call, and ``mapaccum``'s reverse re-runs each step's
-forward; "sx" pays one VM instruction per multiply-add; "jit" (MX codegen) only speeds up the
-forward (the generated ``casadi_mtimes_dense`` loop is strided). SX + jit was tried and dropped:
-18 s + 120 s of gcc at H=64 for no gain over "mx". Inline unrolling vs ``mapaccum`` for "kernel":
-V+∇V 5.6 vs 6.8 ms, Hv 12.3 vs 24.3 ms at H=256. Hence the default "kernel": 5-13x faster than
-torch for V+∇V, 3-13x for the Gauss-Newton Jacobian and 12-49x for Hessian-vector products.
+Why: CasADi's reference dense product runs at 1.3-2 GFLOP/s here (numpy's OpenBLAS at ~13), its
+reverse mode transposes the constant on every call, and ``mapaccum``'s reverse re-runs each step's
+forward. Inline unrolling vs ``mapaccum`` for "kernel": V+∇V 6.7 vs 6.9 ms, Hv 15.8 vs 22.9 ms at
+H=256. Hence the default "kernel": 4-21x faster than torch for V+∇V, 2-16x for the Gauss-Newton
+Jacobian and 9-69x for Hessian-vector products.
+
+Dropped after measuring (the same benchmark, before they were removed): ``expand()``-ing the step to
+SX (one VM instruction per multiply-add: 1.9-10x slower than torch for V+∇V, last or next to last on
+every measure), CasADi's MX ``jit`` of the step and its derivatives (gcc on the generated code: 7-74 %
+faster than "mx", but 1.03-20x slower than "blas" and 1.9-45x slower than "kernel" on every measure,
+with the longest builds), and SX + jit (18 s + 120 s of gcc at H=64 for no gain over "mx"). Neither
+was the fastest on any measure at any hidden size.
 
 Trade-offs of "kernel": needs a C compiler at export time (~1 s per model with the weights
 embedded by ``.incbin``, C literals as fallback; cached on disk by content hash, see
 ``$TRAJOPT_NLP_CACHE``); the step cannot be ``expand()``-ed to SX or code-generated as a whole
 (externals). Derivative requests beyond the cached ones (more than 8 reverse directions at once,
 third order) take the exact but slow ``custom_jacobian`` route. "blas" needs nothing extra and is
-the fallback; it is 2-3x slower than "kernel" (the BLASFEO product in casadi's build runs at
-~2 GFLOP/s here, the generated kernel at 6-8; numpy's OpenBLAS at ~13).
+the fallback; it is 2-4x slower than "kernel" (the BLASFEO product in casadi's build runs at
+1.3-3.4 GFLOP/s here, the generated kernel at 5.5-8.6; numpy's OpenBLAS at ~13).
 """
 
 from __future__ import annotations
@@ -80,10 +83,10 @@ import torch
 
 from trajopt_nlp.model import MotionGRU
 
-VARIANTS = ("mx", "sx", "jit", "blas", "kernel")
+VARIANTS = ("mx", "blas", "kernel")
 DEFAULT_VARIANT = "kernel"
 CACHED_DIRECTIONS = 8  # forward/reverse direction counts 1..8 get dedicated (mat-mat) derivatives
-JIT_FLAGS = ("-O3", "-march=native")
+KERNEL_FLAGS = ("-O3", "-march=native")
 
 Num = np.ndarray | ca.DM | ca.MX | ca.SX
 
@@ -212,7 +215,7 @@ class _C:
 
     @classmethod
     def build(cls, source: str, blobs: dict[str, bytes] | None = None,
-              flags: tuple[str, ...] = JIT_FLAGS) -> Path:
+              flags: tuple[str, ...] = KERNEL_FLAGS) -> Path:
         """Compile ``source`` (``@DIR@`` = a folder holding ``blobs``) to a shared library, cached."""
         cc = cls.compiler()
         if cc is None:
@@ -434,38 +437,23 @@ class CasadiGRU:
         dms = {k: ca.DM(w) for k, w in self.weights.matrices().items()}
         return lambda key, v: ca.mtimes(dms[key], v)
 
-    def _jit_opts(self) -> dict:
-        jopts = {"compiler": _C.compiler() or "gcc", "flags": list(JIT_FLAGS), "verbose": False,
-                 "directory": tempfile.gettempdir() + os.sep}
-        return {"jit": True, "compiler": "shell", "jit_options": jopts}
-
     def _make_step(self) -> ca.Function:
         D, LH = self.state_dim, self.weights.carry_size
         x, h = ca.MX.sym("x_n", D), ca.MX.sym("h", LH)
         xn, hn = _gru_step_expr(self.weights, x, h, self._matvec())
-        step = ca.Function("gru_step", [x, h], [xn, hn], ["x_n", "h"], ["x_next_n", "h_next"])
-        if self.variant == "sx":
-            step = step.expand()
-        elif self.variant == "jit":
-            opts = self._jit_opts()
-            opts["der_options"] = self._jit_opts()
-            step = ca.Function("gru_step_jit", [x, h], [xn, hn], ["x_n", "h"], ["x_next_n", "h_next"], opts)
-        return step
+        return ca.Function("gru_step", [x, h], [xn, hn], ["x_n", "h"], ["x_next_n", "h_next"])
 
     def rollout(self, steps: int, unroll: str | None = None) -> ca.Function:
         """``(h0 [L*H], x0_n [D], delta_n [D x T]) -> S_n [D x T]``, with ``x̃_k = x_next + δ_k`` fed back.
 
-        ``unroll``: ``"mapaccum"`` (T calls of the step Function) or ``"inline"`` (the step's
-        expression repeated, for "mx"/"blas"/"kernel"; default for "blas"/"kernel", whose per-step
-        graph is ~30 nodes).
+        ``unroll``: ``"mapaccum"`` (T calls of the step Function; default for "mx") or ``"inline"``
+        (the step's expression repeated; default for "blas"/"kernel", whose per-step graph is ~30 nodes).
         """
         if steps < 1:
             raise ValueError("steps must be >= 1")
         unroll = unroll or ("inline" if self._maps is not None else "mapaccum")
         if unroll not in ("inline", "mapaccum"):
             raise ValueError(f"unroll must be 'inline' or 'mapaccum', got {unroll!r}")
-        if unroll == "inline" and self.variant in ("sx", "jit"):
-            raise ValueError(f"variant {self.variant!r} is a compiled step Function: use unroll='mapaccum'")
         if (steps, unroll) in self._rollouts:
             return self._rollouts[(steps, unroll)]
         D, LH = self.state_dim, self.weights.carry_size
