@@ -386,3 +386,43 @@ def test_reach_windows_of_a_clip_whose_fps_is_no_multiple_of_the_models(folder: 
         np.testing.assert_allclose(w.goal, semantic_positions(m24.skeleton, m24.states[k][None],
                                                               ("right_wrist",))[0, 0])
         assert w.n_pred == 24 and w.n_obs == 24 and w.phase == 0
+
+
+def _same_statistics(a, b) -> None:
+    """Two checkpoints carry the same δ-metric noise and plausibility statistics (up to float64 rounding)."""
+    assert (a.noise.n_samples, a.noise.steps, a.stats.n_frames) == (b.noise.n_samples, b.noise.steps, b.stats.n_frames)
+    np.testing.assert_allclose(a.noise.cov, b.noise.cov, rtol=1e-9, atol=1e-12)
+    assert a.noise.shrinkage == pytest.approx(b.noise.shrinkage, rel=1e-9, abs=1e-12)
+    for k in ("dofs", "lo", "hi", "speed"):
+        np.testing.assert_allclose(getattr(a.stats, k), getattr(b.stats, k), rtol=1e-12, atol=0)
+
+
+def test_stats_recomputes_a_folder_models_statistics_from_its_train_files(folder: Path, trained: Path,
+                                                                           tmp_path: Path) -> None:
+    """``python -m trajopt_nlp.stats`` on a model trained on a folder (BVH files with no HDM05 names) finds
+    its clips through ``info["train_files"]`` and reproduces the statistics training stored; after the
+    folder moved, ``--data`` finds each file by its path inside it."""
+    import shutil
+
+    from trajopt_nlp.checkpoint import save_checkpoint
+    from trajopt_nlp.stats import main as stats_main
+
+    ck = load_checkpoint(trained)
+    assert stats_main([str(trained), "--out", str(tmp_path / "again.pt")]) == 0
+    _same_statistics(load_checkpoint(tmp_path / "again.pt"), ck)
+
+    # the data folder moved: the stored paths point nowhere, the copy holds the same files
+    moved = tmp_path / "elsewhere" / "mocap"
+    shutil.copytree(folder, moved)
+    old_root = str(folder.resolve())
+    info = dict(ck.info, train_files=[f.replace(old_root, "/nonexistent/old/mocap") for f in ck.info["train_files"]])
+    stale = save_checkpoint(tmp_path / "stale.pt", ck.model, ck.skeleton, info)  # no statistics
+    with pytest.raises(SystemExit, match=r"3 of the checkpoint's 3 training files are missing.*pass --data"):
+        stats_main([str(stale), "--out", str(tmp_path / "never.pt")])
+    assert stats_main([str(stale), "--out", str(tmp_path / "moved.pt"), "--data", str(moved)]) == 0
+    _same_statistics(load_checkpoint(tmp_path / "moved.pt"), ck)
+    # a folder that lacks one of them is refused, naming the file
+    (moved / "train" / "sub" / "d.bvh").unlink()
+    with pytest.raises(SystemExit, match=r"1 of the checkpoint's 3 training files are missing \(nor below .*d\.bvh"):
+        stats_main([str(stale), "--out", str(tmp_path / "never.pt"), "--data", str(moved)])
+    assert not (tmp_path / "never.pt").exists()

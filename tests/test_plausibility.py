@@ -54,3 +54,32 @@ def test_bad_statistics_raise() -> None:
         PlausibilityStats(np.array([12]), np.array([0.0]), np.array([1.0]), np.array([1.0]), 9, 1)
     with pytest.raises(ValueError):
         PlausibilityStats.from_motions([])
+
+
+def test_stats_main_finds_an_older_checkpoints_hdm05_clips_by_name(tmp_path) -> None:
+    """A checkpoint with only HDM05 file names (``train_clips``, no ``train_files``; as the shipped model)
+    gets its statistics from those clips in the actor folders: the same as computing them on the clips."""
+    from _data import require_data
+
+    from trajopt_nlp.checkpoint import load_checkpoint, save_checkpoint
+    from trajopt_nlp.dataset import hdm05_clips, load_resampled
+    from trajopt_nlp.stats import main as stats_main
+    from trajopt_nlp.stats import training_statistics
+
+    root = require_data("hdm05")
+    clips = hdm05_clips(root, ("bk",), ("lieDownFloor",))[:1] + hdm05_clips(root, ("dg",), ("depositFloorR",))[:1]
+    assert len(clips) == 2 and clips[0].actor != clips[1].actor
+    ck = load_checkpoint()
+    info = {k: v for k, v in ck.info.items() if k != "train_files"}
+    old = save_checkpoint(tmp_path / "old.pt", ck.model, ck.skeleton,
+                          dict(info, train_clips=[c.path.name for c in clips]))
+    assert stats_main([str(old), "--out", str(tmp_path / "new.pt"), "--data", str(root)]) == 0
+    new = load_checkpoint(tmp_path / "new.pt")
+    noise, stats = training_statistics(ck.model, load_resampled(clips, ck.fps, phases=True))
+    np.testing.assert_allclose(new.noise.cov, noise.cov, rtol=1e-9, atol=1e-12)
+    assert new.noise.n_samples == noise.n_samples and new.stats.n_frames == stats.n_frames
+    np.testing.assert_array_equal(new.stats.hi, stats.hi)
+    # names that are no HDM05 clips cannot be looked up without train_files
+    odd = save_checkpoint(tmp_path / "odd.pt", ck.model, ck.skeleton, dict(info, train_clips=["walk.bvh"]))
+    with pytest.raises(SystemExit, match=r"no HDM05 clip names \(e.g. walk.bvh\)"):
+        stats_main([str(odd), "--out", str(tmp_path / "never.pt")])
