@@ -121,6 +121,9 @@ def _add_evaluate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--solver", default=None, help="reaching only: solver for the 'ours' row")
     p.add_argument("--no-ablations", action="store_true",
                    help="reaching only: just the main rows (zerovel, constvel, gru, ours, interp, minjerk)")
+    p.add_argument("--goal-inference", action="store_true",
+                   help="reaching only: also infer each window's goal among it and 3 distractors rotated by "
+                        "+-60 and 180 degrees about the body's vertical axis (goal_inference in the JSON)")
 
 
 def _run_evaluate(args: argparse.Namespace) -> int:

@@ -341,4 +341,8 @@ def markdown_reaching(res: dict, title: str) -> str:
             lines.append(f"| {row} | {v['out_of_range_frac']:.3f} | {v['max_speed_ratio']:.2f} | "
                          f"{v['median_max_speed_ratio']:.2f} |")
         lines.append("")
+    if "goal_inference" in res:
+        from trajopt_nlp.goal_inference import markdown_goal_inference
+
+        lines.append(markdown_goal_inference(res["goal_inference"], "Goal inference").replace("# Goal", "## Goal", 1))
     return "\n".join(lines)

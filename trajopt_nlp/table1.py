@@ -122,11 +122,14 @@ def select_goal_config(pred, data_root, metrics=METRIC_GRID, ramps=RAMP_GRID, la
 
 def reaching_table(ck: Checkpoint, data_root, lam: float | None = None, solver: str = "gauss-newton-adaptive",
                    ablations: bool = True, figure: Path | None = None, reach_list: list | None = None,
-                   protocol: str | None = None, figure_title: str | None = None) -> dict:
+                   protocol: str | None = None, figure_title: str | None = None, goal_inference: bool = False,
+                   hand: str = "right") -> dict:
     """All rows of the reaching table (and optionally the Figure 3 PNG).
 
     ``reach_list``: the reaches to make windows of (default: the HDM05 test actors' reaches);
-    ``protocol``: how they were found (default: the HDM05 rule's text).
+    ``protocol``: how they were found (default: the HDM05 rule's text). ``goal_inference`` adds
+    ``res["goal_inference"]``: top-1 over the true goal and 3 rotated distractors per window, and the
+    GRU-only nearest-goal baseline (:mod:`trajopt_nlp.goal_inference`).
     """
     from trajopt_nlp.predictor import DEFAULT_LAMBDA, DEFAULT_RAMP, Predictor
     from trajopt_nlp.reaching import reaching_windows
@@ -160,6 +163,10 @@ def reaching_table(ck: Checkpoint, data_root, lam: float | None = None, solver: 
     res["ours"] = {"solver": solver, "lambda": lam, "metric": metric, "ramp": ramp, "per_window": log,
                    "failures": sum(r["status"] != "solved" for r in log),
                    "median_ms": float(np.median([r["ms"] for r in log]))}
+    if goal_inference:
+        from trajopt_nlp.goal_inference import DEFAULT_TAU, summarise, window_costs
+
+        res["goal_inference"] = summarise(window_costs(pred, wins, hand, solver=solver, lam=lam), DEFAULT_TAU)
     res["seconds"] = time.perf_counter() - t0
     if figure is not None:
         from trajopt_nlp.figures import example_from_window, plot_reaching_examples
@@ -196,6 +203,7 @@ def run_reaching(args: argparse.Namespace) -> int:
     hand = getattr(args, "hand", "right")
     test_files = getattr(args, "test_files", None)
     ablations = not getattr(args, "no_ablations", False)
+    goal_inf = bool(getattr(args, "goal_inference", False))
     if test_files:
         clips = test_clips(data, test_files)
         check_disjoint(clips, model_clips(ck), "training or validation")
@@ -207,13 +215,15 @@ def run_reaching(args: argparse.Namespace) -> int:
                              f"(a speed peak of at least {PEAK_SPEED:g} m/s followed by a stop below {STOP_SPEED:g} "
                              f"m/s for {STOP_HOLD_S:g} s)")
         res = reaching_table(ck, data, solver=solver, figure=args.figure, reach_list=reach_list,
-                             protocol=SPEED_PROTOCOL, ablations=ablations, figure_title=f"{hand}-hand test reaches")
+                             protocol=SPEED_PROTOCOL, ablations=ablations, figure_title=f"{hand}-hand test reaches",
+                             goal_inference=goal_inf, hand=hand)
         title = f"Table I on {data}: {hand}-hand reaches of {len(clips)} test files (general arrival rule)"
     else:
         if hand != "right":
             raise ValueError("HDM05's reaching set is right-hand reaches (grabHighR, depositFloorR); for left-hand "
                              "reaches give --data DIR --test-files GLOB (general arrival rule)")
-        res = reaching_table(ck, data, solver=solver, figure=args.figure, ablations=ablations)
+        res = reaching_table(ck, data, solver=solver, figure=args.figure, ablations=ablations,
+                             goal_inference=goal_inf)
         title = "Table I on HDM05: right-hand reaches of the test actors (mm, tr)"
     write_results(res, args.json, args.markdown, title)
     print(markdown_reaching(res, title))
