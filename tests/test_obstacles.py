@@ -218,3 +218,94 @@ def test_gauss_newton_refuses_obstacles_with_a_clear_error() -> None:
             make_solver(nlp, name)
     with pytest.raises(ValueError, match="hard goal with obstacles"):
         make_solver(obstacle_problem("single", "penalty", "hard", kinds=("sphere",))[0], "newton")
+
+
+# ---------------------------------------------------------------------------- joint limits
+def test_joint_limits_come_from_the_asf_where_it_has_them_else_the_training_range() -> None:
+    from _goal_setup import clip_states, skeleton
+
+    from trajopt_nlp.data import Motion
+    from trajopt_nlp.plausibility import PlausibilityStats
+    from trajopt_nlp.terms import LIMIT_SLACK, JointLimits
+
+    sk = skeleton()
+    stats = PlausibilityStats.from_motions([Motion(sk, 24.0, clip_states(), "clip")])
+    lim = JointLimits.of(sk, stats)
+    layout = sk.layout()
+    for j, lo, hi, src in zip(lim.dofs, lim.lower, lim.upper, lim.source, strict=True):
+        assert j >= 6  # joints only, never the base
+        bone = next(b for b in sk.bones
+                    if b.dofs and layout.block(b.name).slice.start <= j < layout.block(b.name).slice.stop)
+        if src == "asf":
+            assert len(bone.dofs) < 3
+            dof = bone.dofs[j - layout.block(bone.name).slice.start]
+            assert (lo, hi) == pytest.approx(bone.limits[dof])
+        else:
+            k = list(stats.dofs).index(j)
+            width = stats.hi[k] - stats.lo[k]
+            assert lo == pytest.approx(stats.lo[k] - LIMIT_SLACK * width)
+            assert hi == pytest.approx(stats.hi[k] + LIMIT_SLACK * width)
+    assert "asf" in lim.source and "training" in lim.source  # HDM05's ASF limits its 1- and 2-DOF bones
+    # the box is widened to contain an observed pose outside it, and violation measures the excess
+    s = clip_states()[0].copy()
+    s[list(lim.dofs)] = 0.5 * (lim.lower + lim.upper)  # inside, then one DOF 0.3 beyond its upper limit
+    s[lim.dofs[0]] = lim.upper[0] + 0.3
+    lo, hi = lim.around(s)
+    assert hi[0] == pytest.approx(lim.upper[0] + 0.3) and np.all(lo <= lim.lower)
+    assert lim.violation(s[None]) == pytest.approx(0.3) and lim.violation(s[None], lo, hi) == 0.0
+
+
+@pytest.mark.parametrize("formulation,inequality", [("multiple", "constraint"), ("multiple", "penalty"),
+                                                    ("ocp", "constraint")])
+def test_stagewise_hessian_with_obstacles_and_limits_equals_casadi_hessian(formulation, inequality) -> None:
+    model = make_model("damped", horizon=HORIZON)
+    canon = BaseFrame.of_state(window(START)[-1], "yaw_translation").to_canonical(window(START))
+    dec = exported(model)
+    metric = DeltaMetric.identity(model.cfg.state_dim)
+    dofs = (8, 9, 20, 33, 40)
+    spec = ProblemSpec(HORIZON, "right_wrist", formulation, "penalty", metric.name, metric.ramp, ("sphere",),
+                       inequality, dofs)
+    nlp = GoalNLP(dec.step, kinematics()[1], model.mean.numpy(), model.std.numpy(), spec, metric=metric)
+    st = initial_state(model, canon)
+    rng = np.random.default_rng(5)
+    p0 = nlp.parameters(st.h0, st.x0_n, gru_end(model, canon, HORIZON, "right_wrist") + SHIFT, 1000.0, st.offset_n,
+                        np.array([0.0, 0.0, 1.0, 0.1, 0, 0, 0]), limits=(np.zeros(5), np.zeros(5)))
+    x = nlp.initial_guess(p0) + 0.02 * rng.standard_normal(nlp.w.numel())
+    states = np.asarray(nlp.report(x, p0)[1]).T
+    v = states[:, list(dofs)]
+    lower, upper = v.mean(0) - 0.3 * v.std(0), v.mean(0) + 0.3 * v.std(0)  # some steps outside, some inside
+    p = nlp.pack(nlp.unpack(p0).replace(limits_lower=lower, limits_upper=upper,
+                                        multipliers=rng.uniform(0, 2, nlp.n_clearances)))
+    c = np.asarray(nlp.clearance(x, p))[nlp.n_obstacle_rows:]
+    assert c.shape == (2 * len(dofs), HORIZON) and (c < 0).any() and (c > 0).any()
+    np.testing.assert_allclose(c[:len(dofs)], (v - lower).T, atol=1e-12)  # the slacks are s − lower, upper − s
+    np.testing.assert_allclose(c[len(dofs):], (upper - v).T, atol=1e-12)
+    lam_g = rng.standard_normal(nlp.ng)
+    lag = 0.7 * nlp.nlp["f"] + ca.dot(ca.DM(lam_g), nlp.nlp["g"])
+    ref = ca.Function("ref", [nlp.w, nlp.p], [ca.triu(ca.hessian(lag, nlp.w)[0])])(x, p).full()
+    np.testing.assert_allclose(nlp.hess_lag(x, p, 0.7, lam_g).full(), ref, atol=1e-8 * np.abs(ref).max())
+
+
+def test_predict_with_joint_limits_keeps_every_joint_inside(tmp_path) -> None:
+    from _goal_setup import FPS, clip_states, skeleton
+
+    from trajopt_nlp.checkpoint import save_checkpoint
+    from trajopt_nlp.data import Motion
+    from trajopt_nlp.predictor import Predictor
+    from trajopt_nlp.stats import training_statistics
+
+    model = make_model("position", horizon=6)
+    noise, stats = training_statistics(model, [Motion(skeleton(), FPS, clip_states(), "clip")], "test clip")
+    pred = Predictor.load(save_checkpoint(tmp_path / "m.pt", model, skeleton(), noise=noise, stats=stats),
+                          export_variant="mx")
+    obs = window()
+    unc = pred.predict(obs, horizon_s=6 / FPS)
+    goal = unc.key_joints["right_wrist"][-1] + np.array([0.15, 0.1, 0.12])
+    lim = pred.joint_limits(skeleton())
+    lo, hi = lim.around(obs[-1])
+    free = pred.predict(obs, goal=goal, horizon_s=6 / FPS)
+    res = pred.predict(obs, goal=goal, horizon_s=6 / FPS, joint_limits=True)
+    assert res.solver == "newton" and res.status == "solved", res.message
+    assert np.linalg.norm(res.key_joints["right_wrist"][-1] - goal) < 0.01
+    assert lim.violation(res.states, lo, hi) <= 1e-4 < lim.violation(free.states, lo, hi) + 1e-4
+    assert res.extra["joint_limits"]["max_violation"] == pytest.approx(lim.violation(res.states, lo, hi))

@@ -172,6 +172,9 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                         "'box X0 Y0 Z0 X1 Y1 Z1' (axis-aligned corners) or 'cylinder X Y R Z0 Z1' (vertical); "
                         "repeatable")
     p.add_argument("--margin", type=float, default=None, help="obstacle margin in metres (default 0.05)")
+    p.add_argument("--joint-limits", action="store_true",
+                   help="keep every joint within its limits: the skeleton's ASF limits (1-/2-DOF bones), else the "
+                        "training range stored in the model, widened to contain the observed pose")
     p.add_argument("--hand", choices=("right", "left"), default="right")
     p.add_argument("--solver", default=None,
                    help="default: gauss-newton-adaptive; with obstacles newton (penalty, augmented Lagrangian); "
@@ -247,7 +250,8 @@ def _run_predict(args: argparse.Namespace) -> int:
             goal = pred.default_goal(observed, skeleton, args.hand)
     kw = dict(hand=args.hand, solver=args.solver, skeleton=skeleton,
               lam=DEFAULT_LAMBDA if args.lam is None else args.lam, constraint=args.constraint,
-              horizon_s=args.horizon, metric=args.metric, ramp=args.ramp, obstacles=obstacles, margin=margin)
+              horizon_s=args.horizon, metric=args.metric, ramp=args.ramp, obstacles=obstacles, margin=margin,
+              joint_limits=args.joint_limits)
     goal_set = None
     if goals is not None:
         from trajopt_nlp.goal_inference import DEFAULT_TAU, predict_goal_set
@@ -265,6 +269,11 @@ def _run_predict(args: argparse.Namespace) -> int:
         ob = result.extra["obstacles"]
         print(f"smallest obstacle distance: {ob['min_distance_m']:.4f} m (margin {ob['margin_m']:g} m; the "
               f"unconditioned GRU's: {ob['gru_min_distance_m']:.4f} m)")
+    if "joint_limits" in result.extra:
+        jl = result.extra["joint_limits"]
+        print(f"joint limits ({jl['dofs']} DOF: {jl['from_asf']} from the ASF, {jl['from_training']} from the training "
+              f"range): largest violation {jl['max_violation']:.2e} rad (the unconditioned GRU's: "
+              f"{jl['gru_max_violation']:.3f} rad)")
     from trajopt_nlp.plotting import plot_prediction, write_prediction_gif
 
     plot_prediction(skeleton, observed, result, truth, args.out)

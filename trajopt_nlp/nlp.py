@@ -43,6 +43,7 @@ from trajopt_nlp.terms import (
     OBSTACLE_PARAMS,
     BodyPoints,
     clearance_function,
+    limits_function,
     penalty,
 )
 
@@ -59,7 +60,8 @@ class ProblemSpec:
     metric: str = "identity"  # the name of the DeltaMetric the problem is built with
     ramp: float = 0.0  # and its time profile γ
     obstacles: tuple[str, ...] = ()  # the kinds of the obstacles (their places are parameters)
-    inequality: str = "penalty"  # how stage inequalities (obstacles) enter: "penalty" or "constraint"
+    inequality: str = "penalty"  # how stage inequalities (obstacles, limits) enter: "penalty" or "constraint"
+    limits: tuple[int, ...] = ()  # state entries with joint limits (their bounds are parameters)
 
     def __post_init__(self) -> None:
         bad = [k for k in self.obstacles if k not in OBSTACLE_KINDS]
@@ -98,19 +100,24 @@ class GoalParameters:
     #: augmented-Lagrangian multipliers of the clearances (vec of the [points x obstacles, T] clearance matrix);
     #: empty means zero (the plain penalty)
     multipliers: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    limits_lower: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per ProblemSpec.limits entry, raw units
+    limits_upper: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
-    FIELDS = ("h0", "x0", "offset", "goal", "lam", "obstacles", "margin", "penalty_weight", "multipliers")
+    FIELDS = ("h0", "x0", "offset", "goal", "lam", "obstacles", "margin", "penalty_weight", "multipliers",
+              "limits_lower", "limits_upper")
     SCALARS = ("lam", "margin", "penalty_weight")
 
     @staticmethod
-    def sizes(nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0) -> dict[str, int]:
+    def sizes(nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0, n_limits: int = 0) -> dict[str, int]:
         return {"h0": nh, "x0": d, "offset": d, "goal": 3, "lam": 1, "obstacles": OBSTACLE_PARAMS * n_obstacles,
-                "margin": 1, "penalty_weight": 1, "multipliers": n_clearances}
+                "margin": 1, "penalty_weight": 1, "multipliers": n_clearances, "limits_lower": n_limits,
+                "limits_upper": n_limits}
 
     @classmethod
-    def from_vector(cls, p, nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0) -> GoalParameters:
+    def from_vector(cls, p, nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0,
+                    n_limits: int = 0) -> GoalParameters:
         """Split a packed vector (numpy or CasADi) into its named blocks."""
-        sizes = cls.sizes(nh, d, n_obstacles, n_clearances)
+        sizes = cls.sizes(nh, d, n_obstacles, n_clearances, n_limits)
         if p.shape[0] != sum(sizes.values()):
             raise ValueError(f"parameter vector has {p.shape[0]} entries, expected {sum(sizes.values())}")
         out, start = {}, 0
@@ -187,15 +194,29 @@ class GoalNLP:
         self.mean, self.std = ca.DM(np.asarray(mean, float)), ca.DM(np.asarray(std, float))
         self.hand = kin.frame_function(spec.frame)
         self.n_obstacles = len(spec.obstacles)
-        # stage inequalities (obstacles): clearance[K n, T] >= 0 at every predicted step
+        self.n_limits = len(spec.limits)
+        if any(not 0 <= j < d for j in spec.limits) or len(set(spec.limits)) != self.n_limits:
+            raise ValueError(f"limits must be distinct state indices in [0, {d}), got {spec.limits}")
+        # stage inequalities: c_k = [obstacle clearances (K n, m); joint-limit slacks (2 n_limits)] >= 0 per step;
+        # "clearance" below is their matrix [rows, T], the slack of every stage inequality
         self.body_points: BodyPoints | None = None
         self.clearance_stage: ca.Function | None = None
-        if self.n_obstacles:
-            self.body_points = BodyPoints.of(kin.kin.has_frame)
-            self.clearance_stage = clearance_function(spec.obstacles, self.body_points,
-                                                      kin.fk_function(self.body_points.frames))
+        self.n_obstacle_rows = 0
+        if self.n_obstacles or self.n_limits:
+            s_k, th = ca.MX.sym("s", d), ca.MX.sym("theta", OBSTACLE_PARAMS * self.n_obstacles)
+            mg, lo, hi = ca.MX.sym("margin"), ca.MX.sym("lower", self.n_limits), ca.MX.sym("upper", self.n_limits)
+            rows = []
+            if self.n_obstacles:
+                self.body_points = BodyPoints.of(kin.kin.has_frame)
+                rows.append(clearance_function(spec.obstacles, self.body_points,
+                                               kin.fk_function(self.body_points.frames))(s_k, th, mg))
+                self.n_obstacle_rows = int(rows[0].numel())
+            if self.n_limits:
+                rows.append(limits_function(spec.limits, d)(s_k, lo, hi))
+            self.clearance_stage = ca.Function("stage_inequalities", [s_k, th, mg, lo, hi], [ca.vertcat(*rows)],
+                                               ["s", "theta", "margin", "lower", "upper"], ["c"])
         self.n_clearances = 0 if self.clearance_stage is None else self.clearance_stage.size1_out(0) * self.T
-        self.np = sum(GoalParameters.sizes(nh, d, self.n_obstacles, self.n_clearances).values())
+        self.np = sum(GoalParameters.sizes(nh, d, self.n_obstacles, self.n_clearances, self.n_limits).values())
         p = ca.MX.sym("p", self.np)
         self.p = p
         prm = self.unpack(p)
@@ -236,12 +257,13 @@ class GoalNLP:
         s_t = s_raw[:, -1]
         residual = self.hand(s_t)[0] - goal
         clearance = ca.MX(0, self.T)
-        if self.n_obstacles:
-            clearance = self.clearance_stage.map(self.T)(s_raw, prm.obstacles, prm.margin)
-        hard_ineq = self.n_obstacles > 0 and spec.inequality == "constraint"
+        if self.clearance_stage is not None:
+            clearance = self.clearance_stage.map(self.T)(s_raw, prm.obstacles, prm.margin, prm.limits_lower,
+                                                         prm.limits_upper)
+        hard_ineq = self.clearance_stage is not None and spec.inequality == "constraint"
         f = cost_delta + (lam * ca.sumsqr(residual) if spec.constraint == "penalty" else 0)
         self.extra_cost: ca.Function | None = None  # the penalty terms beyond the goal, for the Newton solvers
-        if self.n_obstacles and not hard_ineq:
+        if self.clearance_stage is not None and not hard_ineq:
             extra = penalty(ca.vec(clearance), prm.penalty_weight, prm.multipliers)
             f = f + extra
             self.extra_cost = ca.Function("extra_cost", [w, p], [extra, ca.gradient(extra, w)], ["w", "p"],
@@ -391,9 +413,9 @@ class GoalNLP:
             term = ca.dot(lam_g[self.g_index["goal"].tolist()], r)
         blocks.append((last, ca.substitute(ca.hessian(term, s_t)[0], s_t, x_t)))
         # the stage inequalities on every x̃_k: lam_f μ Σ min(c, 0)² (penalty) or μ_kᵀ c (constraints)
-        if self.n_obstacles:
+        if self.clearance_stage is not None:
             m = self.clearance_stage.size1_out(0)
-            c_k = self.clearance_stage(s_raw_t, prm.obstacles, prm.margin)
+            c_k = self.clearance_stage(s_raw_t, prm.obstacles, prm.margin, prm.limits_lower, prm.limits_upper)
             mu_k = ca.MX.sym("mu_k", m)
             if self.spec.inequality == "constraint":
                 ell_c = ca.dot(mu_k, c_k)
@@ -422,11 +444,11 @@ class GoalNLP:
     # -- parameters and initial guesses ----------------------------------------------------
     def unpack(self, p) -> GoalParameters:
         """The named blocks of a parameter vector of this problem (numpy or symbolic)."""
-        return GoalParameters.from_vector(p, self.nh, self.d, self.n_obstacles, self.n_clearances)
+        return GoalParameters.from_vector(p, self.nh, self.d, self.n_obstacles, self.n_clearances, self.n_limits)
 
     def pack(self, prm: GoalParameters) -> np.ndarray:
         """The parameter vector of this problem, checked block by block."""
-        sizes = GoalParameters.sizes(self.nh, self.d, self.n_obstacles, self.n_clearances)
+        sizes = GoalParameters.sizes(self.nh, self.d, self.n_obstacles, self.n_clearances, self.n_limits)
         for name in GoalParameters.FIELDS:
             n = np.size(getattr(prm, name))
             if n != sizes[name]:
@@ -438,13 +460,17 @@ class GoalNLP:
 
     def parameters(self, h0: np.ndarray, x0_n: np.ndarray, goal: np.ndarray, lam: float,
                    offset: np.ndarray | None = None, obstacles: np.ndarray | None = None,
-                   margin: float = DEFAULT_MARGIN, penalty_weight: float = DEFAULT_PENALTY_WEIGHT) -> np.ndarray:
-        """:meth:`pack` of the given blocks (offset zero, no obstacles when not given)."""
+                   margin: float = DEFAULT_MARGIN, penalty_weight: float = DEFAULT_PENALTY_WEIGHT,
+                   limits: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """:meth:`pack` of the given blocks (offset zero, no obstacles when not given; ``limits``: the
+        (lower, upper) bounds of the spec's limited entries)."""
         offset = np.zeros(self.d) if offset is None else offset
         obstacles = np.zeros(0) if obstacles is None else obstacles
+        lower, upper = (np.zeros(0), np.zeros(0)) if limits is None else limits
         return self.pack(GoalParameters(np.asarray(h0, float), np.asarray(x0_n, float), np.asarray(offset, float),
                                         np.asarray(goal, float), float(lam), np.ravel(np.asarray(obstacles, float)),
-                                        float(margin), float(penalty_weight), np.zeros(self.n_clearances)))
+                                        float(margin), float(penalty_weight), np.zeros(self.n_clearances),
+                                        np.asarray(lower, float), np.asarray(upper, float)))
 
     def initial_guess(self, p: np.ndarray) -> np.ndarray:
         """δ = 0, i.e. the unconditioned GRU prediction (feasible for the dynamics)."""

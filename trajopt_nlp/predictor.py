@@ -31,7 +31,7 @@ from trajopt_nlp.solvers import (
     formulation_for,
     make_solver,
 )
-from trajopt_nlp.terms import DEFAULT_MARGIN, BodyPoints, Obstacle
+from trajopt_nlp.terms import DEFAULT_MARGIN, BodyPoints, JointLimits, Obstacle
 
 #: Default goal weight λ (m⁻²), δ metric and its ramp (trajopt_nlp.metric), chosen on the train actors'
 #: reaches by table1.select_goal_config (benchmarks/results/goal_config_selection.json, see README).
@@ -101,7 +101,7 @@ class Prediction:
                 "times_s": self.times.tolist(), "states": arr(self.states), "gru_states": arr(self.gru_states),
                 "delta": arr(self.delta), "key_joints": {k: arr(v) for k, v in self.key_joints.items()},
                 "gru_key_joints": {k: arr(v) for k, v in self.gru_key_joints.items()},
-                "obstacles": self.extra.get("obstacles")}
+                "obstacles": self.extra.get("obstacles"), "joint_limits": self.extra.get("joint_limits")}
 
     def summary(self) -> str:
         lines = [f"status: {self.status}" + (f" ({self.message})" if self.message else "")]
@@ -291,7 +291,8 @@ class Predictor:
                 formulation: str | None = None, skeleton: Skeleton | None = None, tol: float = DEFAULT_TOL,
                 goal_tol: float = GOAL_TOL, metric: str | None = None, ramp: float | None = None,
                 stop: str = DEFAULT_STOP, warm_start: np.ndarray | None = None,
-                obstacles: list[Obstacle] | tuple[Obstacle, ...] = (), margin: float = DEFAULT_MARGIN) -> Prediction:
+                obstacles: list[Obstacle] | tuple[Obstacle, ...] = (), margin: float = DEFAULT_MARGIN,
+                joint_limits: bool = False) -> Prediction:
         """Predict ``horizon_s`` seconds after ``observed``; with a ``goal``, reach it with the hand.
 
         ``observed`` is a :class:`Motion` (resampled to the model's fps if needed) or a state array
@@ -304,7 +305,8 @@ class Predictor:
         time) to start the single-shooting solvers from, instead of δ = 0 (the GRU's prediction).
         ``obstacles`` (:class:`~trajopt_nlp.terms.Obstacle`, world frame): every body point keeps
         ``margin`` from each at every step, as hard constraints with ipopt/fatrop and as a penalty with
-        the others (default solver then: :data:`DEFAULT_OBSTACLE_SOLVER`).
+        the others (default solver then: :data:`DEFAULT_OBSTACLE_SOLVER`). ``joint_limits``: keep every
+        joint within :meth:`joint_limits` (the same way).
         """
         t_start = time.perf_counter()
         (win,) = self._windows([observed], skeleton, horizon_s)
@@ -316,18 +318,20 @@ class Predictor:
         if not (np.isfinite(margin) and margin >= 0):
             raise ValueError(f"margin must be a non-negative number of metres, got {margin}")
         if solver is None:
-            solver = DEFAULT_OBSTACLE_SOLVER if obstacles else DEFAULT_SOLVER
+            solver = DEFAULT_OBSTACLE_SOLVER if obstacles or joint_limits else DEFAULT_SOLVER
+        limits = self.joint_limits(win.skeleton) if joint_limits else None
         goal, frame = self._goal_and_frame(goal, hand, frame, win.skeleton, lam, solver, stop)
         steps, skeleton, base, canon = win.steps, win.skeleton, win.base, win.canon
         if formulation is None:
             formulation = formulation_for(solver)
         spec = ProblemSpec(steps, frame, formulation, constraint, metric or self.default_metric,
                            DEFAULT_RAMP if ramp is None else float(ramp), tuple(o.kind for o in obstacles),
-                           "constraint" if solver in HARD_INEQUALITY_SOLVERS else "penalty")
+                           "constraint" if solver in HARD_INEQUALITY_SOLVERS else "penalty",
+                           limits.dofs if limits is not None else ())
         goal_c = base.point_to_canonical(goal)
         solv = self.solver(skeleton, spec, solver, tol, stop)
         if solver in TORCH_SOLVERS:
-            if constraint != "penalty" or warm_start is not None or obstacles:
+            if constraint != "penalty" or warm_start is not None or obstacles or joint_limits:
                 raise ValueError(f"{solver} solves the penalty problem only, from δ = 0, without obstacles")
             res: SolveResult = solv.solve(canon, goal_c, lam)
         else:
@@ -341,13 +345,30 @@ class Predictor:
                                      f"single-shooting solver, got {warm_start.shape} with {formulation!r}")
                 w0 = nlp.metric.whiten(warm_start).ravel()
             obs_params = np.concatenate([o.parameters(base) for o in obstacles]) if obstacles else None
-            res = solv.solve(nlp.parameters(win.h0, win.x0, goal_c, lam, win.offset, obs_params, margin), w0)
+            bounds = limits.around(win.states[-1]) if limits is not None else None
+            res = solv.solve(nlp.parameters(win.h0, win.x0, goal_c, lam, win.offset, obs_params, margin,
+                                            limits=bounds), w0)
         pred = self._prediction(win, res, goal, frame, solver, horizon_s, goal_tol, time.perf_counter() - t_start)
+        if limits is not None:
+            lo, hi = limits.around(win.states[-1])
+            pred.extra["joint_limits"] = {
+                "max_violation": limits.violation(pred.states, lo, hi),
+                "gru_max_violation": limits.violation(pred.gru_states, lo, hi), "dofs": len(limits.dofs),
+                "from_asf": sum(s == "asf" for s in limits.source),
+                "from_training": sum(s == "training" for s in limits.source)}
         if obstacles:
             pred.extra["obstacles"] = self.obstacle_report(skeleton, pred.states, obstacles, margin)
             pred.extra["obstacles"]["gru_min_distance_m"] = self.obstacle_report(
                 skeleton, pred.gru_states, obstacles, margin)["min_distance_m"]
         return pred
+
+    def joint_limits(self, skeleton: Skeleton) -> JointLimits:
+        """The joint limits of ``skeleton``: its ASF limits lines (1-/2-DOF bones), else the checkpoint's
+        training range per DOF (:class:`~trajopt_nlp.terms.JointLimits`)."""
+        key = ("limits", id(skeleton))
+        if key not in self._metrics:
+            self._metrics[key] = JointLimits.of(skeleton, self.ck.stats)
+        return self._metrics[key]
 
     def obstacle_report(self, skeleton: Skeleton, states: np.ndarray, obstacles: tuple[Obstacle, ...],
                         margin: float) -> dict:

@@ -43,7 +43,7 @@ SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive"
            "scipy-lbfgsb", "alpaqa", "sqpmethod")
 DEFAULT_TOL = 1e-6
 GOAL_TOL = 0.01  # m: the goal counts as reached below this
-#: m: a body point may come this much closer to an obstacle than the margin (a penalty's O(1/μ) slack)
+#: m (rad for joint limits): a stage inequality may be violated by this much (a penalty's O(1/μ) slack)
 CLEARANCE_TOL = 0.005
 #: m: the augmented-Lagrangian Newton solver stops once every clearance holds to this
 INEQUALITY_TOL = 1e-4
@@ -80,7 +80,7 @@ class SolveResult:
     """What one solve returns: the optimum (variables and δ), its cost and how it was found."""
 
     solver: str
-    status: str  # "solved", "goal_not_reached", "obstacle_violated", "max_iter", "solver_failed" (solve_status)
+    status: str  # "solved", "goal_not_reached", "constraint_violated", "max_iter", "solver_failed" (solve_status)
     w: np.ndarray
     delta: np.ndarray  # [T, D], normalised units
     states: np.ndarray  # [T, D], raw units
@@ -91,7 +91,8 @@ class SolveResult:
     message: str = ""
     extra: dict = field(default_factory=dict)
     termination: Termination = Termination.FAILED
-    min_clearance: float | None = None  # m: smallest obstacle distance of any body point, minus the margin
+    #: the smallest stage-inequality slack: obstacle distance minus the margin (m), joint-limit slack (rad)
+    min_clearance: float | None = None
 
     @property
     def converged(self) -> bool:
@@ -115,14 +116,15 @@ class SolveResult:
 
 def solve_status(finite: bool, converged: bool, max_iter_hit: bool, goal_error: float,
                  goal_tol: float = GOAL_TOL, clearance_violation: float = 0.0) -> str:
-    """One status rule for every solver: failure, then the goal, then the obstacles, then convergence."""
+    """One status rule for every solver: failure, then the goal, then the stage inequalities (obstacles,
+    joint limits), then convergence."""
     if not finite:
         return "solver_failed"
     if goal_error > goal_tol:
         # best effort: the solver may have converged to, or stopped at, a point away from the goal
         return "goal_not_reached"
     if clearance_violation > CLEARANCE_TOL:
-        return "obstacle_violated"
+        return "constraint_violated"
     if not converged:
         return "max_iter" if max_iter_hit else "solver_failed"
     return "solved"
@@ -141,7 +143,7 @@ def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, termination
     wall = time.perf_counter() - t0
     cost, goal_err = float(np.reshape(cost, -1)[0]), float(np.linalg.norm(np.asarray(r)))
     clearance = None
-    if nlp.n_obstacles:
+    if nlp.n_clearances:
         clearance = float(np.min(np.asarray(nlp.clearance(w, p)))) if np.all(np.isfinite(w)) else -np.inf
     res = SolveResult(solver, "", w, np.asarray(delta).T, np.asarray(states).T, cost, goal_err, iters, wall,
                       message, termination=termination, min_clearance=clearance)

@@ -1,4 +1,4 @@
-"""Stage terms of the goal-conditioned problem beyond the goal: obstacles, one module.
+"""Stage terms of the goal-conditioned problem beyond the goal: obstacles and joint limits, one module.
 
 A stage term is an inequality ``c(s_k; θ) ≥ 0`` on the predicted state of every step k, with
 typed parameters θ (:class:`~trajopt_nlp.nlp.GoalParameters`). :class:`~trajopt_nlp.nlp.GoalNLP`
@@ -28,6 +28,16 @@ exact point–segment distance to spheres.
 
 The norms are smoothed (:data:`SMOOTH_EPS`, 1e-6 m) so that the derivatives exist everywhere (at a
 box face and at a sphere's centre); this changes distances by less than 1e-6 m.
+
+Joint limits
+------------
+``lower ≤ s_k[j] ≤ upper`` for the limited state entries j (:class:`JointLimits`): the skeleton's own
+ASF ``limits`` lines where a bone has them and its state is those Euler angles (1- and 2-DOF bones),
+else the training range of the DOF stored in the checkpoint (:mod:`trajopt_nlp.plausibility`, the
+0.5–99.5 percentile) widened by :data:`LIMIT_SLACK` of its width on each side. A 3-DOF bone's state is
+an exp-map, so its ASF Euler limits do not apply to it; a box on its rotation vector from the
+training range does. Each prediction widens the box to contain the last observed state, so the start
+is always feasible (another person's observed pose may lie outside the training actors' range).
 """
 
 from __future__ import annotations
@@ -61,6 +71,8 @@ SEGMENT_FRACTIONS = (0.25, 0.5, 0.75)
 #: Augmented-Lagrangian rounds of the Newton solver on stage inequalities (multiplier updates).
 AL_ROUNDS = 12
 INEQUALITY_FORMS = ("penalty", "constraint")
+#: Training-range limits are widened by this fraction of the range on each side.
+LIMIT_SLACK = 0.1
 
 
 @dataclass(frozen=True)
@@ -220,3 +232,65 @@ def penalty(c: ca.MX, weight: ca.MX, multipliers: ca.MX | None = None) -> ca.MX:
         return weight * ca.sumsqr(ca.fmin(c, 0))
     rho = 2 * weight
     return (ca.sumsqr(ca.fmax(0, multipliers - rho * c)) - ca.sumsqr(multipliers)) / (2 * rho)
+
+
+@dataclass(frozen=True)
+class JointLimits:
+    """Bounds ``lower ≤ s[dofs] ≤ upper`` on state entries (raw units: rad, or m for the base height)."""
+
+    dofs: tuple[int, ...]
+    lower: np.ndarray
+    upper: np.ndarray
+    source: tuple[str, ...]  # per DOF: "asf" (the skeleton's limits line) or "training" (the range in the data)
+
+    def __post_init__(self) -> None:
+        n = len(self.dofs)
+        if not (np.shape(self.lower) == np.shape(self.upper) == (n,) and len(self.source) == n):
+            raise ValueError("joint limits need one lower, upper and source per DOF")
+        if np.any(np.asarray(self.upper) < np.asarray(self.lower)):
+            raise ValueError("joint limits need lower <= upper")
+
+    @classmethod
+    def of(cls, skeleton, stats=None, slack: float = LIMIT_SLACK) -> JointLimits:
+        """The limits of ``skeleton``: its ASF limits on 1-/2-DOF bones, else the training range of
+        ``stats`` (a :class:`~trajopt_nlp.plausibility.PlausibilityStats`), joint DOFs only."""
+        layout = skeleton.layout()
+        bounds: dict[int, tuple[float, float, str]] = {}
+        if stats is not None:
+            for j, lo, hi in zip(stats.dofs, stats.lo, stats.hi, strict=True):
+                if int(j) >= 6:  # joints, not the base
+                    width = float(hi - lo)
+                    bounds[int(j)] = (float(lo) - slack * width, float(hi) + slack * width, "training")
+        for b in skeleton.bones:
+            if b.dofs and len(b.dofs) < 3 and b.limits:
+                start = layout.block(b.name).slice.start
+                for i, dof in enumerate(b.dofs):
+                    if dof in b.limits:
+                        lo, hi = b.limits[dof]
+                        bounds[start + i] = (float(lo), float(hi), "asf")
+        if not bounds:
+            raise ValueError(f"skeleton {skeleton.name!r} has no ASF limits and no training statistics were given")
+        dofs = tuple(sorted(bounds))
+        return cls(dofs, np.array([bounds[j][0] for j in dofs]), np.array([bounds[j][1] for j in dofs]),
+                   tuple(bounds[j][2] for j in dofs))
+
+    def around(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) widened to contain ``state`` [D] (the last observed state)."""
+        v = np.asarray(state, dtype=float)[list(self.dofs)]
+        return np.minimum(self.lower, v), np.maximum(self.upper, v)
+
+    def violation(self, states: np.ndarray, lower: np.ndarray | None = None,
+                  upper: np.ndarray | None = None) -> float:
+        """The largest amount [rad or m] by which states [T, D] leave the limits (0 inside)."""
+        lo = self.lower if lower is None else lower
+        hi = self.upper if upper is None else upper
+        v = np.asarray(states, dtype=float)[:, list(self.dofs)]
+        return float(max(0.0, np.max(lo - v), np.max(v - hi)))
+
+
+def limits_function(dofs: tuple[int, ...], dim: int) -> ca.Function:
+    """``limits(s[D], lower[n], upper[n]) -> [s[dofs] − lower; upper − s[dofs]]`` (≥ 0 inside)."""
+    s = ca.MX.sym("s", dim)
+    lo, hi = ca.MX.sym("lower", len(dofs)), ca.MX.sym("upper", len(dofs))
+    v = s[list(dofs)]
+    return ca.Function("limits", [s, lo, hi], [ca.vertcat(v - lo, hi - v)], ["s", "lower", "upper"], ["c"])
