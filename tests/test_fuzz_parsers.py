@@ -471,8 +471,11 @@ def _line_of(text: bytes, needle: bytes) -> int:
 
 _DEEP = 1000  # nested joints: beyond Python's recursion limit for a recursive-descent parser
 _BVH_REGRESSIONS = {  # name: (file, the text the error must point at (None: no line), message)
-    # empty file: MotionFileError with line 0
-    "empty": (b"", None, "no MOTION"),
+    # empty file: MotionFileError with line 0, then "no MOTION section" (not what is wrong)
+    "empty": (b"", None, "empty file"),
+    "only white space": (b" \r\n\t\n", None, "empty file"),
+    # a UTF-8 BOM (Windows tools): "expected HIERARCHY at the start of the file"; line numbers unchanged
+    "bom": (b"\xef\xbb\xbf" + BVH.replace(b"Frames: 3", b"Frames: x"), b"Frames:", "Frames"),
     # a form feed split the line for the reader, not for an editor: reported line 5 for line 4
     "form feed": (b"HIERARCHY \x0c\nROOT A\n{\nOFFSET 0 0 x\n}\nMOTION\n", b"OFFSET 0 0 x", "expected a number"),
     # cp1252 ellipsis (\x85) in a header: same line shift
@@ -507,6 +510,49 @@ def test_bvh_regressions(fuzz_dir: Path, name: str) -> None:
     p = _write(fuzz_dir, ".bvh", data)
     err = expect_error(lambda: read_bvh(p, units="cm"), {p: data}, match)
     assert err.line == (None if at is None else _line_of(data, at))
+
+
+_BOMS = {"utf-8": b"\xef\xbb\xbf", "utf-16-le": b"\xff\xfe", "utf-16-be": b"\xfe\xff"}
+
+
+@pytest.mark.parametrize("encoding", list(_BOMS))
+def test_byte_order_marks_read_as_without(fuzz_dir: Path, encoding: str) -> None:
+    """BVH, ASF and AMC files with a byte-order mark (as Windows editors write them) load exactly like
+    the plain files; the mark was read as Latin-1 text (``ï»¿HIERARCHY``) and the file refused."""
+    def marked(data: bytes) -> bytes:
+        return _BOMS[encoding] + data.decode("latin-1").encode(encoding)
+
+    plain = read_bvh(_write(fuzz_dir, ".bvh", BVH), units="cm")
+    got = read_bvh(_write(fuzz_dir, ".bvh", marked(BVH)), units="cm")
+    np.testing.assert_array_equal(got.states, plain.states)
+    assert got.skeleton.bone_names == plain.skeleton.bone_names
+    pa, pm = _write(fuzz_dir, ".asf", ASF), _write(fuzz_dir, "_120.amc", AMC)
+    ref = read_amc(pm, asf=pa)
+    for asf, amc in ((marked(ASF), AMC), (ASF, marked(AMC))):
+        m = read_amc(_write(fuzz_dir, "_120.amc", amc), asf=_write(fuzz_dir, ".asf", asf))
+        np.testing.assert_array_equal(m.states, ref.states)
+    # the line numbers after a mark are the editor's
+    bad = marked(AMC.replace(b"shin 46.0", b"shin 4x6"))
+    with pytest.raises(MotionFileError, match="expected numbers") as e:
+        read_amc(_write(fuzz_dir, "_120.amc", bad), asf=pa)
+    assert e.value.line == _line_of(AMC, b"shin 46.0")
+
+
+def test_empty_files_and_folders_say_so(fuzz_dir: Path) -> None:
+    """An empty ASF/AMC is "empty file" (was ":bonedata not found"); a folder given as the file is "is a
+    directory" (was "BVH file not found" / "unsupported motion format ''")."""
+    pa, pm = _write(fuzz_dir, ".asf", ASF), _write(fuzz_dir, "_120.amc", AMC)
+    with pytest.raises(MotionFileError, match="empty file"):
+        read_amc(pm, asf=_write(fuzz_dir, ".asf", b""))
+    with pytest.raises(MotionFileError, match="empty file"):
+        read_amc(_write(fuzz_dir, "_120.amc", b"\n\n"), asf=pa)
+    folder = fuzz_dir / "takes.bvh"
+    folder.mkdir(exist_ok=True)
+    for load in (read_bvh, load_motion, lambda p: read_amc(p, asf=pa), read_asf):
+        with pytest.raises(IsADirectoryError, match="is a directory"):
+            load(folder)
+    with pytest.raises(IsADirectoryError, match="is a directory, not a motion file"):
+        load_motion(fuzz_dir)
 
 
 def _asf_with(old: bytes, new: bytes) -> bytes:

@@ -10,6 +10,7 @@ import pytest
 from _data import require_data
 from matplotlib.image import imread
 
+from trajopt_nlp.data import load_motion
 from trajopt_nlp.dataset import REACH_CLASSES, TEST_ACTORS, TRAIN_ACTORS
 from trajopt_nlp.evaluate import HORIZONS_MS, evaluate_reaching, horizon_frames, markdown_reaching, position_errors
 from trajopt_nlp.figures import STYLES, example_from_window, plot_reaching_examples
@@ -121,14 +122,47 @@ def test_observed_at_least_quarter_second(windows) -> None:
 def test_shifted_windows(reach_list, windows) -> None:
     both = reaching_windows(require_data("hdm05"), FPS, shifted=True, reach_list=reach_list)
     shifted = [w for w in both if w.shift != "none"]
-    assert len(both) == len(windows) + len(shifted) and len(shifted) >= 20
+    assert len(both) == len(windows) + len(shifted) and len(shifted) >= 10
     main = {w.path: w for w in windows}
+    # a reach gets its shifted window when its main window observes beyond the earliest allowed end
+    # (0.25 s observed, i.e. frame 6 at 24 Hz); else both would observe the same frames
+    can_shift = {w.path for w in windows if int(np.floor(w.observed_end_s * w.fps + 1e-6)) > 6}
+    assert {w.path for w in shifted} == can_shift
     for w in shifted:
         assert abs(main[w.path].end_s - 0.25 - w.end_s) < 1e-9
         assert (w.n_obs - 1) / w.fps >= 0.25 - 1e-9
         np.testing.assert_allclose(w.goal, wrist_positions(w.skeleton, w.truth)[-1], atol=1e-12)
     # auto mode adds them only below the threshold
     assert len(reaching_windows(require_data("hdm05"), FPS, min_windows=28, reach_list=reach_list)) == len(both)
+
+
+def test_a_shifted_window_that_cannot_shift_is_not_counted_twice() -> None:
+    """A reach arriving 0.83 s into a train-actor clip (bd): the main window ends at the arrival (13
+    predicted frames after the earliest allowed 0.25 s observed), the window 0.25 s earlier observes the
+    same 7 frames. It was added anyway: two rows with the same unconditioned prediction, n counted twice."""
+    from trajopt_nlp.dataset import hdm05_clips
+    from trajopt_nlp.reaching import Reach
+
+    clip = hdm05_clips(require_data("hdm05"), ["bd"], ["grabHighR"])[0]
+    assert clip.path.name == "HDM_bd_grabHighR_001_120.amc"
+    m = load_motion(clip.path)
+    w = wrist_positions(m.skeleton, m.states)
+    early = Reach(clip, m, w, detect_arrival(w, m.fps, clip.motion_class))
+    assert early.arrival.arrival_s < MIN_END_S
+    got = reaching_windows(require_data("hdm05"), FPS, shifted=True, reach_list=[early])
+    assert [x.shift for x in got] == ["none"]
+    # the window the rule drops would have observed exactly the main window's frames
+    from trajopt_nlp.reaching import SHIFT_S, _window, window_end
+
+    end, rule = window_end(early)
+    dropped = _window(early, end - int(round(SHIFT_S * m.fps)), FPS, "-0.25s", "shifted")
+    np.testing.assert_array_equal(dropped.observed, got[0].observed)
+    assert dropped.n_pred < got[0].n_pred
+    # a reach late enough to shift keeps both windows, with different observed frames
+    late = next(r for r in reaches(require_data("hdm05"), ("bd",)) if r.arrival.arrival_s > MIN_END_S + 0.3)
+    pair = reaching_windows(require_data("hdm05"), FPS, shifted=True, reach_list=[late])
+    assert [x.shift for x in pair] == ["none", "-0.25s"]
+    assert not np.array_equal(pair[0].observed, pair[1].observed)
 
 
 def test_arrival_ignores_the_return_motion() -> None:

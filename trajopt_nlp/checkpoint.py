@@ -19,6 +19,8 @@ from trajopt_nlp.plausibility import STATS_KEY, PlausibilityStats
 
 FORMAT = "trajopt-nlp-gru/1"
 MODEL_NAME = "hdm05_gru.pt"
+#: How many names a mismatch message lists before "and N more".
+LIST_LIMIT = 6
 
 
 def default_model_path() -> Path:
@@ -56,20 +58,39 @@ class Checkpoint:
         """Raise :class:`CheckpointError` unless ``layout`` is the model's state layout."""
         if layout.to_dict() != self.layout.to_dict():
             mine, theirs = self.layout.names, layout.names
-            diff = sorted(set(mine) ^ set(theirs))
+            diff = [n for n in theirs if n not in set(mine)] + [n for n in mine if n not in set(theirs)]
+            shown = (", ".join(diff[:LIST_LIMIT]) + (f" and {len(diff) - LIST_LIMIT} more" if len(diff) > LIST_LIMIT
+                                                       else "")) if diff else "same names, different DOF or order"
             raise CheckpointError(
-                f"state layout of {what} (dim {layout.dim}) does not match the checkpoint's (dim "
-                f"{self.layout.dim}); differing blocks: {diff or 'same names, different DOF or order'}")
+                f"state layout of {what} ({len(theirs)} blocks, dim {layout.dim}) does not match the checkpoint's "
+                f"({len(mine)} blocks, dim {self.layout.dim}); differing blocks: {shown}")
 
     def check_skeleton(self, skeleton: Skeleton, what: str = "the given skeleton") -> None:
-        """Bone names, hierarchy and DOF must match; bone lengths may differ (another subject)."""
+        """Bone names, hierarchy, DOF and rest frames must match (:meth:`Skeleton.topology_difference`);
+        bone lengths may differ (another subject). The error says what differs and what to do."""
         diff = self.skeleton.topology_difference(skeleton)
         try:
             self.check_layout(skeleton.layout(), what)
         except CheckpointError as e:
-            raise (CheckpointError(f"{e}; skeleton: {diff}") if diff else e) from None
+            raise CheckpointError(f"{e}; skeleton: {diff}. {self._other_skeleton_hint(skeleton)}"
+                                  if diff else f"{e}. {self._other_skeleton_hint(skeleton)}") from None
         if diff is not None:
             raise CheckpointError(f"bone hierarchy of {what} does not match the checkpoint's skeleton: {diff}")
+
+    def _other_skeleton_hint(self, skeleton: Skeleton) -> str:
+        """What to do when a motion's skeleton is not the model's: the naming difference when only a
+        namespace prefix differs, and how to train a model on one's own skeleton."""
+        from trajopt_nlp.kinematics.frames import canonical_name
+
+        mine, theirs = self.skeleton.bone_names, skeleton.bone_names
+        head = ""
+        if mine != theirs and [canonical_name(n) for n in mine] == [canonical_name(n) for n in theirs]:
+            pairs = [(a, b) for a, b in zip(theirs, mine, strict=True) if a != b]
+            head = (f"The bones differ only in their names' namespace prefix or side suffix (e.g. {pairs[0][0]!r} "
+                    f"here, {pairs[0][1]!r} in the model); rename them in the file or train on files named alike. ")
+        return (f"{head}This model is for the skeleton {self.skeleton.name!r} ({len(mine)} bones, e.g. "
+                f"{', '.join(mine[:4])}); for another skeleton train a model on your own data: trajopt-nlp train "
+                "--data DIR --train-files 'GLOB' --out my.pt, then --model my.pt")
 
 
 def save_checkpoint(path: str | Path, model: MotionGRU, skeleton: Skeleton, info: dict | None = None,

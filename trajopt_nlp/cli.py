@@ -9,6 +9,7 @@ values) end in a one-line message on stderr and exit status 2, without a traceba
 from __future__ import annotations
 
 import argparse
+import logging
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -20,8 +21,8 @@ from trajopt_nlp.data.errors import MotionFileError
 EXIT_USAGE = 2
 
 #: Exceptions that mean "bad input", reported in one line; anything else is a bug and keeps its traceback.
-USER_ERRORS: tuple[type[BaseException], ...] = (MotionFileError, FileNotFoundError, IsADirectoryError,
-                                                PermissionError, ValueError, IndexError)
+USER_ERRORS: tuple[type[BaseException], ...] = (MotionFileError, FileNotFoundError, FileExistsError,
+                                                IsADirectoryError, PermissionError, ValueError, IndexError)
 
 
 @dataclass(frozen=True)
@@ -48,10 +49,21 @@ def _frame_list(text: str) -> list[int]:
 
 
 def _units(text: str) -> str | float:
+    """``--units``: a unit name (checked by the BVH reader) or a number of metres per file unit."""
     try:
         return float(text)
     except ValueError:
         return text
+
+
+def add_reader_arguments(p: argparse.ArgumentParser) -> None:
+    """``--units`` and ``--up``: how BVH files are read (:func:`trajopt_nlp.data.bvh.read_bvh`), for every
+    command that reads motion files (``train`` too, from :func:`trajopt_nlp.training.build_parser`)."""
+    p.add_argument("--units", type=_units, default="auto",
+                   help="BVH length unit: auto, m, cm, mm, inch, cmu or metres per unit (default: auto, from the "
+                        "rest pose's size; ASF/AMC files give their own)")
+    p.add_argument("--up", choices=("auto", "y", "z"), default="auto",
+                   help="BVH up axis (default: auto, from the rest pose, else the first frame)")
 
 
 def _add_frame_map(p: argparse.ArgumentParser) -> None:
@@ -67,8 +79,7 @@ def _add_show(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", type=_frame_list, default=None,
                    help="comma-separated frame indices, e.g. 0,60,120 (default: 4 evenly spaced)")
     p.add_argument("--asf", type=Path, default=None, help="ASF skeleton for an AMC (default: found beside it)")
-    p.add_argument("--units", type=_units, default="auto",
-                   help="BVH length unit: auto, m, cm, cmu or metres per unit (default: auto)")
+    add_reader_arguments(p)
     p.add_argument("--title", default=None, help="figure title (default: the file name)")
     _add_frame_map(p)
 
@@ -77,8 +88,7 @@ def _run_show(args: argparse.Namespace) -> int:
     from trajopt_nlp.data import load_motion
     from trajopt_nlp.plotting import plot_skeleton_frames
 
-    kwargs = {"units": args.units} if args.file.suffix.lower() == ".bvh" else {}
-    motion = load_motion(args.file, asf=args.asf, frame_map=args.frame_map, **kwargs)
+    motion = load_motion(args.file, asf=args.asf, frame_map=args.frame_map, units=args.units, up=args.up)
     out = plot_skeleton_frames(motion, args.frames, args.out, title=args.title)
     print(f"wrote {out} ({len(motion)} frames at {motion.fps:g} Hz)")
     return 0
@@ -142,6 +152,20 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     return run_reaching(args)
 
 
+def _add_evaluate_reading(p: argparse.ArgumentParser) -> None:
+    """evaluate's arguments plus how its files are read (``--units``, ``--up``)."""
+    _add_evaluate(p)
+    add_reader_arguments(p)
+
+
+def _run_evaluate_reading(args: argparse.Namespace) -> int:
+    """:func:`_run_evaluate` with ``--units``/``--up`` applied to every clip it loads."""
+    from trajopt_nlp.dataset import reader_options
+
+    with reader_options(args.units, args.up):
+        return _run_evaluate(args)
+
+
 # ----------------------------------------------------------------------------- predict
 
 
@@ -152,8 +176,8 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", type=Path, default=None, help="checkpoint (default: the shipped model)")
     p.add_argument("--asf", type=Path, default=None, help="ASF skeleton for an AMC (default: found beside it)")
     p.add_argument("--start", type=float, default=None,
-                   help="prediction start time in the file, seconds (default: 1 s in, or the clip's end - 1 s; "
-                        "for the demo its end)")
+                   help="prediction start time in the file, seconds (default: after the model's observed frames, "
+                        "1 s in, or the clip's end when it is shorter; for the demo its end)")
     p.add_argument("--goal", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
                    help="goal of the hand in world metres (default: the true wrist position 1 s later when the "
                         "file has it, else a hand-over point in front of the shoulder: 0.8 arm lengths ahead, "
@@ -169,7 +193,7 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                         "'box X0 Y0 Z0 X1 Y1 Z1' (axis-aligned corners) or 'cylinder X Y R Z0 Z1' (vertical); "
                         "repeatable")
     p.add_argument("--margin", type=float, default=None, help="obstacle margin in metres (default 0.05)")
-    p.add_argument("--hand", choices=("right", "left"), default="right")
+    p.add_argument("--hand", choices=("right", "left"), default="right", help="whose wrist reaches (default: right)")
     p.add_argument("--solver", default=None,
                    help="default: gauss-newton-adaptive; with obstacles newton (penalty, augmented Lagrangian); "
                         "ipopt or fatrop take obstacles as hard constraints")
@@ -184,6 +208,7 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gif", type=Path, default=None, help="also write an animated GIF: the observed, then the "
                                                           "predicted frames")
     p.add_argument("--json", type=Path, default=None, help="write the prediction as JSON")
+    add_reader_arguments(p)
     _add_frame_map(p)
 
 
@@ -198,30 +223,38 @@ def _run_predict(args: argparse.Namespace) -> int:
     pred = Predictor.load(args.model)
     fps = pred.fps
     n_obs = pred.model.cfg.observed_frames
-    steps = int(round(args.horizon * fps))
+    steps = int(round(args.horizon * fps)) if np.isfinite(args.horizon) else 0
+    if steps < 1:
+        raise ValueError(f"--horizon {args.horizon:g} s: predict at least one frame (1/{fps:g} s = {1 / fps:.3f} s) "
+                         f"at the model's {fps:g} Hz")
     if args.file is None:
         from trajopt_nlp.demo import ATTRIBUTION, demo_motion
 
-        motion = demo_motion().resample(fps)
+        raw = demo_motion()
         if args.frame_map is not None:
             from trajopt_nlp.data import with_frame_map
 
-            motion = with_frame_map(motion, args.frame_map)
-        default_start = len(motion) / fps  # all of it observed
+            raw = with_frame_map(raw, args.frame_map)
+        motion = raw.resample(fps)
+        k_default = len(motion)  # all of it observed
         name = f"demo clip ({ATTRIBUTION})"
     else:
-        motion = load_motion(args.file, asf=args.asf, frame_map=args.frame_map).resample(fps)
-        default_start = min(n_obs / fps, max(2 / fps, motion.duration - args.horizon))
+        raw = load_motion(args.file, asf=args.asf, frame_map=args.frame_map, units=args.units, up=args.up)
+        motion = raw.resample(fps)
+        k_default = min(n_obs, len(motion))  # the model's observed frames, or the whole clip when shorter
         name = str(args.file)
-    start = args.start if args.start is not None else default_start
-    k = int(round(start * fps))
+    k = int(round(args.start * fps)) if args.start is not None else k_default
     if not 2 <= k <= len(motion):
-        raise ValueError(f"--start {start} s is outside the clip (0..{len(motion) / fps:.2f} s, need 2 frames "
-                         "before it)")
-    observed = motion.states[max(0, k - n_obs):k]
-    skeleton = motion.skeleton
+        given = f"--start {args.start:g} s"
+        raise ValueError(f"{given} is outside the clip: the prediction starts after at least 2 observed frames "
+                         f"({2 / fps:.3f} s at {fps:g} Hz) and at most at the clip's end ({len(motion) / fps:.2f} s)")
+    first = max(0, k - n_obs)
+    observed = motion.states[first:k]
+    skeleton = pred.model_skeleton(motion.skeleton)
     truth = motion.states[k:k + steps] if k + steps <= len(motion) else None
-    source = f"{name} frames {max(0, k - n_obs)}..{k - 1} at {fps:g} Hz"
+    rates = (f"{k - first} frames at the model's {fps:g} Hz" if abs(raw.fps - fps) < 1e-9 else
+             f"{k - first} frames at the model's {fps:g} Hz, resampled from the file's {raw.fps:g} Hz")
+    source = f"{name}, {first / fps:.2f}-{(k - 1) / fps:.2f} s ({rates})"
     from trajopt_nlp.terms import DEFAULT_MARGIN, Obstacle
 
     obstacles = [Obstacle.parse(tokens) for tokens in (args.obstacle or [])]
@@ -299,16 +332,19 @@ COMMANDS: list[Command] = [
     Command("show", "plot a motion file's skeleton at a few frames into a PNG", _add_show, _run_show),
     Command("predict", "predict the next second, optionally reaching a hand goal (the main job)", _add_predict,
             _run_predict),
-    Command("train", "train the GRU motion model on HDM05 (train actors)", _add_train, _run_train),
-    Command("evaluate", "evaluate on the HDM05 test actors and write JSON + markdown tables", _add_evaluate,
-            _run_evaluate),
+    Command("train", "train the GRU motion model on your clips (--data DIR --train-files GLOB) or HDM05's train "
+                     "actors", _add_train, _run_train),
+    Command("evaluate", "evaluate a model on test files (--test-files GLOB) or HDM05's test actors, unconditioned "
+                        "or reaching; JSON + markdown tables", _add_evaluate_reading, _run_evaluate_reading),
     Command("bench", "benchmark the solvers on test-actor windows (JSON + markdown)", _add_bench, _run_bench),
 ]
 
 
 def build_parser(commands: Sequence[Command] | None = None) -> argparse.ArgumentParser:
     """The top-level parser with one sub-parser per :class:`Command`."""
-    parser = argparse.ArgumentParser(prog="trajopt-nlp", description="Goal-conditioned human motion prediction.")
+    parser = argparse.ArgumentParser(
+        prog="trajopt-nlp", description="Goal-conditioned human motion prediction: a GRU motion model and a hand "
+        "goal solved as an NLP. Reads BVH and ASF/AMC mocap; 'trajopt-nlp COMMAND --help' for each command.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for cmd in COMMANDS if commands is None else commands:
         p = sub.add_parser(cmd.name, help=cmd.help, description=cmd.help)
@@ -317,8 +353,25 @@ def build_parser(commands: Sequence[Command] | None = None) -> argparse.Argument
     return parser
 
 
+class _WarningPrinter(logging.Handler):
+    """Prints the library's warnings (e.g. too few observed frames, varying BVH position channels) on
+    stderr in the CLI's format; looks ``sys.stderr`` up per message, so redirections apply."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        print(f"trajopt-nlp: warning: {record.getMessage()}", file=sys.stderr)
+
+
+def _print_library_warnings() -> None:
+    """Attach :class:`_WarningPrinter` to the ``trajopt_nlp`` logger once (records still propagate)."""
+    logger = logging.getLogger("trajopt_nlp")
+    if not any(isinstance(h, _WarningPrinter) for h in logger.handlers):
+        handler = _WarningPrinter(logging.WARNING)
+        logger.addHandler(handler)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``trajopt-nlp`` and ``python -m trajopt_nlp``; returns the exit status."""
+    _print_library_warnings()
     parser = build_parser()
     args = parser.parse_args(argv)
     if getattr(args, "_run", None) is None:

@@ -10,12 +10,15 @@ Clips are chosen in one of two ways, both giving a list of :class:`ClipInfo`:
 
 :func:`training_clips` and :func:`test_clips` pick one of the two; :func:`check_disjoint` refuses a
 test file the model was trained or validated on; :func:`check_topology` refuses clips whose skeleton
-topology (bones, parents, DOF) differs from the first clip's (bone lengths may differ per person).
+topology (bones, parents, DOF, rest frames) differs from the first clip's (bone lengths may differ per person).
 """
 
 from __future__ import annotations
 
 import re
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -77,7 +80,9 @@ def hdm05_clips(root: str | Path, actors: tuple[str, ...] | list[str],
                 continue
             out.append(ClipInfo(p, actor, m.group("cls"), int(m.group("id"))))
     if not out:
-        raise FileNotFoundError(f"no HDM05 clips for actors {list(actors)} classes {classes} under {root}")
+        raise FileNotFoundError(f"no HDM05 clips for actors {list(actors)} classes {classes} under {root} "
+                                f"(HDM_<actor>_<class>_<id>_120.amc in <actor>/ folders); for other files give "
+                                "their glob patterns: --train-files 'GLOB' (train) or --test-files 'GLOB' (evaluate)")
     return out
 
 
@@ -187,7 +192,7 @@ def check_topology(motions: list[Motion], what: str = "clips", reference: Skelet
     """Refuse motions whose skeleton topology differs from ``reference`` (default: the first motion's).
 
     The error names the first differing file and what differs (missing/extra bones, other parents or
-    DOF, :meth:`Skeleton.topology_difference`); bone lengths may differ (another person).
+    DOF or rest frames, :meth:`Skeleton.topology_difference`); bone lengths may differ (another person).
     """
     if not motions:
         return
@@ -200,14 +205,41 @@ def check_topology(motions: list[Motion], what: str = "clips", reference: Skelet
         diff = ref.topology_difference(m.skeleton)
         if diff:
             raise TopologyError(f"{what}: {source_file(m)} has another skeleton topology than {ref_name} ({diff}); "
-                                "all clips of one model must share one skeleton topology (bone names, hierarchy and "
-                                "DOF; bone lengths may differ)")
+                                "all clips of one model must share one skeleton topology (bone names, hierarchy, "
+                                "DOF and rest frames; bone lengths may differ)")
         checked.add(id(m.skeleton))
 
 
+#: How BVH clips are read when the caller does not say (``units``/``up`` of :func:`read_bvh`), set by
+#: :func:`reader_options` for everything below one call (the CLI's ``--units``/``--up``).
+_READER: ContextVar[tuple[tuple[str, str | float], ...]] = ContextVar("trajopt_nlp_reader", default=())
+
+
+@contextmanager
+def reader_options(units: str | float = "auto", up: str = "auto") -> Iterator[None]:
+    """Within the block, :func:`load_clip` (so :func:`load_resampled`, the reaching loaders and
+    everything built on them) reads BVH files with these ``units`` and ``up`` unless given others.
+    The CLI wraps ``train``, ``evaluate`` and ``predict`` in it; from Python, pass them directly."""
+    token = _READER.set((("units", units), ("up", up)))
+    try:
+        yield
+    finally:
+        _READER.reset(token)
+
+
+def load_clip(path: str | Path, frame_map=None, units: str | float | None = None, up: str | None = None) -> Motion:
+    """:func:`load_motion` of one clip with the user's ``frame_map`` and BVH ``units``/``up`` (``None``:
+    those of :func:`reader_options`, else ``"auto"``; ASF/AMC files ignore them)."""
+    opts = dict(_READER.get())
+    opts.update({k: v for k, v in (("units", units), ("up", up)) if v is not None})
+    return load_motion(path, frame_map=frame_map, **opts)
+
+
 def load_resampled(clips: list[ClipInfo], fps: float, phases: bool = False,
-                   speeds: tuple[float, ...] = (1.0,), frame_map=None) -> list[Motion]:
-    """Load clips (with the user's ``frame_map``, a TOML path or dict, if any) and resample to ``fps``.
+                   speeds: tuple[float, ...] = (1.0,), frame_map=None, units: str | float | None = None,
+                   up: str | None = None) -> list[Motion]:
+    """Load clips (with the user's ``frame_map``, a TOML path or dict, if any; BVH ``units``/``up`` as in
+    :func:`load_clip`) and resample to ``fps``.
 
     With ``phases``, integer decimation keeps every phase (120 → 24 Hz gives 5 sequences per clip),
     a free 5x data augmentation with exact frames. ``speeds`` replays each clip faster (> 1) or
@@ -217,7 +249,7 @@ def load_resampled(clips: list[ClipInfo], fps: float, phases: bool = False,
         raise ValueError(f"speeds must be factors in [0.25, 4], got {speeds}")
     out = []
     for c in clips:
-        m = load_motion(c.path, frame_map=frame_map)
+        m = load_clip(c.path, frame_map, units, up)
         for speed in speeds:
             fast = m if speed == 1.0 else Motion(m.skeleton, m.fps * speed, m.states, m.source)
             tag = "" if speed == 1.0 else f"#speed{speed:g}"
@@ -240,8 +272,27 @@ def sliding_windows(motions: list[Motion], length: int, stride: int = 1) -> np.n
         for start in range(0, len(s) - length + 1, stride):
             wins.append(s[start:start + length])
     if not wins:
-        raise ValueError(f"no window of {length} frames fits in the given motions")
+        raise ValueError(f"no window of {length} frames fits in the given motions: "
+                         + short_clips(motions, length) + "; give longer clips, or fewer observed/predicted frames "
+                         "(--observed-frames, --predicted-frames)")
     return np.stack(wins).astype(np.float64)
+
+
+def short_clips(motions: list[Motion], length: int, limit: int = 5) -> str:
+    """Which ``motions`` are shorter than ``length`` frames, with their durations and the duration needed,
+    for an error or warning (e.g. ``"3 of 3 clips are shorter than 2.00 s (48 frames at 24 Hz): a.bvh
+    1.47 s, ..."``); one entry per source file (phases and tempo copies are one clip)."""
+    files: dict[str, float] = {}
+    for m in motions:
+        if len(m) < length:
+            key = source_file(m)
+            files[key] = max(files.get(key, 0.0), len(m) / m.fps)
+    n_all = len({source_file(m) for m in motions})
+    fps = motions[0].fps if motions else float("nan")
+    shown = ", ".join(f"{Path(f).name} {d:.2f} s" for f, d in list(files.items())[:limit])
+    more = f" and {len(files) - limit} more" if len(files) > limit else ""
+    return (f"{len(files)} of {n_all} clips are shorter than {length / fps:.2f} s ({length} frames at {fps:g} Hz, "
+            f"observed + predicted): {shown}{more}")
 
 
 def random_base_transform(windows: np.ndarray, rng: np.random.Generator, max_shift: float = 1.0) -> np.ndarray:

@@ -12,6 +12,7 @@ was trained or validated on (the checkpoint records them).
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -20,11 +21,13 @@ import numpy as np
 
 from trajopt_nlp.checkpoint import Checkpoint
 from trajopt_nlp.data import Motion
-from trajopt_nlp.dataset import TEST_ACTORS, check_disjoint, load_resampled, test_clips
+from trajopt_nlp.dataset import TEST_ACTORS, check_disjoint, load_resampled, short_clips, source_file, test_clips
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
 from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
 from trajopt_nlp.plausibility import PlausibilityStats
 from trajopt_nlp.plausibility import summarise as summarise_plausibility
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
     from trajopt_nlp.reaching import ReachWindow
@@ -134,8 +137,11 @@ def evaluate_all(ck: Checkpoint, data_root: str | Path, observed_s: float = 1.0,
     for m in motions:
         ck.check_skeleton(m.skeleton, m.source)
     wins = test_windows(motions, n_obs, n_pred, stride)
+    short = [m for m in motions if len(m) < n_obs + n_pred]
     if not wins:
-        raise ValueError("no evaluation window fits in the test clips")
+        raise ValueError("no evaluation window fits in the test clips: " + short_clips(motions, n_obs + n_pred))
+    if short:
+        log.warning("left out of the evaluation: %s", short_clips(motions, n_obs + n_pred))
     obs = np.stack([m.states[s:s + n_obs] for m, s in wins])
     truth = np.stack([m.states[s + n_obs:s + n_obs + n_pred] for m, s in wins])
     gru = gru_batch(ck, obs, n_pred)
@@ -150,6 +156,7 @@ def evaluate_all(ck: Checkpoint, data_root: str | Path, observed_s: float = 1.0,
     if test_files:
         res["data"], res["test_files"] = str(data_root), list(test_files)
         res["clips"] = [str(Path(c.path).relative_to(data_root)) for c in clips]
+        res["clips_too_short"] = [str(Path(source_file(m)).relative_to(data_root)) for m in short]
     res.update(summarise(rows, hframes))
     res["gru_minus_best_baseline"] = paired_margin(rows, hframes)
     return res

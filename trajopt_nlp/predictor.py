@@ -7,8 +7,9 @@ and the subject's symbolic hand kinematics, solves it, and maps everything back 
 
 from __future__ import annotations
 
+import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,8 @@ from trajopt_nlp.solvers import (
 )
 from trajopt_nlp.terms import DEFAULT_MARGIN, BodyPoints, Obstacle
 
+log = logging.getLogger(__name__)
+
 #: Default goal weight λ (m⁻²), δ metric and its ramp (trajopt_nlp.metric), chosen on the train actors'
 #: reaches by table1.select_goal_config (benchmarks/results/goal_config_selection.json, see README).
 DEFAULT_LAMBDA = 1e5
@@ -54,6 +57,8 @@ BATCH_MIN_ACTIVE = 16
 STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "torch-gauss-newton", "newton")
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
 MAX_BASE_SPEED = 2.0  # m/s
+#: :meth:`Predictor.plausible_reach`'s arm (m) for a skeleton without shoulder, elbow and wrist frames.
+FALLBACK_ARM_M = 0.6
 #: :meth:`Predictor.default_goal`: how far in front of the shoulder (fraction of the arm's length) and how
 #: high (degrees above the horizontal) the default goal lies. 0.8 keeps it in reach of the arm alone; a
 #: goal at full stretch is reached by lifting the whole body instead (the pelvis rose 10-20 cm).
@@ -101,7 +106,7 @@ class Prediction:
                 "times_s": self.times.tolist(), "states": arr(self.states), "gru_states": arr(self.gru_states),
                 "delta": arr(self.delta), "key_joints": {k: arr(v) for k, v in self.key_joints.items()},
                 "gru_key_joints": {k: arr(v) for k, v in self.gru_key_joints.items()},
-                "obstacles": self.extra.get("obstacles")}
+                "obstacles": self.extra.get("obstacles"), "warnings": self.extra.get("warnings", [])}
 
     def summary(self) -> str:
         lines = [f"status: {self.status}" + (f" ({self.message})" if self.message else "")]
@@ -131,6 +136,7 @@ class _Window:
     offset: np.ndarray
     gru_states: np.ndarray  # [steps, D] world frame
     gru_key_joints: dict[str, np.ndarray]
+    extra: dict = field(default_factory=dict)  # "warnings": what the caller should know (also logged)
 
 
 class Predictor:
@@ -168,6 +174,9 @@ class Predictor:
 
     # -- cached building blocks ------------------------------------------------------------
     def kinematics(self, skeleton: Skeleton) -> tuple[KinematicModel, SymbolicKinematics]:
+        """The (cached) numeric and symbolic kinematics of ``skeleton`` with the model's frame map
+        (:meth:`model_skeleton`), after checking it against the checkpoint's."""
+        skeleton = self.model_skeleton(skeleton)
         key = id(skeleton)
         if key not in self._kin:
             self.ck.check_skeleton(skeleton)
@@ -211,11 +220,51 @@ class Predictor:
                 self._solvers[key] = make_solver(self.problem(skeleton, spec), name, tol, **kw)
         return self._solvers[key]
 
-    def plausible_reach(self, skeleton: Skeleton, horizon_s: float) -> float:
-        """How far (m) a hand can plausibly travel in ``horizon_s``: twice the arm (upper arm + forearm of
-        the ASF skeleton, else 0.6 m) plus walking at :data:`MAX_BASE_SPEED`."""
-        arm = sum(b.length for b in skeleton.bones if b.name in ("rhumerus", "rradius")) or 0.6
+    def arm_length(self, skeleton: Skeleton, hand: str | None = None) -> float | None:
+        """Shoulder–elbow plus elbow–wrist (m) of the ``hand``'s arm (``None``: the longer arm) in the
+        rest pose, from the semantic frames (:func:`~trajopt_nlp.kinematics.frames.resolve_frames`, with
+        the model's frame map), so for any skeleton; ``None`` when it has no such frames."""
+        from trajopt_nlp.kinematics.frames import resolve_frames
+        from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
+
+        skeleton = self.model_skeleton(skeleton)
+        have = resolve_frames(skeleton).frames
+        arms = []
+        for side in (sorted(HAND_FRAMES) if hand is None else [hand]):
+            if side not in HAND_FRAMES:
+                raise ValueError(f"hand must be one of {sorted(HAND_FRAMES)}, got {hand!r}")
+            chain = (f"{side}_shoulder", f"{side}_elbow", HAND_FRAMES[side])
+            if all(f in have for f in chain):
+                p = semantic_positions(skeleton, np.zeros((1, skeleton.layout().dim)), chain)[0]
+                arms.append(float(np.linalg.norm(p[1] - p[0]) + np.linalg.norm(p[2] - p[1])))
+        return max(arms) if arms else None
+
+    def plausible_reach(self, skeleton: Skeleton, horizon_s: float, hand: str | None = None) -> float:
+        """How far (m) a hand can plausibly travel in ``horizon_s``: twice the arm (:meth:`arm_length`, else
+        :data:`FALLBACK_ARM_M`) plus walking at :data:`MAX_BASE_SPEED`."""
+        arm = self.arm_length(skeleton, hand) or FALLBACK_ARM_M
         return 2.0 * arm + MAX_BASE_SPEED * horizon_s
+
+    def _plausible_goal(self, win: _Window, goal: np.ndarray, frame: str, horizon_s: float) -> tuple[np.ndarray, dict]:
+        """The goal the solver is given, and the plausibility check of the user's ``goal``.
+
+        A goal farther from the hand's last observed position than :meth:`plausible_reach` is not solved
+        for as given (a penalty solve then walks the body tens of metres in a second): it is projected
+        onto that sphere (the nearest plausible point, same direction), so the best effort is a motion
+        toward the goal as far as a person plausibly gets. The prediction is flagged ``goal_unreachable``
+        and its ``goal_error`` measured to the user's goal.
+        """
+        km, _ = self.kinematics(win.skeleton)
+        hand = km.frame_positions(win.states[-1:], [frame])[0, 0]
+        side = next((h for h, f in HAND_FRAMES.items() if f == frame), None)
+        reach = self.plausible_reach(win.skeleton, horizon_s, side)
+        dist = float(np.linalg.norm(goal - hand))
+        check = {"distance_m": dist, "plausible_m": reach, "hand_m": hand.tolist()}
+        if dist <= reach:
+            return goal, check
+        solved = hand + (goal - hand) * (reach / dist)
+        check["solved_goal"] = solved.tolist()
+        return solved, check
 
     def default_goal(self, observed: Motion | np.ndarray, skeleton: Skeleton | None = None,
                      hand: str = "right") -> np.ndarray:
@@ -255,7 +304,7 @@ class Predictor:
             states = np.asarray(observed, dtype=float)
             skeleton = skeleton or self.ck.skeleton
             self.ck.check_skeleton(skeleton)
-        skeleton = self._with_model_frames(skeleton)
+        skeleton = self.model_skeleton(skeleton)
         if states.ndim != 2 or states.shape[1] != self.ck.layout.dim:
             raise ValueError(f"observed states must be [t, {self.ck.layout.dim}], got {states.shape}")
         if len(states) < 2:
@@ -265,20 +314,21 @@ class Predictor:
         n = self.model.cfg.observed_frames
         return states[-n:], skeleton
 
-    def _with_model_frames(self, skeleton: Skeleton) -> Skeleton:
-        """``skeleton`` with the checkpoint's frame map when it has none (a model trained with
-        ``--frame-map`` predicts on files of the same naming without the map again); cached, so that
-        the kinematics built for it are reused."""
+    def model_skeleton(self, skeleton: Skeleton) -> Skeleton:
+        """``skeleton`` with the checkpoint's frame map when it has none, so a model trained with
+        ``--frame-map`` predicts, plots and finds goals on files of the same naming without the map
+        again. Cached per skeleton object (the kinematics built for it are reused); a skeleton with its
+        own map, or a model without one, is returned as is."""
         if skeleton.frame_map is not None or self.ck.skeleton.frame_map is None:
             return skeleton
         key = id(skeleton)
-        if key not in self._adopted:
-            from dataclasses import replace
-
+        if key not in self._adopted or self._adopted[key][0] is not skeleton:
             self._adopted[key] = (skeleton, replace(skeleton, frame_map=dict(self.ck.skeleton.frame_map)))
         return self._adopted[key][1]
 
     def key_joint_positions(self, skeleton: Skeleton, states: np.ndarray) -> dict[str, np.ndarray]:
+        """World positions ``{frame: [T, 3]}`` of the key frames ``skeleton`` has (the model's frame map
+        applied, :meth:`model_skeleton`) for states [T, D]."""
         km, _ = self.kinematics(skeleton)
         frames = [f for f in KEY_FRAMES if km.has_frame(f)]
         pos = km.frame_positions(states, frames)  # [T, F, 3]
@@ -309,7 +359,8 @@ class Predictor:
         t_start = time.perf_counter()
         (win,) = self._windows([observed], skeleton, horizon_s)
         if goal is None:
-            return Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints, win.gru_key_joints)
+            return Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints, win.gru_key_joints,
+                              extra=dict(win.extra))
         obstacles = tuple(obstacles)
         if any(not isinstance(o, Obstacle) for o in obstacles):
             raise ValueError("obstacles must be trajopt_nlp.terms.Obstacle objects")
@@ -324,7 +375,8 @@ class Predictor:
         spec = ProblemSpec(steps, frame, formulation, constraint, metric or self.default_metric,
                            DEFAULT_RAMP if ramp is None else float(ramp), tuple(o.kind for o in obstacles),
                            "constraint" if solver in HARD_INEQUALITY_SOLVERS else "penalty")
-        goal_c = base.point_to_canonical(goal)
+        target, check = self._plausible_goal(win, goal, frame, horizon_s)
+        goal_c = base.point_to_canonical(target)
         solv = self.solver(skeleton, spec, solver, tol, stop)
         if solver in TORCH_SOLVERS:
             if constraint != "penalty" or warm_start is not None or obstacles:
@@ -342,7 +394,8 @@ class Predictor:
                 w0 = nlp.metric.whiten(warm_start).ravel()
             obs_params = np.concatenate([o.parameters(base) for o in obstacles]) if obstacles else None
             res = solv.solve(nlp.parameters(win.h0, win.x0, goal_c, lam, win.offset, obs_params, margin), w0)
-        pred = self._prediction(win, res, goal, frame, solver, horizon_s, goal_tol, time.perf_counter() - t_start)
+        pred = self._prediction(win, res, goal, frame, solver, horizon_s, goal_tol, time.perf_counter() - t_start,
+                                check)
         if obstacles:
             pred.extra["obstacles"] = self.obstacle_report(skeleton, pred.states, obstacles, margin)
             pred.extra["obstacles"]["gru_min_distance_m"] = self.obstacle_report(
@@ -392,7 +445,8 @@ class Predictor:
         if key not in self._solvers:
             self._solvers[key] = TorchGaussNewton(self.model, wins[0].skeleton, frame, spec.horizon, tol, max_iter,
                                                   self.metric(spec.metric, spec.ramp), stop)
-        goals_c = np.stack([w.base.point_to_canonical(g) for w, (g, _) in zip(wins, checked, strict=True)])
+        plaus = [self._plausible_goal(w, g, frame, horizon_s) for w, (g, _) in zip(wins, checked, strict=True)]
+        goals_c = np.stack([w.base.point_to_canonical(t) for w, (t, _) in zip(wins, plaus, strict=True)])
         results = self._solvers[key].solve_batch(np.stack([w.canon for w in wins]), goals_c, lam, BATCH_MIN_ACTIVE)
         # the last few windows are cheaper one at a time: finish them with the single-window solver
         finish = self.solver(wins[0].skeleton, spec, "gauss-newton-adaptive", tol, stop)
@@ -405,8 +459,8 @@ class Predictor:
                 done.solver = "torch-gauss-newton + gauss-newton-adaptive"
                 results[i] = done
         per = (time.perf_counter() - t_start) / len(wins)
-        return [self._prediction(w, r, g, frame, r.solver, horizon_s, goal_tol, per)
-                for w, r, (g, _) in zip(wins, results, checked, strict=True)]
+        return [self._prediction(w, r, g, frame, r.solver, horizon_s, goal_tol, per, c)
+                for w, r, (g, _), (_, c) in zip(wins, results, checked, plaus, strict=True)]
 
     # -- the stages of a prediction ------------------------------------------------------------
     def _windows(self, observed: list, skeleton: Skeleton | None, horizon_s: float) -> list[_Window]:
@@ -420,6 +474,12 @@ class Predictor:
         checked = [self._observed(o, skeleton) for o in observed]
         if len({len(st) for st, _ in checked}) != 1:
             raise ValueError("the observed windows of a batch must have the same length")
+        n_obs, n_model = len(checked[0][0]), self.model.cfg.observed_frames
+        warns = []
+        if n_obs < n_model:
+            warns.append(f"only {n_obs} observed frames ({n_obs / self.fps:.2f} s) where the model was trained on "
+                         f"{n_model} ({n_model / self.fps:.2f} s): the prediction may be poor; observe more")
+            log.warning("%s", warns[-1])
         bases = [BaseFrame.of_state(st[-1], self.model.cfg.canonical) for st, _ in checked]
         canon = np.stack([b.to_canonical(st) for b, (st, _) in zip(bases, checked, strict=True)])
         with torch.no_grad():
@@ -430,7 +490,7 @@ class Predictor:
         for i, ((st, sk), base) in enumerate(zip(checked, bases, strict=True)):
             gru_w = base.to_world(np.concatenate([canon[i, -1:], gru_c[i]]))[1:]
             out.append(_Window(st, sk, steps, base, canon[i], h0[i], x0_t[i].numpy(), off_t[i].numpy(), gru_w,
-                               self.key_joint_positions(sk, gru_w)))
+                               self.key_joint_positions(sk, gru_w), {"warnings": warns} if warns else {}))
         return out
 
     def _goal_and_frame(self, goal, hand: str, frame: str | None, skeleton: Skeleton, lam: float, solver: str,
@@ -454,10 +514,10 @@ class Predictor:
         return goal, frame
 
     def _prediction(self, win: _Window, res: SolveResult, goal: np.ndarray, frame: str, solver: str,
-                    horizon_s: float, goal_tol: float, predict_s: float) -> Prediction:
-        """The world-frame prediction of a solve, with the one status rule and the plausibility check."""
+                    horizon_s: float, goal_tol: float, predict_s: float, check: dict) -> Prediction:
+        """The world-frame prediction of a solve, with the one status rule and the plausibility check
+        (``check`` of :meth:`_plausible_goal`)."""
         skeleton = win.skeleton
-        km, _ = self.kinematics(skeleton)
         states_w = win.base.to_world(np.concatenate([win.canon[-1:], res.states]))[1:]
         kj = self.key_joint_positions(skeleton, states_w)
         err = float(np.linalg.norm(kj[frame][-1] - goal)) if frame in kj else res.goal_error
@@ -465,14 +525,14 @@ class Predictor:
         msg = res.message
         if status == "goal_not_reached":
             msg = f"best effort: the hand ends {err:.3f} m from the goal (tolerance {goal_tol} m); " + msg
-        reach = self.plausible_reach(skeleton, horizon_s)
-        dist = float(np.linalg.norm(goal - km.frame_positions(win.states[-1:], [frame])[0, 0]))
-        if dist > reach:
+        if "solved_goal" in check:
             # reaching it needs an implausible motion even if the optimiser "solves" it (hard constraint)
             status = "goal_unreachable"
-            msg = (f"the goal is {dist:.2f} m from the hand, more than a plausible {reach:.2f} m in {horizon_s:g} s "
-                   f"(arm span + {MAX_BASE_SPEED} m/s of walking); best effort returned, hand ends {err:.3f} m "
-                   f"from the goal; solver: {res.status}, {msg}")
+            msg = (f"the goal is {check['distance_m']:.2f} m from the hand, more than a plausible "
+                   f"{check['plausible_m']:.2f} m in {horizon_s:g} s (arm span + {MAX_BASE_SPEED} m/s of walking); "
+                   f"best effort returned: solved for the point that far toward it, "
+                   f"{np.round(check['solved_goal'], 3).tolist()}; the hand ends {err:.3f} m from the goal; "
+                   f"solver: {res.status}, {res.message}")
         return Prediction(self.fps, states_w, win.gru_states, kj, win.gru_key_joints, goal, frame, res.delta, res.cost,
                           err, res.iterations, res.wall_time_s, status, solver, msg,
-                          {"predict_s": predict_s, **res.extra})
+                          {"predict_s": predict_s, "goal_check": check, **win.extra, **res.extra})

@@ -109,7 +109,7 @@ import numpy as np
 from scipy.ndimage import uniform_filter1d
 
 from trajopt_nlp.data import Motion, Skeleton, load_motion
-from trajopt_nlp.dataset import REACH_CLASSES, TEST_ACTORS, ClipInfo, hdm05_clips
+from trajopt_nlp.dataset import REACH_CLASSES, TEST_ACTORS, ClipInfo, hdm05_clips, load_clip
 from trajopt_nlp.kinematics.frames import HAND_FRAMES
 from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
 
@@ -278,15 +278,17 @@ def reaches(data_root: str | Path, actors: tuple[str, ...] = TEST_ACTORS,
     return out
 
 
-def speed_reaches(clips: list[ClipInfo], hand: str = "right", frame_map=None) -> list[Reach]:
-    """Load clips (with the user's ``frame_map``, if any) and find every reach of ``hand`` by the general
-    arrival rule (:func:`detect_reaches`)."""
+def speed_reaches(clips: list[ClipInfo], hand: str = "right", frame_map=None, units: str | float | None = None,
+                  up: str | None = None) -> list[Reach]:
+    """Load clips (with the user's ``frame_map``, if any; BVH ``units``/``up`` as in
+    :func:`~trajopt_nlp.dataset.load_clip`) and find every reach of ``hand`` by the general arrival rule
+    (:func:`detect_reaches`)."""
     if hand not in HAND_FRAMES:
         raise ValueError(f"hand must be one of {sorted(HAND_FRAMES)}, got {hand!r}")
     frame = HAND_FRAMES[hand]
     out = []
     for c in clips:
-        m = load_motion(c.path, frame_map=frame_map)
+        m = load_clip(c.path, frame_map, units, up)
         w = wrist_positions(m.skeleton, m.states, frame)
         out += [Reach(c, m, w, a, frame, k) for k, a in enumerate(detect_reaches(w, m.fps))]
     return out
@@ -401,23 +403,28 @@ def reaching_windows(data_root: str | Path, fps: float = 24.0, *, shifted: bool 
 
     ``shifted``: add the second window per reach (end 0.25 s earlier); ``None`` (default) adds them only
     when fewer than ``min_windows`` main windows result. ``reach_list`` reuses already loaded reaches.
+    A shifted window that cannot shift is not added: when a reach arrives early in its clip, both windows
+    start predicting at the earliest allowed point (:data:`MIN_OBSERVED_S` observed) and so observe the
+    same frames; the shifted one would only be a shorter copy of the main one (the same unconditioned
+    prediction, its truth a prefix) and count one window twice in the means and their SEM.
     """
     rs = reaches(data_root) if reach_list is None else reach_list
     main: list[ReachWindow] = []
-    ends: list[tuple[Reach, int]] = []
+    ends: list[tuple[Reach, int, ReachWindow]] = []
     for r in rs:
         end, rule = window_end(r)
         w = _window(r, end, fps, "none", rule)
         if w is not None:
             main.append(w)
-            ends.append((r, end))
+            ends.append((r, end, w))
     if shifted is None:
         shifted = len(main) < min_windows
     out = list(main)
     if shifted:
-        for r, end in ends:
+        for r, end, m in ends:
             w = _window(r, end - int(round(SHIFT_S * r.motion.fps)), fps, f"-{SHIFT_S:g}s", "shifted")
-            if w is not None:
+            if w is not None and not (w.phase == m.phase and w.observed.shape == m.observed.shape
+                                      and np.array_equal(w.observed, m.observed)):
                 out.append(w)
         out.sort(key=lambda w: (str(w.path), w.reach_index or 0, w.shift != "none"))
     return out

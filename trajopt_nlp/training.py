@@ -75,6 +75,8 @@ class TrainConfig:
     train_files: tuple[str, ...] | None = None  # glob patterns relative to data (None: the HDM05 actors)
     val_files: tuple[str, ...] | None = None  # None: split val_fraction of the training clips off
     frame_map: str | None = None  # TOML frame map for skeletons no naming convention fits (kept in the checkpoint)
+    units: str | float = "auto"  # BVH length unit (trajopt_nlp.data.bvh.read_bvh); ASF/AMC files ignore it
+    up: str = "auto"  # BVH up axis: auto, y or z
     val_fraction: float = 0.15
     fps: float = 24.0
     observed_frames: int = 24
@@ -121,14 +123,17 @@ def resolve_device(name: str) -> torch.device:
 
 
 def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:
-    """A reference skeleton with the mean bone geometry of the given (same-structure) skeletons."""
+    """A reference skeleton with the mean bone geometry of the given skeletons, which must share one
+    topology (:meth:`Skeleton.topology_difference`: bones, parents, DOF and rest frames; the first one's
+    axes and DOF order are kept)."""
     ref = skeletons[0]
+    for s in skeletons[1:]:
+        diff = ref.topology_difference(s)
+        if diff:
+            raise ValueError(f"training skeletons differ in structure ({s.name} vs {ref.name}): {diff}")
     bones = []
     for i, b in enumerate(ref.bones):
         others = [s.bones[i] for s in skeletons]
-        if any((o.name, o.parent, o.dofs) != (b.name, b.parent, b.dofs) for o in others):
-            diff = next(d for d in (ref.topology_difference(s) for s in skeletons) if d)
-            raise ValueError(f"training skeletons differ in structure: {diff}")
         ends = [o.end_offset for o in others if o.end_offset is not None]
         bones.append(Bone(b.name, b.parent, np.mean([o.offset for o in others], axis=0), b.axis, b.dofs,
                           b.limits, None if not ends else np.mean(ends, axis=0)))
@@ -261,8 +266,9 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
                                             list(cfg.val_files or ()) or None, actors=cfg.actors,
                                             classes=cfg.classes, val_fraction=cfg.val_fraction, seed=cfg.seed)
     length = cfg.observed_frames + cfg.predicted_frames
-    train_m = load_resampled(train_clips, cfg.fps, phases=True, speeds=tuple(cfg.speeds), frame_map=cfg.frame_map)
-    val_m = load_resampled(val_clips, cfg.fps, phases=False, frame_map=cfg.frame_map)
+    train_m = load_resampled(train_clips, cfg.fps, phases=True, speeds=tuple(cfg.speeds), frame_map=cfg.frame_map,
+                             units=cfg.units, up=cfg.up)
+    val_m = load_resampled(val_clips, cfg.fps, phases=False, frame_map=cfg.frame_map, units=cfg.units, up=cfg.up)
     check_topology(train_m + val_m, "training and validation clips")
     train_w = sliding_windows(train_m, length)
     ref = cfg.observed_frames - 1
@@ -400,6 +406,9 @@ def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentP
     p.add_argument("--frame-map", default=None, metavar="MAP.toml",
                    help="TOML map of semantic frames to the clips' bones, for skeletons no naming convention fits "
                         "(see trajopt_nlp.kinematics.frames); stored in the checkpoint")
+    from trajopt_nlp.cli import add_reader_arguments
+
+    add_reader_arguments(p)
     p.add_argument("--hidden-size", type=int, default=d.hidden_size)
     p.add_argument("--num-layers", type=int, default=d.num_layers)
     p.add_argument("--fps", type=float, default=d.fps)
@@ -453,7 +462,7 @@ def run(args: argparse.Namespace) -> int:
                       threads=args.threads, device=args.device,
                       train_files=tuple(args.train_files) if args.train_files else None,
                       val_files=tuple(args.val_files) if args.val_files else None,
-                      frame_map=str(args.frame_map) if args.frame_map else None)
+                      frame_map=str(args.frame_map) if args.frame_map else None, units=args.units, up=args.up)
     info = train(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     print(f"saved {args.out}: best validation loss {info['best_val']:.5g} at iteration {info['best_iter']} "
           f"({info['stop_reason']}, {info['minutes']:.1f} min)")

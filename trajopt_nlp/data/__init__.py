@@ -23,6 +23,9 @@ def load_motion(path: str | Path, *, asf: str | Path | None = None, fps: float |
     becomes the skeleton's ``frame_map`` and is checked against its bones here.
     """
     p = Path(path)
+    if p.is_dir():
+        raise IsADirectoryError(f"{p} is a directory, not a motion file (.amc with its .asf, or .bvh); give one "
+                                "file (train and evaluate take folders: --data DIR with --train-files/--test-files)")
     ext = p.suffix.lower()
     if ext == ".amc":
         from trajopt_nlp.data.asf_amc import read_amc

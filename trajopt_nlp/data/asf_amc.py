@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trajopt_nlp.data.errors import MAX_ABS_VALUE, MotionFileError, decode_lines, read_lines
+from trajopt_nlp.data.errors import MAX_ABS_VALUE, MotionFileError, check_file, decode_lines, read_lines
 from trajopt_nlp.data.motion import Motion, motion_from_euler
 from trajopt_nlp.data.skeleton import RESERVED_BONE_NAMES, Bone, Skeleton
 from trajopt_nlp.rotations import (
@@ -66,7 +66,7 @@ def _axis_matrix(angles: list[float], order: str, to_rad: float, path: Path, lin
 
 @lru_cache(maxsize=64)
 def _read_asf_cached(path: str, data: bytes) -> AsfSkeleton:
-    return _parse_asf(Path(path), decode_lines(data))
+    return _parse_asf(Path(path), decode_lines(data, path))
 
 
 def read_asf(path: str | Path) -> AsfSkeleton:
@@ -77,8 +77,7 @@ def read_asf(path: str | Path) -> AsfSkeleton:
     skeleton.
     """
     p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"ASF file not found: {p}")
+    check_file(p, "ASF")
     return _read_asf_cached(str(p.resolve()), p.read_bytes())
 
 
@@ -262,7 +261,8 @@ def find_asf(amc_path: Path) -> Path:
     if len(cands) == 1:
         return cands[0]
     raise FileNotFoundError(
-        f"no ASF skeleton found for {amc_path} ({len(cands)} candidates); pass asf=... explicitly")
+        f"no ASF skeleton found for {amc_path} ({len(cands)} candidates); pass asf=... explicitly "
+        "(CLI: --asf FILE.asf)")
 
 
 def _fps_from_name(path: Path) -> float | None:
@@ -276,8 +276,7 @@ def read_amc(path: str | Path, asf: str | Path | None = None, fps: float | None 
     ``fps`` defaults to the ``_120`` suffix of HDM05 names, else 120 (the Acclaim default).
     """
     path = Path(path)
-    if not path.is_file():
-        raise FileNotFoundError(f"AMC file not found: {path}")
+    check_file(path, "AMC")
     asf_path = Path(asf) if asf is not None else find_asf(path)
     sk = read_asf(asf_path)
     fps = float(fps or _fps_from_name(path) or 120.0)

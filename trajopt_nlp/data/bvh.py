@@ -63,7 +63,7 @@ from pathlib import Path
 
 import numpy as np
 
-from trajopt_nlp.data.errors import MAX_ABS_VALUE, MotionFileError, read_lines
+from trajopt_nlp.data.errors import MAX_ABS_VALUE, MotionFileError, check_file, read_lines
 from trajopt_nlp.data.motion import Motion, motion_from_euler
 from trajopt_nlp.data.skeleton import RESERVED_BONE_NAMES, Bone, Skeleton
 from trajopt_nlp.rotations import Y_UP_TO_Z_UP, euler_to_matrix, rotvec_to_matrix
@@ -285,9 +285,7 @@ def _fps_from_frame_time(text: str, frame_time: float) -> float:
 
 def parse_bvh(path: str | Path) -> BvhFile:
     """Parse a BVH file into raw joints and channel values (no unit or axis conversion)."""
-    p = Path(path)
-    if not p.is_file():
-        raise FileNotFoundError(f"BVH file not found: {p}")
+    p = check_file(path, "BVH")
     spath = str(p)
     lines = read_lines(p)
     motion_at = next((i for i, ln in enumerate(lines) if ln.strip().upper() == "MOTION"), None)
@@ -411,7 +409,8 @@ def resolve_units(bvh: BvhFile, units: str | float = "auto") -> float:
         raise ValueError(
             f"{bvh.path}: cannot tell the length unit: the rest pose measures {size:.4g} file units, a plausible "
             f"human size ({lo}-{hi} m) in {fits or 'none'} of {', '.join(UNIT_SCALES)} (cmu = "
-            f"{UNIT_SCALES['cmu']:.5f} m); pass units= one of them or a scale in metres per unit")
+            f"{UNIT_SCALES['cmu']:.5f} m); pass units= one of them or a scale in metres per unit (CLI: --units "
+            "cm, --units 0.3048, ...)")
     log.info("%s: rest pose %.4g units; reading as %s", bvh.path, size, fits[0])
     return UNIT_SCALES[fits[0]]
 
@@ -438,7 +437,8 @@ def resolve_up(bvh: BvhFile, up: str = "auto") -> str:
     if found is None:
         ext = np.ptp(rest, axis=0)
         raise ValueError(f"{bvh.path}: cannot tell the up axis: the rest pose spans {ext[1]:.4g} along Y and "
-                         f"{ext[2]:.4g} along Z (and the first frame does not decide either); pass up='y' or 'z'")
+                         f"{ext[2]:.4g} along Z (and the first frame does not decide either); pass up='y' or 'z' "
+                         "(CLI: --up y or --up z)")
     log.info("%s: reading with %s up", bvh.path, found.upper())
     return found
 

@@ -28,19 +28,50 @@ class MotionFileError(ValueError):
         super().__init__(f"{where}: {message}")
 
 
+def check_file(path: str | Path, kind: str) -> Path:
+    """``path`` as a :class:`Path` if it is a file; else :class:`IsADirectoryError` (a folder given as
+    the file) or :class:`FileNotFoundError`, naming ``kind`` (e.g. ``"BVH"``)."""
+    p = Path(path)
+    if p.is_dir():
+        raise IsADirectoryError(f"{p} is a directory, not a {kind} file")
+    if not p.is_file():
+        raise FileNotFoundError(f"{kind} file not found: {p}")
+    return p
+
+
+#: Byte-order marks a text editor may put before the first line, and the encoding they announce.
+BOMS = ((b"\xef\xbb\xbf", "utf-8"), (b"\xff\xfe", "utf-16-le"), (b"\xfe\xff", "utf-16-be"))
+
+
 def read_lines(path: str | Path) -> list[str]:
     """The lines of a text file as the readers number them (``MotionFileError.line``).
 
-    Decoded as Latin-1, so any byte string reads (mocap headers are often not UTF-8). Only ``\\n``,
-    ``\\r\\n`` and ``\\r`` end a line, as in an editor: ``str.splitlines`` would also break at form
-    feeds, ``\\x1c``-``\\x1e`` and ``\\x85`` (a cp1252 ellipsis) and shift every later line number.
+    Decoded as Latin-1, so any byte string reads (mocap headers are often not UTF-8), except after a
+    byte-order mark (UTF-8 or UTF-16, as Windows tools write): the mark is dropped and the text decoded
+    in its encoding (Latin-1 again if it is not valid there). Only ``\\n``, ``\\r\\n`` and ``\\r``
+    end a line, as in an editor: ``str.splitlines`` would also break at form feeds,
+    ``\\x1c``-``\\x1e`` and ``\\x85`` (a cp1252 ellipsis) and shift every later line number. A file
+    with nothing but white space raises :class:`MotionFileError` ("empty file").
     """
-    return decode_lines(Path(path).read_bytes())
+    return decode_lines(Path(path).read_bytes(), path)
 
 
-def decode_lines(data: bytes) -> list[str]:
-    """:func:`read_lines` of a file's bytes."""
-    lines = data.decode("latin-1").replace("\r\n", "\n").replace("\r", "\n").split("\n")
+def decode_lines(data: bytes, path: str | Path | None = None) -> list[str]:
+    """:func:`read_lines` of a file's bytes (``path`` names the file in the empty-file error)."""
+    text = None
+    for bom, encoding in BOMS:
+        if data.startswith(bom):
+            data = data[len(bom):]
+            try:
+                text = data.decode(encoding)
+            except UnicodeDecodeError:
+                text = None
+            break
+    if text is None:
+        text = data.decode("latin-1")
+    if path is not None and not text.strip():
+        raise MotionFileError(str(path), None, "empty file" if not text else "empty file (only white space)")
+    lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")
     if lines[-1] == "":  # a final line break ends the last line, it does not start a new one
         lines.pop()
     return lines

@@ -21,6 +21,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 BLOCK_KINDS = ("translation", "rotvec", "angles", "prismatic")
+#: Largest elementwise difference of two bones' ``axis`` matrices that is still the same rest frame.
+#: HDM05's five actors' ASF files agree to 1e-15 per bone; a file's print rounding (6 decimals of
+#: degrees: 2e-8 rad) stays far below, another up axis or rest pose is of order 1.
+AXIS_ATOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -255,13 +259,17 @@ class Skeleton:
         return cls(d["name"], bones, d.get("source", ""),
                    None if fm is None else {k: (str(v[0]), str(v[1])) for k, v in fm.items()})
 
-    def topology_difference(self, other: Skeleton, limit: int = 6) -> str | None:
+    def topology_difference(self, other: Skeleton, limit: int = 6, axis_atol: float = AXIS_ATOL) -> str | None:
         """What makes ``other``'s topology differ from this one, or None when it is the same.
 
-        The topology is the bone names and their order, each bone's parent and its DOF (what the
-        state layout and a motion model depend on); bone offsets (lengths, another subject) may differ.
-        The text names missing and extra bones (relative to this skeleton), then re-parented bones
-        and bones with other DOF, at most ``limit`` of each.
+        The topology is what the state layout and a motion model depend on: the bone names and their
+        order, each bone's parent, its DOF (:func:`same_dofs`: the order of a 3-DOF bone's Euler
+        channels does not matter, its state is an exp-map; a 1- or 2-DOF bone's angles follow its
+        order) and its rest frame ``axis`` (the frame a state's rotation is expressed in: the same
+        state means another pose under another axis, e.g. a BVH file exported Z-up instead of Y-up),
+        equal within ``axis_atol``. Bone offsets (lengths, another subject) may differ. The text names
+        missing and extra bones (relative to this skeleton), then re-parented bones, bones with other
+        DOF and bones with other rest frames, at most ``limit`` of each.
         """
         def names(xs: list[str]) -> str:
             return ", ".join(xs[:limit]) + (f" and {len(xs) - limit} more" if len(xs) > limit else "")
@@ -279,22 +287,43 @@ class Skeleton:
         parent = [f"{b.name} (parent {theirs[b.name].parent}, expected {b.parent})" for b in common
                   if theirs[b.name].parent != b.parent]
         dofs = [f"{b.name} ({''.join(theirs[b.name].dofs) or 'none'}, expected {''.join(b.dofs) or 'none'})"
-                for b in common if theirs[b.name].dofs != b.dofs]
+                for b in common if not same_dofs(theirs[b.name], b)]
+        axes = [b.name for b in common if same_dofs(theirs[b.name], b) and b.dofs
+                and not same_axis(theirs[b.name], b, axis_atol)]
         if parent:
             parts.append(f"other parents: {names(parent)}")
         if dofs:
             parts.append(f"other DOF: {names(dofs)}")
+        if axes:
+            parts.append(f"other rest frames (bone axis, the frame its rotation state is in): {names(axes)}; "
+                         "the same state is another pose there: files exported with another up axis (Y-up vs "
+                         "Z-up; check the up axis read, up= / --up) or from another rest pose? All clips of one "
+                         "model must share the rest frames; re-export them alike")
         if not parts and self.bone_names != other.bone_names:
             parts.append("the same bones in another order")
         return "; ".join(parts) or None
 
     def same_structure(self, other: Skeleton, atol: float = 1e-6) -> bool:
-        """True when both skeletons have the same bones, hierarchy, DOF and geometry."""
+        """True when both skeletons have the same bones, hierarchy, DOF (:func:`same_dofs`) and geometry."""
         if self.bone_names != other.bone_names:
             return False
         for a, b in zip(self.bones, other.bones, strict=True):
-            if a.parent != b.parent or a.dofs != b.dofs:
+            if a.parent != b.parent or not same_dofs(a, b):
                 return False
-            if not np.allclose(a.offset, b.offset, atol=atol) or not np.allclose(a.axis, b.axis, atol=atol):
+            if not np.allclose(a.offset, b.offset, atol=atol) or not same_axis(a, b, atol):
                 return False
         return True
+
+
+
+def same_dofs(a: Bone, b: Bone) -> bool:
+    """Whether two bones give the same state block: a 3-DOF bone is an exp-map whatever the Euler order
+    of its file's channels; 1- and 2-DOF bones' angles are in ``dofs`` order, so the order matters."""
+    if len(a.dofs) == 3 and len(b.dofs) == 3:
+        return True
+    return a.dofs == b.dofs
+
+
+def same_axis(a: Bone, b: Bone, atol: float = AXIS_ATOL) -> bool:
+    """Whether two bones have the same rest frame ``axis`` (within ``atol``, elementwise)."""
+    return bool(np.allclose(np.asarray(a.axis, dtype=float), np.asarray(b.axis, dtype=float), rtol=0, atol=atol))
