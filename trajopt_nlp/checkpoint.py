@@ -69,13 +69,18 @@ class Checkpoint:
         """Bone names, hierarchy, DOF and rest frames must match (:meth:`Skeleton.topology_difference`);
         bone lengths may differ (another subject). The error says what differs and what to do."""
         diff = self.skeleton.topology_difference(skeleton)
-        try:
-            self.check_layout(skeleton.layout(), what)
-        except CheckpointError as e:
-            raise CheckpointError(f"{e}; skeleton: {diff}. {self._other_skeleton_hint(skeleton)}"
-                                  if diff else f"{e}. {self._other_skeleton_hint(skeleton)}") from None
-        if diff is not None:
-            raise CheckpointError(f"bone hierarchy of {what} does not match the checkpoint's skeleton: {diff}")
+        if diff is None:
+            try:
+                self.check_layout(skeleton.layout(), what)
+            except CheckpointError as e:
+                raise CheckpointError(f"{e}. {self._other_skeleton_hint(skeleton)}") from None
+            return
+        layout = skeleton.layout()
+        same_layout = layout.to_dict() == self.layout.to_dict()
+        raise CheckpointError(
+            f"{'bone hierarchy' if same_layout else 'state layout and bone hierarchy'} of {what} ({len(skeleton.bones)} "
+            f"bones, state dim {layout.dim}) does not match the checkpoint's skeleton ({len(self.skeleton.bones)} "
+            f"bones, dim {self.layout.dim}): {diff}" + ("" if same_layout else f". {self._other_skeleton_hint(skeleton)}"))
 
     def _other_skeleton_hint(self, skeleton: Skeleton) -> str:
         """What to do when a motion's skeleton is not the model's: the naming difference when only a
