@@ -10,7 +10,6 @@ reader gives.
 
 from __future__ import annotations
 
-import logging
 from dataclasses import replace
 from pathlib import Path
 
@@ -287,3 +286,21 @@ def test_arm_from_semantic_frames_and_unreachable_goals(files, custom_model: Pat
     assert p.goal_error == pytest.approx(np.linalg.norm(p.key_joints["right_wrist"][-1] - goal), rel=1e-9)
     travel = np.linalg.norm(p.states[:, :3] - obs[-1, :3], axis=1).max()
     assert travel < 2 * check["plausible_m"], travel
+
+
+# ----------------------------------------------------------------------------- 11. limb colours
+def test_limb_groups_come_from_the_semantic_frames(files, clip: Motion) -> None:
+    """Custom names with a frame map were all 'trunk' (grey): the groups follow the frames, and agree
+    with the ASF names' groups on every limb bone below the shoulder and the thigh."""
+    from trajopt_nlp.plotting import bone_groups
+
+    asf = bone_groups(clip.skeleton)
+    mapped = load_motion(files["custom"], frame_map=files["map"]).skeleton
+    names = {b.name: f"j{i:02d}" for i, b in enumerate(clip.skeleton.bones)}
+    got = bone_groups(mapped)
+    limb = ("humerus", "radius", "wrist", "hand", "fingers", "thumb", "femur", "tibia", "foot", "toes")
+    checked = [b for b in asf if b[1:] in limb]
+    assert len(checked) == 20
+    for b in checked:
+        assert got[names[b]] == asf[b], b
+    assert set(got.values()) == {"right arm", "left arm", "right leg", "left leg", "trunk"}

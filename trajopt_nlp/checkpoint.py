@@ -77,10 +77,11 @@ class Checkpoint:
             return
         layout = skeleton.layout()
         same_layout = layout.to_dict() == self.layout.to_dict()
+        kind = "bone hierarchy" if same_layout else "state layout and bone hierarchy"
+        hint = "" if same_layout else f". {self._other_skeleton_hint(skeleton)}"
         raise CheckpointError(
-            f"{'bone hierarchy' if same_layout else 'state layout and bone hierarchy'} of {what} ({len(skeleton.bones)} "
-            f"bones, state dim {layout.dim}) does not match the checkpoint's skeleton ({len(self.skeleton.bones)} "
-            f"bones, dim {self.layout.dim}): {diff}" + ("" if same_layout else f". {self._other_skeleton_hint(skeleton)}"))
+            f"{kind} of {what} ({len(skeleton.bones)} bones, state dim {layout.dim}) does not match the checkpoint's "
+            f"skeleton ({len(self.skeleton.bones)} bones, dim {self.layout.dim}): {diff}{hint}")
 
     def _other_skeleton_hint(self, skeleton: Skeleton) -> str:
         """What to do when a motion's skeleton is not the model's: the naming difference when only a

@@ -47,11 +47,43 @@ def _own_group(name: str) -> str | None:
     return None
 
 
+def _semantic_groups(skeleton: Skeleton) -> dict[str, str]:
+    """Limb groups from the semantic frames (:func:`~trajopt_nlp.kinematics.frames.resolve_frames`: the
+    skeleton's frame map or a naming convention, so Mixamo, Unity and mapped names too): an arm is the
+    shoulder frame's bone and everything below it, a leg the knee frame's bone, its thigh (the parent,
+    when the knee is its only child) and everything below."""
+    from trajopt_nlp.kinematics.frames import resolve_frames
+
+    try:
+        frames = resolve_frames(skeleton).frames
+    except ValueError:
+        return {}
+    children: dict[str | None, list[str]] = {}
+    for b in skeleton.bones:
+        children.setdefault(b.parent, []).append(b.name)
+    out: dict[str, str] = {}
+    for side in ("right", "left"):
+        for limb, frame in (("arm", "shoulder"), ("leg", "knee")):
+            ref = frames.get(f"{side}_{frame}")
+            if ref is None or ref[0] not in ("bone", "tip"):
+                continue
+            top = ref[1] if ref[0] == "bone" else (children.get(ref[1]) or [ref[1]])[0]
+            parent = skeleton.bone(top).parent
+            stack = [parent] if limb == "leg" and parent is not None and len(children[parent]) == 1 else [top]
+            while stack:
+                name = stack.pop()
+                out.setdefault(name, f"{side} {limb}")
+                stack += children.get(name, [])
+    return out
+
+
 def bone_groups(skeleton: Skeleton) -> dict[str, str]:
-    """Body group of every bone; unnamed bones below a limb bone inherit its group."""
+    """Body group of every bone: from the semantic frames where the skeleton has them, else from the bone
+    name (``rhumerus``, ``RightShoulder``); unnamed bones below a limb bone inherit its group."""
+    semantic = _semantic_groups(skeleton)
     out: dict[str, str] = {}
     for b in skeleton.bones:
-        g = _own_group(b.name)
+        g = semantic.get(b.name) or _own_group(b.name)
         if g is None and b.parent is not None and out.get(b.parent, "trunk") != "trunk":
             g = out[b.parent]
         out[b.name] = g or "trunk"
@@ -163,9 +195,10 @@ def plot_skeleton_frames(motion: Motion, frames: Sequence[int] | None, out: str 
         for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
             axis.pane.set_alpha(0.0)
     handles = [Line2D([], [], color=c, lw=2.5, label=g) for g, c in GROUP_COLOURS.items()]
-    fig.legend(handles=handles, loc="lower center", ncol=len(handles), fontsize=8, frameon=False)
+    one_row = k >= 2  # a one-panel figure is too narrow for the five entries in one row
+    fig.legend(handles=handles, loc="lower center", ncol=len(handles) if one_row else 3, fontsize=8, frameon=False)
     fig.suptitle(title if title is not None else Path(motion.source).name or "motion", fontsize=11)
-    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.08, top=0.88, wspace=0.08)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.08 if one_row else 0.13, top=0.88, wspace=0.08)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
