@@ -190,7 +190,7 @@ def test_torch_baseline_uses_the_metric() -> None:
     metric = learned(seed=6, ramp=0.25)
     pr = make_problem(model, 4, metric=metric)
     ref = make_solver(pr.nlp, "ipopt", 1e-10).solve(pr.p)
-    res = TorchLBFGS(model, skeleton(), pr.frame, 4, 1e-7, metric=metric).solve(pr.canon, pr.goal, pr.lam)
+    res = TorchLBFGS(model, skeleton(), pr.frame, 4, 1e-7, metric=metric).solve(pr.p)
     assert res.cost == pytest.approx(ref.cost, rel=1e-5)
     np.testing.assert_allclose(res.delta, ref.delta, atol=1e-4)
 

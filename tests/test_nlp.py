@@ -326,7 +326,7 @@ def test_every_solver_reaches_the_same_optimum(name: str) -> None:
     if name in ("torch-lbfgs", "torch-gauss-newton"):
         pr = solve_problem("single", "penalty")
         cls = TorchLBFGS if name == "torch-lbfgs" else TorchGaussNewton
-        res = cls(pr.model, skeleton(), pr.frame, T_SOLVE).solve(pr.canon, pr.goal, pr.lam)
+        res = cls(pr.model, skeleton(), pr.frame, T_SOLVE).solve(pr.p)  # the same parameters as CasADi's
     else:
         res = solved(_natural_formulation(name), "penalty", name)
     _check_same_optimum(res, "penalty", name)
@@ -489,7 +489,7 @@ def test_torch_gauss_newton_takes_the_casadi_gauss_newton_steps() -> None:
     """The same algorithm in torch autograd: the same iterates, so the benchmark's time ratio is per iteration."""
     pr = solve_problem("single", "penalty")
     ours = make_solver(pr.nlp, "gauss-newton", 1e-6).solve(pr.p)
-    theirs = TorchGaussNewton(pr.model, skeleton(), pr.frame, T_SOLVE, 1e-6).solve(pr.canon, pr.goal, pr.lam)
+    theirs = TorchGaussNewton(pr.model, skeleton(), pr.frame, T_SOLVE, 1e-6).solve(pr.p)
     assert ours.status == theirs.status == "solved"
     assert ours.iterations == theirs.iterations
     np.testing.assert_allclose(theirs.w, ours.w, atol=1e-8)
@@ -537,3 +537,33 @@ def test_parameters_are_named_blocks_packed_in_one_place() -> None:
         nlp.pack(prm.replace(lam=float("nan")))
     with pytest.raises(ValueError, match="entries"):
         nlp.unpack(pr.p[:-1])
+
+
+@pytest.mark.parametrize("residual", ["position", "damped"])
+def test_every_solver_implements_the_one_protocol_and_torch_reads_the_same_parameters(residual: str) -> None:
+    """Every solver is a ``solvers.Solver``; the torch baselines start from the decoder carry packed in p
+    (split_carry inverts decoder_carry) and match the encoder's own start on the same window."""
+    from trajopt_nlp.export import decoder_carry, split_carry
+    from trajopt_nlp.torch_baseline import decoder_start
+
+    model = make_model(residual, horizon=4)
+    pr = make_problem(model, 4)
+    for name in ("gauss-newton", "gauss-newton-adaptive", "newton", "scipy-lbfgsb", "ipopt-lbfgs"):
+        assert isinstance(make_solver(pr.nlp, name), solvers.Solver), name
+    for cls in (TorchLBFGS, TorchGaussNewton):
+        assert isinstance(cls(model, skeleton(), pr.frame, 4), solvers.Solver)
+    with torch.no_grad():
+        h, x0, off, xp = model.prepare(torch.as_tensor(pr.canon)[None])
+    h2, x0_2, off2, xp2, goal, lam = decoder_start(model, pr.p)
+    torch.testing.assert_close(h2, h.double(), atol=1e-12, rtol=0)
+    torch.testing.assert_close(x0_2, x0.double(), atol=1e-12, rtol=0)
+    torch.testing.assert_close(off2, off.double(), atol=1e-12, rtol=0)
+    assert (xp2 is None) == (residual == "position")  # a position residual's step carries no x_prev
+    if xp2 is not None:
+        torch.testing.assert_close(xp2, xp.double(), atol=1e-12, rtol=0)
+    np.testing.assert_allclose(goal[0].numpy(), pr.goal)
+    assert lam == pr.lam
+    hh, _ = split_carry(model, decoder_carry(model, h, xp))
+    torch.testing.assert_close(hh, h)
+    with pytest.raises(ValueError, match="one goal weight"):
+        decoder_start(model, np.stack([pr.p, pr.nlp.pack(pr.nlp.unpack(pr.p).replace(lam=2 * pr.lam))]))

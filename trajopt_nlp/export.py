@@ -531,3 +531,12 @@ def decoder_carry(model: MotionGRU, h: torch.Tensor, x_prev: torch.Tensor) -> to
     if getattr(model.cfg, "residual", "position") != "position":
         flat = torch.cat([flat, x_prev], dim=1)
     return flat
+
+
+def split_carry(model: MotionGRU, carry: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The inverse of :func:`decoder_carry`: encoder states [L, B, H] and x_prev [B, D] (``None`` for a
+    position residual) from the recurrent vectors [B, carry]."""
+    n_l, n_h = model.cfg.num_layers, model.cfg.hidden_size
+    h = carry[:, :n_l * n_h].reshape(carry.shape[0], n_l, n_h).permute(1, 0, 2).contiguous()
+    x_prev = carry[:, n_l * n_h:] if getattr(model.cfg, "residual", "position") != "position" else None
+    return h, x_prev

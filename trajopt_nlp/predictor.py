@@ -21,7 +21,7 @@ from trajopt_nlp.data import Motion, Skeleton
 from trajopt_nlp.export import decoder_carry, export_decoder
 from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics
 from trajopt_nlp.metric import DeltaMetric
-from trajopt_nlp.nlp import GoalNLP, ProblemSpec
+from trajopt_nlp.nlp import GoalNLP, GoalParameters, ProblemSpec
 from trajopt_nlp.solvers import (
     DEFAULT_TOL,
     GOAL_TOL,
@@ -373,7 +373,7 @@ class Predictor:
             solver = DEFAULT_OBSTACLE_SOLVER if obstacles or joint_limits else DEFAULT_SOLVER
         limits = self.joint_limits(win.skeleton) if joint_limits else None
         goal, frame = self._goal_and_frame(goal, hand, frame, win.skeleton, lam, solver, stop)
-        steps, skeleton, base, canon = win.steps, win.skeleton, win.base, win.canon
+        steps, skeleton, base = win.steps, win.skeleton, win.base
         if formulation is None:
             formulation = formulation_for(solver)
         spec = ProblemSpec(steps, frame, formulation, constraint, metric or self.default_metric,
@@ -383,24 +383,24 @@ class Predictor:
         target, check = self._plausible_goal(win, goal, frame, horizon_s)
         goal_c = base.point_to_canonical(target)
         solv = self.solver(skeleton, spec, solver, tol, stop)
-        if solver in TORCH_SOLVERS:
-            if constraint != "penalty" or warm_start is not None or obstacles or joint_limits:
-                raise ValueError(f"{solver} solves the penalty problem only, from δ = 0, without obstacles")
-            res: SolveResult = solv.solve(canon, goal_c, lam)
+        w0 = None
+        if warm_start is not None:
+            warm_start = np.asarray(warm_start, dtype=float)
+            d = self.ck.layout.dim
+            if formulation != "single" or warm_start.shape != (steps, d) or not np.all(np.isfinite(warm_start)):
+                raise ValueError(f"warm_start must be a finite δ of shape ({steps}, {d}) for a "
+                                 f"single-shooting solver, got {warm_start.shape} with {formulation!r}")
+            w0 = self.metric(spec.metric, spec.ramp).whiten(warm_start).ravel()
+        if solver in TORCH_SOLVERS:  # the goal term only; the parameters without building the CasADi NLP
+            if constraint != "penalty" or obstacles or joint_limits:
+                raise ValueError(f"{solver} solves the penalty problem only, without obstacles or joint limits")
+            params = GoalParameters(win.h0, win.x0, win.offset, goal_c, lam).vector()
         else:
-            nlp = self.problem(skeleton, spec)
-            w0 = None
-            if warm_start is not None:
-                warm_start = np.asarray(warm_start, dtype=float)
-                if formulation != "single" or warm_start.shape != (steps, nlp.d) or not np.all(
-                        np.isfinite(warm_start)):
-                    raise ValueError(f"warm_start must be a finite δ of shape ({steps}, {nlp.d}) for a "
-                                     f"single-shooting solver, got {warm_start.shape} with {formulation!r}")
-                w0 = nlp.metric.whiten(warm_start).ravel()
             obs_params = np.concatenate([o.parameters(base) for o in obstacles]) if obstacles else None
             bounds = limits.around(win.states[-1]) if limits is not None else None
-            res = solv.solve(nlp.parameters(win.h0, win.x0, goal_c, lam, win.offset, obs_params, margin,
-                                            limits=bounds), w0)
+            params = self.problem(skeleton, spec).parameters(win.h0, win.x0, goal_c, lam, win.offset, obs_params,
+                                                             margin, limits=bounds)
+        res: SolveResult = solv.solve(params, w0)  # every solver: the one Solver protocol
         pred = self._prediction(win, res, goal, frame, solver, horizon_s, goal_tol, time.perf_counter() - t_start,
                                 check)
         if limits is not None:
@@ -469,7 +469,9 @@ class Predictor:
                                                   self.metric(spec.metric, spec.ramp), stop)
         plaus = [self._plausible_goal(w, g, frame, horizon_s) for w, (g, _) in zip(wins, checked, strict=True)]
         goals_c = np.stack([w.base.point_to_canonical(t) for w, (t, _) in zip(wins, plaus, strict=True)])
-        results = self._solvers[key].solve_batch(np.stack([w.canon for w in wins]), goals_c, lam, BATCH_MIN_ACTIVE)
+        params = np.stack([GoalParameters(w.h0, w.x0, w.offset, g, lam).vector()
+                           for w, g in zip(wins, goals_c, strict=True)])
+        results = self._solvers[key].solve_batch(params, None, BATCH_MIN_ACTIVE)
         # the last few windows are cheaper one at a time: finish them with the single-window solver
         finish = self.solver(wins[0].skeleton, spec, "gauss-newton-adaptive", tol, stop)
         nlp = self.problem(wins[0].skeleton, spec)

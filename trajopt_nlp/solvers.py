@@ -32,6 +32,7 @@ from __future__ import annotations
 import enum
 import time
 from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -112,6 +113,16 @@ class SolveResult:
     @property
     def success(self) -> bool:
         return self.status == "solved"
+
+
+@runtime_checkable
+class Solver(Protocol):
+    """The one protocol every solver implements (the CasADi-based ones here and the torch baselines):
+    ``solve(p, w0)`` on a problem's packed :class:`~trajopt_nlp.nlp.GoalParameters` ``p`` from the
+    variables ``w0`` (default: the problem's initial guess, δ = 0), returning a :class:`SolveResult`
+    whose status follows :func:`solve_status`."""
+
+    def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult: ...
 
 
 def solve_status(finite: bool, converged: bool, max_iter_hit: bool, goal_error: float,

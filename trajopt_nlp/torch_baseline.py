@@ -11,6 +11,11 @@ It minimises the same V = ‖z‖² + λ‖φ_FK(s̃_T(δ)) − p*‖², δ_k = 
 :mod:`trajopt_nlp.metric`; L = I is the paper's ‖δ‖²), on the same model (float64), with the
 torch forward kinematics of :mod:`trajopt_nlp.kinematics.torch_fk`. Used for cross-checks and as
 the speed baseline of the solver benchmark.
+
+Both implement the one solver protocol of :class:`trajopt_nlp.solvers.Solver`: ``solve(p, w0)`` on
+the parameter vector of the single-shooting :class:`~trajopt_nlp.nlp.GoalNLP` (decoder carry, start,
+offset, goal, λ: :class:`~trajopt_nlp.nlp.GoalParameters`) and the white variables ``w0``, so they
+start from exactly the CasADi solvers' point.
 """
 
 from __future__ import annotations
@@ -25,6 +30,31 @@ from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
 from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.model import MotionGRU
 from trajopt_nlp.solvers import SolveResult, Termination
+
+
+def decoder_start(model: MotionGRU, params: np.ndarray) -> tuple[torch.Tensor, ...]:
+    """(h [L, B, H], x0 [B, D], offset [B, D], x_prev [B, D] | None, goals [B, 3], λ) of parameter
+    vectors [B, np] (:class:`~trajopt_nlp.nlp.GoalParameters`, the goal term only)."""
+    from trajopt_nlp.export import split_carry
+    from trajopt_nlp.nlp import GoalParameters
+
+    params = np.atleast_2d(np.asarray(params, dtype=float))
+    d = model.cfg.state_dim
+    nh = model.cfg.num_layers * model.cfg.hidden_size + (d if getattr(model.cfg, "residual", "position")
+                                                           != "position" else 0)
+    try:
+        prm = [GoalParameters.from_vector(p, nh, d) for p in params]
+    except ValueError as e:
+        raise ValueError(f"the torch solvers take the goal term only (no obstacles or limits): {e}") from None
+    lams = {q.lam for q in prm}
+    if len(lams) != 1:
+        raise ValueError(f"a batch shares one goal weight λ, got {sorted(lams)}")
+
+    def t(name: str) -> torch.Tensor:
+        return torch.as_tensor(np.stack([np.asarray(getattr(q, name), dtype=float) for q in prm]))
+
+    h, x_prev = split_carry(model, t("h0"))
+    return h, t("x0"), t("offset"), x_prev, t("goal"), lams.pop()
 
 
 class TorchLBFGS:
@@ -43,14 +73,13 @@ class TorchLBFGS:
         self.fk = TorchSkeletonFK(skeleton)
         self.frame, self.T, self.tol, self.max_iter = frame, horizon, tol, max_iter
 
-    def solve(self, observed: np.ndarray, goal: np.ndarray, lam: float) -> SolveResult:
+    def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
         t0 = time.perf_counter()
         m = self.model
-        obs = torch.as_tensor(np.asarray(observed, dtype=float))[None]
-        goal_t = torch.as_tensor(np.asarray(goal, dtype=float))
-        with torch.no_grad():
-            h, x0, offset, x_prev = m.prepare(obs)
-        z = torch.zeros(1, self.T, m.cfg.state_dim, dtype=torch.float64, requires_grad=True)
+        h, x0, offset, x_prev, goal_t, lam = decoder_start(m, p)
+        goal_t = goal_t[0]
+        z0 = np.zeros(self.T * m.cfg.state_dim) if w0 is None else np.asarray(w0, dtype=float)
+        z = torch.as_tensor(z0.reshape(1, self.T, m.cfg.state_dim)).clone().requires_grad_(True)
 
         def delta() -> torch.Tensor:
             return torch.einsum("kij,bkj->bki", self.factors, z)
@@ -118,13 +147,13 @@ class TorchGaussNewton:
         metric = DeltaMetric.identity(model.cfg.state_dim) if metric is None else metric
         self.factors = torch.as_tensor(metric.stacked(horizon))
 
-    def solve(self, observed: np.ndarray, goal: np.ndarray, lam: float) -> SolveResult:
-        obs, goals = np.asarray(observed, dtype=float)[None], np.asarray(goal, dtype=float)[None]
-        return self.solve_batch(obs, goals, lam)[0]
+    def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
+        return self.solve_batch(np.asarray(p, dtype=float)[None], None if w0 is None else np.asarray(w0)[None])[0]
 
-    def solve_batch(self, observed: np.ndarray, goals: np.ndarray, lam: float,
+    def solve_batch(self, params: np.ndarray, w0: np.ndarray | None = None,
                     min_active: int = 0) -> list[SolveResult]:
-        """Windows ``observed`` [B, t, D] and ``goals`` [B, 3] (canonical frame); one result per window.
+        """B problems at once: parameter vectors ``params`` [B, np] (one λ) and start points ``w0``
+        [B, T·D] (default 0); one result per window.
 
         With ``min_active`` > 0 the batch stops once fewer windows than that are still iterating (a
         batch of a few costs as much as a batch of many); those come back with ``termination``
@@ -134,14 +163,8 @@ class TorchGaussNewton:
 
         t0 = time.perf_counter()
         m, T = self.model, self.T
-        obs = torch.as_tensor(np.asarray(observed, dtype=float))
-        goal_t = torch.as_tensor(np.asarray(goals, dtype=float))
-        if obs.ndim != 3 or goal_t.shape != (obs.shape[0], 3):
-            raise ValueError(f"observed must be [B, t, D] and goals [B, 3], got {tuple(obs.shape)}, "
-                             f"{tuple(goal_t.shape)}")
-        b, d = obs.shape[0], m.cfg.state_dim
-        with torch.no_grad():
-            h, x0, offset, x_prev = m.prepare(obs)
+        h, x0, offset, x_prev, goal_t, lam = decoder_start(m, params)
+        b, d = x0.shape[0], m.cfg.state_dim
 
         def evaluate(z: torch.Tensor, idx: torch.Tensor):
             """(r, J, states) of the windows ``idx`` at their variables ``z`` [len(idx), T·D]."""
@@ -157,7 +180,8 @@ class TorchGaussNewton:
             with torch.no_grad():
                 return self.fk.positions(states, self.key_frames)
 
-        z = torch.zeros(b, T * d, dtype=torch.float64)
+        z = torch.zeros(b, T * d, dtype=torch.float64) if w0 is None else torch.as_tensor(
+            np.asarray(w0, dtype=float).reshape(b, T * d)).clone()
         r, jac, states = evaluate(z, torch.arange(b))
         kp = key_points(states)
         done = torch.zeros(b, dtype=torch.bool)
