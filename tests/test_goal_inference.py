@@ -112,3 +112,13 @@ def test_goal_set_rejects_bad_goals(pred) -> None:
     for bad in (np.zeros((0, 3)), np.zeros((2, 2)), np.array([[0, 0, np.inf]])):
         with pytest.raises(ValueError):
             predict_goal_set(pred, window(), bad, horizon_s=T / FPS)
+
+
+def test_implausible_candidates_get_no_probability() -> None:
+    v = np.array([5.0, 0.1, 3.0])
+    p = goal_probabilities(v, 1.0, ["solved", "goal_unreachable", "solved"])
+    assert p[1] == 0.0 and abs(p.sum() - 1) < 1e-12
+    np.testing.assert_allclose(p[[0, 2]], goal_probabilities(v[[0, 2]], 1.0))
+    np.testing.assert_allclose(goal_probabilities(v, 1.0, ["solver_failed"] * 3), np.full(3, 1 / 3))
+    with pytest.raises(ValueError, match="statuses"):
+        goal_probabilities(v, 1.0, ["solved"])

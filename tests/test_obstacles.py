@@ -214,7 +214,7 @@ def test_a_sphere_on_the_free_path_is_avoided_and_the_goal_still_reached(solver:
 def test_gauss_newton_refuses_obstacles_with_a_clear_error() -> None:
     nlp, *_ = obstacle_problem("single", "penalty", kinds=("sphere",))
     for name in ("gauss-newton", "gauss-newton-adaptive"):
-        with pytest.raises(ValueError, match="obstacles use newton"):
+        with pytest.raises(ValueError, match="obstacles or joint limits use"):
             make_solver(nlp, name)
     with pytest.raises(ValueError, match="hard goal with obstacles"):
         make_solver(obstacle_problem("single", "penalty", "hard", kinds=("sphere",))[0], "newton")
@@ -236,16 +236,18 @@ def test_joint_limits_come_from_the_asf_where_it_has_them_else_the_training_rang
         assert j >= 6  # joints only, never the base
         bone = next(b for b in sk.bones
                     if b.dofs and layout.block(b.name).slice.start <= j < layout.block(b.name).slice.stop)
-        if src == "asf":
+        expect_lo, expect_hi = np.inf, -np.inf
+        if "asf" in src:
             assert len(bone.dofs) < 3
-            dof = bone.dofs[j - layout.block(bone.name).slice.start]
-            assert (lo, hi) == pytest.approx(bone.limits[dof])
-        else:
+            a_lo, a_hi = bone.limits[bone.dofs[j - layout.block(bone.name).slice.start]]
+            expect_lo, expect_hi = a_lo, a_hi
+        if "training" in src:
             k = list(stats.dofs).index(j)
             width = stats.hi[k] - stats.lo[k]
-            assert lo == pytest.approx(stats.lo[k] - LIMIT_SLACK * width)
-            assert hi == pytest.approx(stats.hi[k] + LIMIT_SLACK * width)
-    assert "asf" in lim.source and "training" in lim.source  # HDM05's ASF limits its 1- and 2-DOF bones
+            expect_lo = min(expect_lo, stats.lo[k] - LIMIT_SLACK * width)  # the union of the two boxes
+            expect_hi = max(expect_hi, stats.hi[k] + LIMIT_SLACK * width)
+        assert (lo, hi) == pytest.approx((expect_lo, expect_hi))
+    assert "asf+training" in lim.source and "training" in lim.source  # HDM05's ASF limits its 1-/2-DOF bones
     # the box is widened to contain an observed pose outside it, and violation measures the excess
     s = clip_states()[0].copy()
     s[list(lim.dofs)] = 0.5 * (lim.lower + lim.upper)  # inside, then one DOF 0.3 beyond its upper limit

@@ -304,9 +304,9 @@ def _run_predict(args: argparse.Namespace) -> int:
               f"unconditioned GRU's: {ob['gru_min_distance_m']:.4f} m)")
     if "joint_limits" in result.extra:
         jl = result.extra["joint_limits"]
-        print(f"joint limits ({jl['dofs']} DOF: {jl['from_asf']} from the ASF, {jl['from_training']} from the training "
-              f"range): largest violation {jl['max_violation']:.2e} rad (the unconditioned GRU's: "
-              f"{jl['gru_max_violation']:.3f} rad)")
+        print(f"joint limits ({jl['dofs']} DOF: {jl['from_asf']} with ASF limits, {jl['from_training']} with a "
+              f"training range, their union where both): largest violation {jl['max_violation']:.2e} rad (the "
+              f"unconditioned GRU's: {jl['gru_max_violation']:.3f} rad)")
     from trajopt_nlp.plotting import plot_prediction, write_prediction_gif
 
     plot_prediction(skeleton, observed, result, truth, args.out)

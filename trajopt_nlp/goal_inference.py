@@ -41,19 +41,35 @@ from scipy.special import logsumexp
 DEFAULT_TAU = 3.16228
 #: The distractor rotations (degrees, about the vertical axis through the last observed base).
 DISTRACTOR_ANGLES_DEG = (60.0, -60.0, 180.0)
+#: Statuses whose cost says nothing about the goal: beyond a plausible reach (V is for the projected point),
+#: or the solve failed.
+IMPLAUSIBLE_STATUSES = ("goal_unreachable", "solver_failed")
 #: The τ grid :func:`select_tau` searches (log-spaced).
 TAU_GRID = tuple(float(t) for t in np.round(np.logspace(-1, 3, 41), 6))
 
 
-def goal_probabilities(costs: np.ndarray, tau: float = DEFAULT_TAU) -> np.ndarray:
-    """The posterior ∝ exp(−V_k / τ) over candidates with optimal values ``costs`` (uniform prior)."""
+def goal_probabilities(costs: np.ndarray, tau: float = DEFAULT_TAU, statuses: list[str] | None = None) -> np.ndarray:
+    """The posterior ∝ exp(−V_k / τ) over candidates with optimal values ``costs`` (uniform prior).
+
+    With ``statuses``, a candidate in :data:`IMPLAUSIBLE_STATUSES` gets probability 0 (its V is for
+    another point, or meaningless); if that leaves none, every candidate gets 1/K.
+    """
     costs = np.asarray(costs, dtype=float).ravel()
     if costs.size == 0:
         raise ValueError("no candidate goals")
-    if not np.all(np.isfinite(costs)):
-        raise ValueError(f"every candidate needs a finite cost, got {costs.tolist()}")
     if not (np.isfinite(tau) and tau > 0):
         raise ValueError(f"tau must be a positive number, got {tau}")
+    if statuses is not None:
+        if len(statuses) != costs.size:
+            raise ValueError(f"{len(statuses)} statuses for {costs.size} costs")
+        ok = np.array([s not in IMPLAUSIBLE_STATUSES for s in statuses]) & np.isfinite(costs)
+        out = np.zeros(costs.size)
+        if not ok.any():
+            return np.full(costs.size, 1.0 / costs.size)
+        out[ok] = goal_probabilities(costs[ok], tau)
+        return out
+    if not np.all(np.isfinite(costs)):
+        raise ValueError(f"every candidate needs a finite cost, got {costs.tolist()}")
     logit = -(costs - costs.min()) / tau  # shifted first: exact for costs far from 0
     p = np.exp(logit - logsumexp(logit))
     return p / p.sum()
@@ -95,8 +111,9 @@ class GoalSetPrediction:
 
     def to_dict(self) -> dict:
         return {"goals": self.goals.tolist(), "goal_probabilities": self.probabilities.tolist(),
-                "costs": self.costs.tolist(), "tau": self.tau, "best_index": self.best_index,
-                "statuses": [p.status for p in self.predictions], "best": self.best.to_dict()}
+                "costs": [float(v) if np.isfinite(v) else None for v in self.costs], "tau": self.tau,
+                "best_index": self.best_index, "statuses": [p.status for p in self.predictions],
+                "excluded": self.extra.get("excluded", []), "best": self.best.to_dict()}
 
     def summary(self) -> str:
         lines = [f"goal posterior (tau = {self.tau:g}):"]
@@ -122,8 +139,12 @@ def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAUL
     t0 = time.perf_counter()
     preds = [predictor.predict(observed, goal=g, **predict_kw) for g in goals]
     costs = np.array([p.cost for p in preds], dtype=float)
-    return GoalSetPrediction(goals, costs, goal_probabilities(costs, tau), preds, float(tau),
-                             {"predict_s": time.perf_counter() - t0})
+    statuses = [p.status for p in preds]
+    excluded = [k for k, s in enumerate(statuses) if s in IMPLAUSIBLE_STATUSES or not np.isfinite(costs[k])]
+    extra = {"predict_s": time.perf_counter() - t0, "excluded": excluded}
+    if len(excluded) == len(goals):
+        extra["warning"] = "no candidate could be solved as a plausible reach: uniform probabilities"
+    return GoalSetPrediction(goals, costs, goal_probabilities(costs, tau, statuses), preds, float(tau), extra)
 
 
 # ----------------------------------------------------------------------------- evaluation
@@ -156,7 +177,7 @@ def summarise(per_window: list[dict], tau: float) -> dict:
     if not per_window:
         raise ValueError("no windows")
     k = len(per_window[0]["candidates"])
-    probs = [goal_probabilities(np.array(r["costs"]), tau) for r in per_window]
+    probs = [goal_probabilities(np.array(r["costs"]), tau, r.get("statuses")) for r in per_window]
     top1 = [int(np.argmax(p) == 0) for p in probs]
     nll = [float(-np.log(max(p[0], 1e-300))) for p in probs]
     gru = [int(np.argmin(np.linalg.norm(np.array(r["candidates"]) - np.array(r["gru_hand"]), axis=1)) == 0)

@@ -207,7 +207,7 @@ class GoalNLP:
             mg, lo, hi = ca.MX.sym("margin"), ca.MX.sym("lower", self.n_limits), ca.MX.sym("upper", self.n_limits)
             rows = []
             if self.n_obstacles:
-                self.body_points = BodyPoints.of(kin.kin.has_frame)
+                self.body_points = BodyPoints.of(kin.kin)
                 rows.append(clearance_function(spec.obstacles, self.body_points,
                                                kin.fk_function(self.body_points.frames))(s_k, th, mg))
                 self.n_obstacle_rows = int(rows[0].numel())

@@ -23,6 +23,7 @@ from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, Symb
 from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import GoalNLP, GoalParameters, ProblemSpec
 from trajopt_nlp.solvers import (
+    CLEARANCE_TOL,
     DEFAULT_TOL,
     GOAL_TOL,
     SOLVERS,
@@ -408,8 +409,8 @@ class Predictor:
             pred.extra["joint_limits"] = {
                 "max_violation": limits.violation(pred.states, lo, hi),
                 "gru_max_violation": limits.violation(pred.gru_states, lo, hi), "dofs": len(limits.dofs),
-                "from_asf": sum(s == "asf" for s in limits.source),
-                "from_training": sum(s == "training" for s in limits.source)}
+                "from_asf": sum("asf" in s for s in limits.source),
+                "from_training": sum("training" in s for s in limits.source)}
         if obstacles:
             pred.extra["obstacles"] = self.obstacle_report(skeleton, pred.states, obstacles, margin)
             pred.extra["obstacles"]["gru_min_distance_m"] = self.obstacle_report(
@@ -420,16 +421,16 @@ class Predictor:
         """The joint limits of ``skeleton``: its ASF limits lines (1-/2-DOF bones), else the checkpoint's
         training range per DOF (:class:`~trajopt_nlp.terms.JointLimits`)."""
         key = ("limits", id(skeleton))
-        if key not in self._metrics:
-            self._metrics[key] = JointLimits.of(skeleton, self.ck.stats)
-        return self._metrics[key]
+        if key not in self._metrics:  # the skeleton is kept with its limits, so its id stays its own
+            self._metrics[key] = (skeleton, JointLimits.of(skeleton, self.ck.stats))
+        return self._metrics[key][1]
 
     def obstacle_report(self, skeleton: Skeleton, states: np.ndarray, obstacles: tuple[Obstacle, ...],
                         margin: float) -> dict:
         """The smallest distance (m, numpy FK of the body points, world frame) of ``states`` [T, D] to each
         obstacle, and overall."""
         km, _ = self.kinematics(skeleton)
-        body = BodyPoints.of(km.has_frame)
+        body = BodyPoints.of(km)
         pts = body.points(km.frame_positions(states, list(body.frames))).reshape(-1, 3)
         per = [float(o.signed_distance(pts).min()) for o in obstacles]
         return {"min_distance_m": min(per), "per_obstacle_min_distance_m": per, "margin_m": float(margin),
@@ -549,6 +550,9 @@ class Predictor:
         msg = res.message
         if status == "goal_not_reached":
             msg = f"best effort: the hand ends {err:.3f} m from the goal (tolerance {goal_tol} m); " + msg
+        if res.min_clearance is not None and res.min_clearance < -CLEARANCE_TOL:
+            msg = (f"an obstacle margin or joint limit is violated by {-res.min_clearance:.3g} (m or rad); "
+                   + msg)
         if "solved_goal" in check:
             # reaching it needs an implausible motion even if the optimiser "solves" it (hard constraint)
             status = "goal_unreachable"

@@ -46,8 +46,13 @@ DEFAULT_TOL = 1e-6
 GOAL_TOL = 0.01  # m: the goal counts as reached below this
 #: m (rad for joint limits): a stage inequality may be violated by this much (a penalty's O(1/μ) slack)
 CLEARANCE_TOL = 0.005
-#: m: the augmented-Lagrangian Newton solver stops once every clearance holds to this
+#: m (rad for joint limits): the augmented-Lagrangian Newton solver stops once every stage inequality holds to this
 INEQUALITY_TOL = 1e-4
+#: The augmented Lagrangian's penalty weight grows at most to this: beyond it the inner Newton solves lose
+#: their conditioning (the multipliers do the rest)
+MAX_PENALTY_WEIGHT = 1e7
+#: The practical stop of the multiplier rounds: V changed by less than this fraction over a round
+ROUND_COST_RTOL = 1e-4
 SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1 and -adaptive
 SLOW_RATE = 0.5  # gauss-newton-adaptive turns the secant term on when moves shrink by less than this
 
@@ -194,8 +199,9 @@ class GaussNewton:
         if nlp.spec.formulation != "single":
             raise ValueError("gauss-newton works on the single-shooting formulation")
         if nlp.extra_cost is not None or nlp.ng > (3 if nlp.spec.constraint == "hard" else 0):
-            raise ValueError("the Gauss-Newton solvers take the goal term only; for obstacles use newton (exact "
-                             "Newton-Krylov, penalty), ipopt or fatrop (hard constraints), or scipy-lbfgsb")
+            raise ValueError("the Gauss-Newton solvers take the goal term only; for obstacles or joint limits use "
+                             "newton (exact Newton-Krylov, augmented Lagrangian), ipopt or fatrop (hard constraints), "
+                             "or scipy-lbfgsb (penalty)")
         if stop not in STOPS:
             raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
         self.nlp, self.tol, self.max_iter, self.memory, self.stop = nlp, tol, max_iter, int(memory), stop
@@ -414,23 +420,24 @@ class NewtonKrylov:
         return w, Termination.MAX_ITER, it, "max_iter reached"
 
     def _solve_inequalities(self, p: np.ndarray, w: np.ndarray, t0: float) -> SolveResult:
-        """Stage inequalities (obstacles) by an augmented Lagrangian around the inner Newton solver: after
-        each solve y ← max(0, y − ρ c), and ρ grows tenfold while the largest violation is above
-        :data:`INEQUALITY_TOL` and did not shrink fourfold (:func:`trajopt_nlp.terms.penalty`). The
-        inner solves start loose (‖∇‖∞ ≤ 1e-2) and tighten tenfold per round down to ``tol``, the usual
-        AL schedule: early rounds only need to place the multipliers. It has converged when every
-        clearance holds to :data:`INEQUALITY_TOL` and the last inner solve reached ``tol``; each round
-        has ``max_iter`` iterations."""
+        """Stage inequalities (obstacles, joint limits) by an augmented Lagrangian around the inner Newton
+        solver (:func:`trajopt_nlp.terms.penalty`). After an inner solve that converged, y ← max(0, y − ρ c),
+        and ρ grows tenfold (up to :data:`MAX_PENALTY_WEIGHT`) while the largest violation is above
+        :data:`INEQUALITY_TOL` and did not shrink fourfold; an inner solve that did not converge is
+        continued with the same y and ρ. The inner tolerance starts loose (‖∇‖∞ ≤ 1e-2) and tightens
+        tenfold per round down to ``tol``. Converged: every inequality holds to :data:`INEQUALITY_TOL`
+        and the last inner solve reached ``tol``; with ``stop="practical"`` also once they hold, the hand
+        is at the goal and V changed by less than :data:`ROUND_COST_RTOL` (relative) or no key joint
+        moved more than :data:`KEY_JOINT_TOL` over a round. Each round has ``max_iter`` iterations."""
         nlp = self.nlp
         prm = nlp.unpack(p)
         weight = prm.penalty_weight
         y = np.zeros(nlp.n_clearances)
         total, term, msg, rounds, worst_prev = 0, Termination.MAX_ITER, "max_iter reached", 0, np.inf
-        key_prev = None
+        key_prev, cost_prev, omega = None, np.inf, 1e-2
         for rounds in range(1, AL_ROUNDS + 1):  # noqa: B007 (reported after the loop)
             p_y = nlp.pack(prm.replace(multipliers=y, penalty_weight=weight))
-            omega = max(self.tol, 1e-2 * 0.1 ** (rounds - 1))
-            w, inner, it, msg = self._inner(w, p_y, np.zeros(3), 2.0 * prm.lam, omega, self.max_iter)
+            w, inner, it, msg = self._inner(w, p_y, np.zeros(3), 2.0 * prm.lam, max(self.tol, omega), self.max_iter)
             total += it
             c = np.asarray(nlp.clearance(w, p)).ravel(order="F")
             worst = max(0.0, -float(c.min()))
@@ -438,21 +445,25 @@ class NewtonKrylov:
                 term = inner
                 break
             if inner is Termination.CONVERGED and worst <= INEQUALITY_TOL and omega <= self.tol:
-                term, msg = Termination.CONVERGED, f"converged: clearances hold to {INEQUALITY_TOL:g} m"
+                term, msg = Termination.CONVERGED, f"converged: inequalities hold to {INEQUALITY_TOL:g}"
                 break
             if self.stop == "practical":
                 r, _, key, _ = nlp.iterate_numeric(w, p)
+                cost = float(w @ w + prm.lam * np.sum(r ** 2))
                 moved = np.inf if key_prev is None else float(np.max(np.linalg.norm(key - key_prev, axis=0)))
-                key_prev = key
-                if worst <= INEQUALITY_TOL and moved < KEY_JOINT_TOL and np.linalg.norm(r) <= GOAL_TOL:
+                settled = moved < KEY_JOINT_TOL or abs(cost - cost_prev) <= ROUND_COST_RTOL * max(cost, 1e-12)
+                key_prev, cost_prev = key, cost
+                if worst <= INEQUALITY_TOL and np.linalg.norm(r) <= GOAL_TOL and settled:
                     term = Termination.CONVERGED
-                    msg = (f"converged: clearances hold to {INEQUALITY_TOL:g} m, key joints moved < "
-                           f"{1e3 * KEY_JOINT_TOL:g} mm over a round, goal reached")
+                    msg = (f"converged: inequalities hold to {INEQUALITY_TOL:g}, goal reached, V and the key "
+                           f"joints settled over a round")
                     break
-            y = np.maximum(0.0, y - 2.0 * weight * c)
-            if worst > INEQUALITY_TOL and worst > 0.25 * worst_prev:
-                weight *= 10.0
-            worst_prev = worst
+            if inner is Termination.CONVERGED:
+                y = np.maximum(0.0, y - 2.0 * weight * c)
+                if worst > INEQUALITY_TOL and worst > 0.25 * worst_prev:
+                    weight = min(10.0 * weight, MAX_PENALTY_WEIGHT)
+                worst_prev = worst
+                omega *= 0.1
         res = _finish(nlp, "newton", w, p, term, total, t0, msg + f" ({rounds} multiplier rounds)")
         res.extra.update(multipliers=y, penalty_weight=weight)
         return res

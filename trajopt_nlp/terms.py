@@ -21,10 +21,10 @@ so every obstacle is passed as :data:`OBSTACLE_PARAMS` numbers in that frame (:m
 the box with its yaw. Its clearance is the exact signed distance (negative inside) minus the margin
 (default :data:`DEFAULT_MARGIN`, 5 cm), of every body point: the key joints (and shoulders, hands and
 head where the skeleton has them) and points along the bone segments between them
-(:data:`SEGMENTS`, sampled at :data:`SEGMENT_FRACTIONS`). With samples a quarter of a segment apart,
-a segment of length ℓ can dip into a sphere of radius R between two samples by at most
-(ℓ/4)²/(8R) (under 5 mm for a 30 cm forearm and R ≥ 15 cm), inside the margin; the tests check the
-exact point–segment distance to spheres.
+(:data:`SEGMENTS`), at most :data:`SEGMENT_SPACING` apart (from the segment's rest length). A
+signed distance is 1-Lipschitz, so every point of a segment is then at least margin − spacing / 2
+(2.5 cm by default) from every obstacle, of any shape; the tests check the exact point–segment
+distance to spheres.
 
 The norms are smoothed (:data:`SMOOTH_EPS`, 1e-6 m) so that the derivatives exist everywhere (at a
 box face and at a sphere's centre); this changes distances by less than 1e-6 m.
@@ -67,7 +67,8 @@ SEGMENTS: tuple[tuple[str, str], ...] = (
     ("base", "right_knee"), ("right_knee", "right_ankle"), ("base", "left_knee"), ("left_knee", "left_ankle"),
     ("base", "head"),
 )
-SEGMENT_FRACTIONS = (0.25, 0.5, 0.75)
+#: Largest distance (m) between neighbouring body points along a segment (at the rest pose).
+SEGMENT_SPACING = 0.05
 #: Augmented-Lagrangian rounds of the Newton solver on stage inequalities (multiplier updates).
 AL_ROUNDS = 12
 INEQUALITY_FORMS = ("penalty", "constraint")
@@ -180,16 +181,22 @@ class BodyPoints:
     segments: tuple[tuple[int, int, float], ...]  # (index of frame a, index of frame b, fraction)
 
     @classmethod
-    def of(cls, has_frame) -> BodyPoints:
-        """The points a kinematic model has (``has_frame(name) -> bool``)."""
-        names = [f for f in KEY_FRAMES if has_frame(f)]
+    def of(cls, kinematics, spacing: float = SEGMENT_SPACING) -> BodyPoints:
+        """The points of a :class:`~trajopt_nlp.kinematics.KinematicModel`: its key frames, and each
+        segment between two frames it has sampled at most ``spacing`` apart (rest-pose lengths)."""
+        has = kinematics.has_frame
+        names = [f for f in KEY_FRAMES if has(f)]
         for a, b in SEGMENTS:
-            for f in (a, b):
-                if has_frame(f) and f not in names and has_frame(a) and has_frame(b):
-                    names.append(f)
-        segs = tuple((names.index(a), names.index(b), t) for a, b in SEGMENTS if a in names and b in names
-                     for t in SEGMENT_FRACTIONS)
-        return cls(tuple(names), segs)
+            if has(a) and has(b):
+                names += [f for f in (a, b) if f not in names]
+        rest = kinematics.frame_positions(np.zeros(kinematics.dim), names)  # [F, 3]
+        segs = []
+        for a, b in SEGMENTS:
+            if a in names and b in names:
+                ia, ib = names.index(a), names.index(b)
+                n = max(1, int(np.ceil(np.linalg.norm(rest[ib] - rest[ia]) / spacing)))
+                segs += [(ia, ib, k / n) for k in range(1, n)]
+        return cls(tuple(names), tuple(segs))
 
     @property
     def size(self) -> int:
@@ -236,12 +243,12 @@ def penalty(c: ca.MX, weight: ca.MX, multipliers: ca.MX | None = None) -> ca.MX:
 
 @dataclass(frozen=True)
 class JointLimits:
-    """Bounds ``lower ≤ s[dofs] ≤ upper`` on state entries (raw units: rad, or m for the base height)."""
+    """Bounds ``lower ≤ s[dofs] ≤ upper`` on joint state entries (rad; the base is never limited)."""
 
     dofs: tuple[int, ...]
     lower: np.ndarray
     upper: np.ndarray
-    source: tuple[str, ...]  # per DOF: "asf" (the skeleton's limits line) or "training" (the range in the data)
+    source: tuple[str, ...]  # per DOF: "asf", "training" or "asf+training" (see of())
 
     def __post_init__(self) -> None:
         n = len(self.dofs)
@@ -252,8 +259,11 @@ class JointLimits:
 
     @classmethod
     def of(cls, skeleton, stats=None, slack: float = LIMIT_SLACK) -> JointLimits:
-        """The limits of ``skeleton``: its ASF limits on 1-/2-DOF bones, else the training range of
-        ``stats`` (a :class:`~trajopt_nlp.plausibility.PlausibilityStats`), joint DOFs only."""
+        """The limits of ``skeleton``'s joint DOFs: the training range of ``stats`` (a
+        :class:`~trajopt_nlp.plausibility.PlausibilityStats`, widened by ``slack`` of its width), and
+        on 1-/2-DOF bones the ASF limits; where both exist, their union. The union, because the ASF
+        lines are not always what people do: HDM05's ``rwrist ry`` limit [−180°, 0°] is left in
+        61–84 % of the train actors' frames, so the ASF box alone would forbid the data's own motion."""
         layout = skeleton.layout()
         bounds: dict[int, tuple[float, float, str]] = {}
         if stats is not None:
@@ -266,8 +276,12 @@ class JointLimits:
                 start = layout.block(b.name).slice.start
                 for i, dof in enumerate(b.dofs):
                     if dof in b.limits:
-                        lo, hi = b.limits[dof]
-                        bounds[start + i] = (float(lo), float(hi), "asf")
+                        lo, hi = (float(v) for v in b.limits[dof])
+                        if start + i in bounds:
+                            tlo, thi, _ = bounds[start + i]
+                            bounds[start + i] = (min(lo, tlo), max(hi, thi), "asf+training")
+                        else:
+                            bounds[start + i] = (lo, hi, "asf")
         if not bounds:
             raise ValueError(f"skeleton {skeleton.name!r} has no ASF limits and no training statistics were given")
         dofs = tuple(sorted(bounds))
