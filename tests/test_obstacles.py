@@ -311,3 +311,22 @@ def test_predict_with_joint_limits_keeps_every_joint_inside(tmp_path) -> None:
     assert np.linalg.norm(res.key_joints["right_wrist"][-1] - goal) < 0.01
     assert lim.violation(res.states, lo, hi) <= 1e-4 < lim.violation(free.states, lo, hi) + 1e-4
     assert res.extra["joint_limits"]["max_violation"] == pytest.approx(lim.violation(res.states, lo, hi))
+
+
+def test_active_row_preconditioner_reaches_the_same_optimum() -> None:
+    """The Newton solver's preconditioner with the active inequalities' rows changes the path, not the answer."""
+    nlp, model, canon, goal, st = obstacle_problem("single", "penalty", kinds=("sphere",), horizon=6)
+    far = np.array([50.0, 50.0, 50.0, 0.1, 0, 0, 0])
+    p_free = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, far)
+    free = make_solver(nlp, "newton", 1e-6).solve(p_free)
+    wrist = _world_body_points(nlp, free.states)[:, list(nlp.body_points.frames).index("right_wrist")]
+    p = nlp.pack(nlp.unpack(p_free).replace(obstacles=Obstacle("sphere", (*wrist[2], 0.04)).parameters()))
+    out = {}
+    for active in (True, False):
+        slv = make_solver(nlp, "newton", 1e-6)
+        assert slv.active_rows  # the default for spheres
+        slv.active_rows = active
+        out[active] = slv.solve(p)
+        assert out[active].status == "solved" and out[active].min_clearance >= -1e-4, out[active].message
+    assert out[True].cost == pytest.approx(out[False].cost, rel=1e-3)
+    np.testing.assert_allclose(out[True].states, out[False].states, atol=2e-3)

@@ -306,6 +306,14 @@ class GoalNLP:
         self._ubg = np.concatenate(ubg) if ubg else np.zeros(0)
         self.nlp = {"x": w, "p": p, "f": f, "g": ca.vertcat(*g) if g else ca.MX(0, 1)}
         self.clearance = ca.Function("clearance", [w, p], [clearance], ["w", "p"], ["c"])
+        if self.clearance_stage is not None and spec.formulation == "single":
+            # Jacobian-transpose products of the inequalities (vec order) with ACTIVE_ROWS seeds at once
+            from trajopt_nlp.solvers import ACTIVE_ROWS
+
+            seeds = ca.MX.sym("seeds", self.n_clearances, ACTIVE_ROWS)
+            self.clearance_vjp = ca.Function("clearance_vjp", [w, p, seeds],
+                                             [ca.jtimes(ca.vec(clearance), w, seeds, True)],
+                                             ["w", "p", "seeds"], ["JT_seeds"])
         self._hess_lag: ca.Function | None = None
         self.f_grad = ca.Function("V_grad", [w, p], [f, ca.gradient(f, w)], ["w", "p"], ["V", "grad"])
         self.f = ca.Function("V", [w, p], [f], ["w", "p"], ["V"])
