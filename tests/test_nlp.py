@@ -479,6 +479,7 @@ def test_practical_stop_ends_early_close_to_the_strict_optimum() -> None:
     assert practical.iterations < strict.iterations
     last = practical.extra["history"][-1]
     assert last["key_joint_move_m"] < solvers.KEY_JOINT_TOL and last["goal_error_m"] <= solvers.GOAL_TOL
+    assert last["step"] == 1.0  # only a full step ends it: a backtracked one moves little far from the optimum too
     kp = [np.asarray(pr.nlp.iterate_numeric(r.w, pr.p)[2]) for r in (strict, practical)]
     assert np.max(np.linalg.norm(kp[0] - kp[1], axis=0)) < 1e-3
     with pytest.raises(ValueError, match="stop must be one of"):

@@ -191,8 +191,8 @@ class GaussNewton:
     plain Gauss–Newton is cheaper while it converges fast, the secant term rescues it when it does not.
 
     ``stop``: ``"strict"`` stops at ‖∇V‖∞ ≤ ``tol`` (like every other solver); ``"practical"`` also stops
-    as soon as no key joint moved more than :data:`KEY_JOINT_TOL` between two iterates and the hand
-    is within :data:`GOAL_TOL` of the goal (what a user of the prediction can see).
+    as soon as a full (not backtracked) step moved no key joint more than :data:`KEY_JOINT_TOL` and the
+    hand is within :data:`GOAL_TOL` of the goal (what a user of the prediction can see).
     Each iterate costs one call of ``nlp.iterate`` (residual, Jacobian and key joints in one forward
     sweep), which the line search reuses: an accepted trial point is the next iterate.
     """
@@ -299,9 +299,12 @@ class GaussNewton:
             history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
                             "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
             w, r, jac, kp, states = w_try, r_t, jac_t, kp_t, states_t
-            if self.stop == "practical" and moved < KEY_JOINT_TOL and np.linalg.norm(r) <= GOAL_TOL:
+            # a full step only: a backtracked step moves little far from the optimum too (measured: a batch
+            # window stopped 23 mm from it after a halved step)
+            if (self.stop == "practical" and alpha == 1.0 and moved < KEY_JOINT_TOL
+                    and np.linalg.norm(r) <= GOAL_TOL):
                 term = Termination.CONVERGED
-                msg = f"converged: key joints moved < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
+                msg = f"converged: a full step moved the key joints < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
                 break
         res = _finish(nlp, self.name, w, p, term, it, t0, msg, evaluated=(states, r))
         res.extra["history"] = history

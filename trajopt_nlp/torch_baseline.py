@@ -215,6 +215,8 @@ class TorchGaussNewton:
             z_new, r_new, jac_new, st_new = z.clone(), r.clone(), jac.clone(), states.clone()
             z_new[sel], r_new[sel], jac_new[sel], st_new[sel] = z_try[ok], r_t[ok], jac_t[ok], st_t[ok]
             iters[sel] += 1
+            full = torch.zeros(b, dtype=torch.bool)
+            full[sel] = alpha[sel] == 1.0  # the practical stop counts full steps only (as GaussNewton)
             alpha[sel] = 1.0
             alpha[bad] *= 0.5
             failed = torch.zeros(b, dtype=torch.bool)
@@ -227,7 +229,7 @@ class TorchGaussNewton:
             z, r, jac, states = z_new, r_new, jac_new, st_new
             if self.stop == "practical":
                 # only the windows that moved to the goal can stop, so only their FK is needed
-                near = ~done & moved_now & (r.norm(dim=1) <= GOAL_TOL)
+                near = ~done & moved_now & full & (r.norm(dim=1) <= GOAL_TOL)
                 kp_new = kp.clone()
                 if bool(near.any()):
                     kp_new[near] = key_points(states[near])
@@ -235,7 +237,8 @@ class TorchGaussNewton:
                     stop_now = torch.zeros(b, dtype=torch.bool)
                     stop_now[near] = moved < KEY_JOINT_TOL
                     for i in torch.nonzero(stop_now).ravel().tolist():
-                        msgs[i] = f"converged: key joints moved < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
+                        msgs[i] = (f"converged: a full step moved the key joints < {1e3 * KEY_JOINT_TOL:g} mm, "
+                                   "goal reached")
                         terms[i] = Termination.CONVERGED
                     done |= stop_now
                 # a window away from the goal keeps older key joints: when it gets near, its first comparison
