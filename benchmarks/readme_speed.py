@@ -1,0 +1,70 @@
+"""Regenerate the README's Speed section from ``benchmarks/results/solvers.json``.
+
+``python benchmarks/readme_speed.py`` rewrites the block between ``<!-- speed:begin -->`` and
+``<!-- speed:end -->`` in README.md, so every speed number there comes from the committed results.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BEGIN, END = "<!-- speed:begin -->", "<!-- speed:end -->"
+
+
+def speed_section(out: dict) -> str:
+    rows = ["| solver, tol 1e-6 on the first-order condition | median ms | iterations | solved | key-joint dev. max "
+            "(mm) | speed-up vs torch-gauss-newton |", "| --- | --- | --- | --- | --- | --- |"]
+    for name, r in out["solvers"].items():
+        rows.append(f"| {name} | {r['median_ms']:.1f} | {r['iterations_median']:.0f} | "
+                    f"{r['solved']}/{out['n_windows']} | {r['max_key_joint_dev_mm']:.3f} | "
+                    f"{r.get('speedup_vs_torch-gauss-newton', float('nan')):.2f} |")
+    pr, on, ba, pf = out["practical"], out["online"], out["batch"], out["profile"]
+    gn, tgn = out["solvers"].get("gauss-newton"), out["solvers"].get("torch-gauss-newton")
+    per_it = ""
+    if gn and tgn:
+        per_torch = tgn["median_ms"] / max(tgn["iterations_median"], 1)
+        ratio = per_torch / (gn["median_ms"] / max(gn["iterations_median"], 1))
+        per_it = (f" The CasADi Gauss–Newton takes {gn['iterations_median']:.0f} iterations (median), the torch one "
+                  f"{tgn['iterations_median']:.0f}; per iteration the CasADi one is {ratio:.1f}x faster.")
+    lines = [
+        f"`benchmarks/results/solvers.md` (one run, one thread, {out['n_windows']} test windows, 1 s observed and 1 s "
+        f"predicted, the default metric and λ = {out['lambda']:g}):", "", *rows, "",
+        "Key-joint deviation: the largest distance over every key joint and step from the same window solved to tol "
+        f"1e-9.{per_it} One iterate (residual, Jacobian, key joints) costs {pf['iterate_ms']:.2f} ms.", "",
+        "The predictor's default (practical stop), same windows and run:", "",
+        "| | solver median ms | p90 ms | whole predict, median ms | iterations | key-joint dev. max (mm) | failures |",
+        "| --- | --- | --- | --- | --- | --- | --- |",
+        f"| one prediction | {pr['median_ms']:.1f} | {pr['p90_ms']:.1f} | {pr['predict_median_ms']:.1f} | "
+        f"{pr['iterations_median']:.0f} | {pr['max_key_joint_dev_mm']:.2f} | {pr['failures']} |",
+        f"| online, warm-started ({on['updates']} updates of {on['clips']} clips) | {on['median_ms']:.1f} | "
+        f"{on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | {on['iterations_median']:.0f} | "
+        f"{on['max_key_joint_dev_mm']:.2f} | {on['failures']} |", "",
+        f"- `predict_batch` of {ba['n']} windows: {ba['ms_per_prediction']:.1f} ms per prediction against "
+        f"{ba['sequential_ms_per_prediction']:.1f} ms one at a time ({ba['speedup']:.2f}x), the same predictions to "
+        f"{ba['max_key_joint_dev_mm_vs_sequential']:.2f} mm.",
+        "- The targets of 10 ms per prediction, 3 ms online and 3x batched are missed; where the time goes is in "
+        "`docs/experiments.md`.",
+        *[f"- Not in the table, `{k}`: {v}." for k, v in out.get("excluded", {}).items()],
+    ]
+    return "\n".join(lines)
+
+
+def main() -> int:
+    out = json.loads((ROOT / "benchmarks/results/solvers.json").read_text())
+    readme = ROOT / "README.md"
+    text = readme.read_text()
+    if BEGIN not in text or END not in text:
+        print(f"README.md has no {BEGIN} ... {END} block", file=sys.stderr)
+        return 2
+    head, rest = text.split(BEGIN, 1)
+    _, tail = rest.split(END, 1)
+    readme.write_text(head + BEGIN + "\n" + speed_section(out) + "\n" + END + tail)
+    print("README.md: Speed section regenerated from benchmarks/results/solvers.json")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
