@@ -45,6 +45,10 @@ def test_excerpt_is_small_and_attributed() -> None:
     for needed in ("CC BY-SA 3.0", "Müller", "Röder", "Clausen", "Eberhardt", "Krüger", "Weber", "CG-2007-2",
                    "HDM_dg_grabHighR_012_120.amc", "trimmed", "python -m trajopt_nlp.demo"):
         assert needed in readme, needed
+    licence = (DEMO_DIR / "LICENSE").read_text(encoding="utf-8")  # the licence file beside the data
+    for needed in ("CC BY-SA 3.0", "creativecommons.org/licenses/by-sa/3.0", "Müller", "CG-2007-2", DEMO_AMC.name,
+                   DEMO_ASF.name, "trimmed"):
+        assert needed in licence, needed
     assert "CC BY-SA 3.0" in DEMO_AMC.read_text(encoding="latin-1").splitlines()[1]
 
 

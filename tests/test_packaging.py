@@ -54,7 +54,7 @@ def test_wheel_ships_model_demo_and_every_module(wheel: Path) -> None:
     names = set(zipfile.ZipFile(wheel).namelist())
     for f in ("trajopt_nlp/models/hdm05_gru.pt", "trajopt_nlp/models/README.md", "trajopt_nlp/py.typed",
               "trajopt_nlp/demo/HDM_dg_grabHighR_012_excerpt_120.amc", "trajopt_nlp/demo/HDM_dg.asf",
-              "trajopt_nlp/demo/README.md"):
+              "trajopt_nlp/demo/README.md", "trajopt_nlp/demo/LICENSE"):
         assert f in names, f
     size = {i.filename: i.file_size for i in zipfile.ZipFile(wheel).infolist()}
     assert size["trajopt_nlp/models/hdm05_gru.pt"] == (ROOT / "models" / "hdm05_gru.pt").stat().st_size
