@@ -82,6 +82,13 @@ def test_evaluate_reaching_with_goal_inference(shared_data, tmp_path) -> None:
     assert main(["evaluate", "--set", "reaching", "--no-ablations", "--goal-inference", "--json", str(js)]) == 0
     gi = json.loads(js.read_text())["goal_inference"]
     assert gi["n"] == 27 and gi["candidates"] == 4 and gi["chance"] == 0.25
-    assert 0 <= gi["top1"] <= 1 and 0 <= gi["gru_nearest"]["top1"] <= 1
+    top1, gru = [], []
     for w in gi["per_window"]:
         assert abs(sum(w["probabilities"]) - 1) < 1e-9 and len(w["costs"]) == 4
+        cand = np.array(w["candidates"])
+        assert np.allclose(cand[:, 2], cand[0, 2])  # the distractors keep the true goal's height
+        ok = [k for k, st in enumerate(w["statuses"]) if st not in ("goal_unreachable", "solver_failed")]
+        top1.append(min(ok, key=lambda k: w["costs"][k]) == 0)  # the cheapest plausible goal is the true one
+        gru.append(int(np.argmin(np.linalg.norm(cand - np.array(w["gru_hand"]), axis=1))) == 0)
+    assert gi["top1"] == pytest.approx(np.mean(top1)) and gi["gru_nearest"]["top1"] == pytest.approx(np.mean(gru))
+    assert gi["top1"] > gi["gru_nearest"]["top1"]  # the goal-conditioned costs beat the GRU-only baseline

@@ -58,21 +58,41 @@ def test_symbolic_signed_distance_equals_numpy_in_any_base_frame(obstacle: Obsta
         np.testing.assert_allclose(got, expected, atol=2e-6)  # the smoothing changes distances by < 1e-6 m
 
 
+def _near_kink(obstacle: Obstacle, p: np.ndarray, eps: float = 1e-3) -> bool:
+    """Whether world point ``p`` is within ``eps`` of where the exact signed distance is not differentiable:
+    inside, where two faces are equally near (or on a box's mid-plane / a cylinder's axis); a sphere's centre."""
+    v = np.array(obstacle.values)
+    if obstacle.kind == "sphere":
+        return bool(np.linalg.norm(p - v[:3]) < eps)
+    if obstacle.kind == "box":
+        local = p - 0.5 * (v[:3] + v[3:])
+        d = np.abs(local) - 0.5 * (v[3:] - v[:3])
+    else:
+        r = np.linalg.norm(p[:2] - v[:2])
+        local = np.array([r, p[2] - 0.5 * (v[3] + v[4])])
+        d = np.array([r - v[2], abs(local[1]) - 0.5 * (v[4] - v[3])])
+    if d.max() > eps:  # outside: the distance to the nearest face, edge or corner is smooth
+        return False
+    top = np.sort(d)[-2:]
+    return bool(top[1] - top[0] < eps or np.abs(local).min() < eps)
+
+
 @pytest.mark.parametrize("obstacle", OBSTACLES, ids=lambda o: o.kind)
 def test_signed_distance_gradient_matches_central_differences(obstacle: Obstacle) -> None:
+    base = BaseFrame(0.4, 0.2, -0.3)
     q = ca.MX.sym("q", 3)
-    th = obstacle.parameters(BaseFrame(0.4, 0.2, -0.3))
-    sd = signed_distance_sym(obstacle.kind, q, ca.DM(th))
+    sd = signed_distance_sym(obstacle.kind, q, ca.DM(obstacle.parameters(base)))
     f = ca.Function("sd", [q], [sd, ca.gradient(sd, q)])
-    h = 1e-6
+    h, checked = 1e-6, 0
     for p in _points(60, seed=1):
-        g = np.asarray(f(p)[1]).ravel()
-        fd = np.array([(float(f(p + h * e)[0]) - float(f(p - h * e)[0])) / (2 * h) for e in np.eye(3)])
-        if np.abs(g - fd).max() > 1e-5:  # only at a kink (box edge/face diagonal), where FD straddles it
-            d = np.abs(np.abs(p - obstacle.parameters(BaseFrame(0.4, 0.2, -0.3))[:3]))
-            assert d.min() < 1e-3 or obstacle.kind != "sphere"
+        if _near_kink(obstacle, p):
             continue
+        local = base.point_to_canonical(p)
+        g = np.asarray(f(local)[1]).ravel()
+        fd = np.array([(float(f(local + h * e)[0]) - float(f(local - h * e)[0])) / (2 * h) for e in np.eye(3)])
         np.testing.assert_allclose(g, fd, atol=1e-5)
+        checked += 1
+    assert checked >= 50  # the kinks are a set of measure zero: nearly every point is checked
 
 
 def test_penalty_is_the_squared_hinge_at_zero_multipliers_and_its_gradient_is_exact() -> None:

@@ -36,6 +36,7 @@ import numpy as np
 from trajopt_nlp.kinematics import SymbolicKinematics
 from trajopt_nlp.metric import METRICS, DeltaMetric
 from trajopt_nlp.terms import (
+    ACTIVE_ROWS,
     DEFAULT_MARGIN,
     DEFAULT_PENALTY_WEIGHT,
     INEQUALITY_FORMS,
@@ -308,8 +309,6 @@ class GoalNLP:
         self.clearance = ca.Function("clearance", [w, p], [clearance], ["w", "p"], ["c"])
         if self.clearance_stage is not None and spec.formulation == "single":
             # Jacobian-transpose products of the inequalities (vec order) with ACTIVE_ROWS seeds at once
-            from trajopt_nlp.solvers import ACTIVE_ROWS
-
             seeds = ca.MX.sym("seeds", self.n_clearances, ACTIVE_ROWS)
             self.clearance_vjp = ca.Function("clearance_vjp", [w, p, seeds],
                                              [ca.jtimes(ca.vec(clearance), w, seeds, True)],

@@ -187,13 +187,7 @@ def plot_skeleton_frames(motion: Motion, frames: Sequence[int] | None, out: str 
         base = states[p, 0:3]
         ax.scatter(*base, color="black", s=10)
         ax.set_title(f"frame {i}  (t = {i / motion.fps:.2f} s)", fontsize=9)
-        # heights are worth reading; horizontal ticks only crowd the picture (the floor grid is 0.25 m)
-        ax.set_xticklabels([])
-        ax.set_yticklabels([])
-        ax.set_zlabel("z [m]", fontsize=7, labelpad=-6)
-        ax.tick_params(labelsize=6, pad=-2)
-        for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
-            axis.pane.set_alpha(0.0)
+        _plain_axes(ax)
     handles = [Line2D([], [], color=c, lw=2.5, label=g) for g, c in GROUP_COLOURS.items()]
     one_row = k >= 2  # a one-panel figure is too narrow for the five entries in one row
     fig.legend(handles=handles, loc="lower center", ncol=len(handles) if one_row else 3, fontsize=8, frameon=False)

@@ -154,6 +154,7 @@ class Predictor:
         self._nlp: dict[tuple, GoalNLP] = {}
         self._solvers: dict[tuple, object] = {}
         self._metrics: dict[tuple[str, float], DeltaMetric] = {}
+        self._limits: dict[int, tuple[Skeleton, JointLimits]] = {}
         self._adopted: dict[int, tuple[Skeleton, Skeleton]] = {}  # id(skeleton) -> (it, it with the model's map)
 
     @classmethod
@@ -420,10 +421,10 @@ class Predictor:
     def joint_limits(self, skeleton: Skeleton) -> JointLimits:
         """The joint limits of ``skeleton``: its ASF limits lines (1-/2-DOF bones), else the checkpoint's
         training range per DOF (:class:`~trajopt_nlp.terms.JointLimits`)."""
-        key = ("limits", id(skeleton))
-        if key not in self._metrics:  # the skeleton is kept with its limits, so its id stays its own
-            self._metrics[key] = (skeleton, JointLimits.of(skeleton, self.ck.stats))
-        return self._metrics[key][1]
+        key = id(skeleton)
+        if key not in self._limits:  # the skeleton is kept with its limits, so its id stays its own
+            self._limits[key] = (skeleton, JointLimits.of(skeleton, self.ck.stats))
+        return self._limits[key][1]
 
     def obstacle_report(self, skeleton: Skeleton, states: np.ndarray, obstacles: tuple[Obstacle, ...],
                         margin: float) -> dict:

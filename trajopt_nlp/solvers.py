@@ -38,7 +38,7 @@ import casadi as ca
 import numpy as np
 
 from trajopt_nlp.nlp import GoalNLP
-from trajopt_nlp.terms import AL_ROUNDS
+from trajopt_nlp.terms import ACTIVE_ROWS, AL_ROUNDS
 
 SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "ipopt", "fatrop", "ipopt-lbfgs",
            "scipy-lbfgsb", "alpaqa", "sqpmethod")
@@ -52,8 +52,6 @@ INEQUALITY_TOL = 1e-4
 #: their conditioning (the multipliers do the rest)
 MAX_PENALTY_WEIGHT = 1e7
 LINE_SEARCH_FAILED = "line search failed"
-#: The Newton solver's preconditioner takes the Jacobian rows of at most this many active inequalities
-ACTIVE_ROWS = 16
 #: The practical stop of the multiplier rounds: V changed by less than this fraction over a round
 ROUND_COST_RTOL = 1e-4
 SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1 and -adaptive

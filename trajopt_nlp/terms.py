@@ -71,6 +71,9 @@ SEGMENTS: tuple[tuple[str, str], ...] = (
 SEGMENT_SPACING = 0.05
 #: Augmented-Lagrangian rounds of the Newton solver on stage inequalities (multiplier updates).
 AL_ROUNDS = 12
+#: The Newton solver's preconditioner takes the Jacobian rows of at most this many active inequalities
+#: (GoalNLP.clearance_vjp computes that many vector-Jacobian products at once).
+ACTIVE_ROWS = 16
 INEQUALITY_FORMS = ("penalty", "constraint")
 #: Training-range limits are widened by this fraction of the range on each side.
 LIMIT_SLACK = 0.1
