@@ -486,6 +486,53 @@ def test_practical_stop_ends_early_close_to_the_strict_optimum() -> None:
         make_solver(pr.nlp, "gauss-newton", stop="soon")
 
 
+def test_anderson_acceleration_keeps_v_decreasing_and_reaches_the_optimum(monkeypatch) -> None:
+    """gauss-newton-anderson: every iterate lowers V, it ends at the strict optimum, and an extrapolation that
+    does not lower V is dropped for the plain Gauss-Newton step (forced here by a wild γ)."""
+    pr = make_problem(make_model("damped", horizon=T_GRAD), T_GRAD)
+    ref = make_solver(pr.nlp, "newton", 1e-10).solve(pr.p)
+    lam = pr.nlp.unpack(pr.p).lam
+
+    def values(res) -> list[float]:
+        return [float(h["goal_error_m"]) for h in res.extra["history"]]
+
+    aa = make_solver(pr.nlp, "gauss-newton-anderson", 1e-8).solve(pr.p)
+    assert aa.status == "solved", aa.message
+    assert any(h["accelerated"] for h in aa.extra["history"])
+    np.testing.assert_allclose(aa.w, ref.w, atol=1e-6)
+    assert aa.cost == pytest.approx(ref.cost, rel=1e-9)
+    practical = make_solver(pr.nlp, "gauss-newton-anderson", 1e-9, stop="practical").solve(pr.p)
+    kp = [np.asarray(pr.nlp.iterate_numeric(r.w, pr.p)[2]) for r in (ref, practical)]
+    assert np.max(np.linalg.norm(kp[0] - kp[1], axis=0)) < 1e-3
+    assert values(practical)[-1] <= solvers.GOAL_TOL
+    # the V of each iterate, recomputed: strictly decreasing
+    trace = []
+    orig = pr.nlp.iterate_numeric
+
+    def record(w, p):
+        out = orig(w, p)
+        trace.append(float(w @ w + lam * out[0].ravel() @ out[0].ravel()))
+        return out
+
+    monkeypatch.setattr(pr.nlp, "iterate_numeric", record)
+    solver = make_solver(pr.nlp, "gauss-newton-anderson", 1e-8)
+    res = solver.solve(pr.p)
+    accepted = [trace[0]]
+    for v in trace[1:]:
+        if v <= accepted[-1] * (1 + solvers.V_ROUNDING):
+            accepted.append(v)
+    assert len(accepted) - 1 >= res.iterations  # each iteration ends at a lower V (to its rounding error)
+    # a wild extrapolation is refused: the solve falls back to Gauss-Newton steps and still converges
+    trace.clear()
+    monkeypatch.setattr(np.linalg, "lstsq", lambda a, b, rcond=None: (np.full(a.shape[1], 1e3), None, None, None))
+    wild = solver.solve(pr.p)
+    assert wild.status == "solved", wild.message
+    assert not any(h["accelerated"] for h in wild.extra["history"])
+    np.testing.assert_allclose(wild.w, ref.w, atol=1e-6)
+    with pytest.raises(ValueError, match="anderson"):
+        solvers.GaussNewton(pr.nlp, anderson=2, memory=3)
+
+
 def test_torch_gauss_newton_takes_the_casadi_gauss_newton_steps() -> None:
     """The same algorithm in torch autograd: the same iterates, so the benchmark's time ratio is per iteration."""
     pr = solve_problem("single", "penalty")

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-DEFAULT_SOLVERS = ("gauss-newton-adaptive", "gauss-newton", "gauss-newton-sr1", "newton", "scipy-lbfgsb",
-                   "ipopt-lbfgs", "ipopt", "fatrop", "torch-gauss-newton", "torch-lbfgs")
+DEFAULT_SOLVERS = ("gauss-newton-anderson", "gauss-newton-adaptive", "gauss-newton", "gauss-newton-sr1", "newton",
+                   "scipy-lbfgsb", "ipopt-lbfgs", "ipopt", "fatrop", "torch-gauss-newton", "torch-lbfgs")
 #: Left out by default, with the measured reason.
 EXCLUDED = {"sqpmethod": "exact Hessian of the single-shooting problem (CasADi's own, dense 1488 x 1488): its build "
                          "did not finish in 5 min; on multiple shooting it converges to another local minimum "

@@ -201,7 +201,7 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                         "training range stored in the model, widened to contain the observed pose")
     p.add_argument("--hand", choices=("right", "left"), default="right", help="whose wrist reaches (default: right)")
     p.add_argument("--solver", default=None,
-                   help="default: gauss-newton-adaptive; with obstacles newton (penalty, augmented Lagrangian); "
+                   help="default: gauss-newton-anderson; with obstacles newton (penalty, augmented Lagrangian); "
                         "ipopt or fatrop take obstacles as hard constraints")
     p.add_argument("--lam", type=float, default=None, help="goal weight λ (default: the predictor's)")
     p.add_argument("--constraint", choices=("penalty", "hard"), default="penalty")

@@ -44,7 +44,7 @@ DEFAULT_METRIC = "diagonal"
 DEFAULT_RAMP = 1.0
 TORCH_SOLVERS = ("torch-lbfgs", "torch-gauss-newton")
 ALL_SOLVERS = (*SOLVERS, *TORCH_SOLVERS)
-DEFAULT_SOLVER = "gauss-newton-adaptive"
+DEFAULT_SOLVER = "gauss-newton-anderson"
 #: With obstacles: the Gauss-Newton solvers take the goal term only, so the exact Newton-Krylov solver
 #: (obstacles as a penalty) is the default; ipopt and fatrop take them as hard constraints.
 DEFAULT_OBSTACLE_SOLVER = "newton"
@@ -55,7 +55,8 @@ DEFAULT_STOP = "practical"
 #: CasADi iterate 2 ms, so below ~16 windows one at a time is cheaper
 BATCH_MIN_ACTIVE = 16
 #: The solvers that take a stopping rule (the others stop at their first-order tolerance).
-STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "torch-gauss-newton", "newton")
+STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "gauss-newton-anderson",
+                     "torch-gauss-newton", "newton")
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
 MAX_BASE_SPEED = 2.0  # m/s
 #: :meth:`Predictor.plausible_reach`'s arm (m) for a skeleton without shoulder, elbow and wrist frames.
@@ -475,14 +476,14 @@ class Predictor:
                            for w, g in zip(wins, goals_c, strict=True)])
         results = self._solvers[key].solve_batch(params, None, BATCH_MIN_ACTIVE)
         # the last few windows are cheaper one at a time: finish them with the single-window solver
-        finish = self.solver(wins[0].skeleton, spec, "gauss-newton-adaptive", tol, stop)
+        finish = self.solver(wins[0].skeleton, spec, DEFAULT_SOLVER, tol, stop)
         nlp = self.problem(wins[0].skeleton, spec)
         for i, r in enumerate(results):
             if r.termination is Termination.UNFINISHED:
                 w = wins[i]
                 done = finish.solve(nlp.parameters(w.h0, w.x0, goals_c[i], lam, w.offset), r.w)
                 done.iterations += r.iterations
-                done.solver = "torch-gauss-newton + gauss-newton-adaptive"
+                done.solver = f"torch-gauss-newton + {DEFAULT_SOLVER}"
                 results[i] = done
         per = (time.perf_counter() - t_start) / len(wins)
         return [self._prediction(w, r, g, frame, r.solver, horizon_s, goal_tol, per, c)

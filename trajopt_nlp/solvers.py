@@ -6,7 +6,8 @@
   (exact Hessian-vector products, CasADi forward-over-reverse) is what Gauss–Newton leaves out.
   Preconditioned CG then needs only a few products per step, and convergence is quadratic. The
   hard constraint is handled by an augmented Lagrangian around the same inner Newton solver.
-* ``gauss-newton-adaptive`` (the predictor's default) and ``gauss-newton-sr1``: the Gauss–Newton below
+* ``gauss-newton-anderson`` (the predictor's default): the Gauss–Newton below, Anderson-accelerated.
+* ``gauss-newton-adaptive`` and ``gauss-newton-sr1``: the Gauss–Newton below
   with a structured secant estimate of the curvature it drops (see :class:`GaussNewton`).
 * ``fatrop``: fatrop on the stage-wise ``ocp`` formulation (its structure detection), exact Hessian.
 * ``gauss-newton``: a Gauss–Newton / SQP method on the single-shooting
@@ -40,8 +41,8 @@ import numpy as np
 from trajopt_nlp.nlp import GoalNLP
 from trajopt_nlp.terms import ACTIVE_ROWS, AL_ROUNDS
 
-SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "ipopt", "fatrop", "ipopt-lbfgs",
-           "scipy-lbfgsb", "alpaqa", "sqpmethod")
+SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "gauss-newton-anderson", "ipopt",
+           "fatrop", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod")
 DEFAULT_TOL = 1e-6
 GOAL_TOL = 0.01  # m: the goal counts as reached below this
 #: m (rad for joint limits): a stage inequality may be violated by this much (a penalty's O(1/μ) slack)
@@ -56,6 +57,9 @@ LINE_SEARCH_FAILED = "line search failed"
 ROUND_COST_RTOL = 1e-4
 SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1 and -adaptive
 SLOW_RATE = 0.5  # gauss-newton-adaptive turns the secant term on when moves shrink by less than this
+#: relative rounding level of V (a few hundred ulps: V sums ~1e3 squares) below which a change is no change
+V_ROUNDING = 1e-13
+ANDERSON_MEMORY = 3  # past iterates that gauss-newton-anderson extrapolates from
 
 
 def formulation_for(solver: str) -> str:
@@ -188,6 +192,14 @@ class GaussNewton:
     but used only once the key joints' moves shrink by less than :data:`SLOW_RATE` twice in a row:
     plain Gauss–Newton is cheaper while it converges fast, the secant term rescues it when it does not.
 
+    With ``anderson > 0`` (solver ``gauss-newton-anderson``) the iteration w ↦ w + Δ_GN(w), a fixed-point
+    map that converges linearly at the rate of the dropped curvature, is Anderson-accelerated (type II,
+    Walker & Ni 2011): from the last ``anderson`` differences of iterates ΔW and of GN steps ΔF, the next
+    iterate is w + Δ − (ΔW + ΔF) γ with γ = argmin ‖Δ − ΔF γ‖. It needs no derivative beyond the
+    Jacobian each iterate has already; the extrapolated point is kept only if it lowers V (one
+    evaluation, which is then the next iterate), else the memory is cleared and the Gauss–Newton step
+    with its line search is taken.
+
     ``stop``: ``"strict"`` stops at ‖∇V‖∞ ≤ ``tol`` (like every other solver); ``"practical"`` also stops
     as soon as a full (not backtracked) step moved no key joint more than :data:`KEY_JOINT_TOL` and the
     hand is within :data:`GOAL_TOL` of the goal (what a user of the prediction can see).
@@ -196,7 +208,7 @@ class GaussNewton:
     """
 
     def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 100, memory: int = 0,
-                 stop: str = "strict", adaptive: bool = False) -> None:
+                 stop: str = "strict", adaptive: bool = False, anderson: int = 0) -> None:
         if nlp.spec.formulation != "single":
             raise ValueError("gauss-newton works on the single-shooting formulation")
         if nlp.extra_cost is not None or nlp.ng > (3 if nlp.spec.constraint == "hard" else 0):
@@ -207,7 +219,11 @@ class GaussNewton:
             raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
         self.nlp, self.tol, self.max_iter, self.memory, self.stop = nlp, tol, max_iter, int(memory), stop
         self.adaptive = bool(adaptive) and self.memory > 0
-        self.name = "gauss-newton-adaptive" if self.adaptive else "gauss-newton-sr1" if self.memory else "gauss-newton"
+        self.anderson = int(anderson)
+        if self.anderson < 0 or (self.anderson and self.memory):
+            raise ValueError("anderson takes a non-negative memory, and not together with the secant memory")
+        self.name = ("gauss-newton-adaptive" if self.adaptive else "gauss-newton-sr1" if self.memory
+                     else "gauss-newton-anderson" if self.anderson else "gauss-newton")
         # the hard constraint: an augmented Lagrangian whose inner step is one preconditioned CG
         # iteration, i.e. the Gauss-Newton direction with its length from the exact curvature (one
         # Hessian-vector product per step); plain Gauss-Newton SQP zig-zags without converging here
@@ -258,6 +274,9 @@ class GaussNewton:
 
         r, jac, kp, states = evaluate(w)
         term, msg, it = Termination.MAX_ITER, "max_iter reached", 0
+        d_w: list[np.ndarray] = []  # Anderson: differences of iterates and of their Gauss-Newton steps
+        d_f: list[np.ndarray] = []
+        last: tuple[np.ndarray, np.ndarray] | None = None
         use_secant = self.memory > 0 and not self.adaptive
         for it in range(1, self.max_iter + 1):  # noqa: B007 (it is reported after the loop)
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
@@ -280,22 +299,45 @@ class GaussNewton:
                 step = self._direction(g, jac, lam, ys, ss)
                 slope = float(g @ step)
             v0 = float(w @ w + lam * r @ r)
+            # a change of V below its rounding error counts as no change: near the optimum the predicted
+            # decrease g·Δ drops below it, and the Armijo test would refuse the (contracting) full step
+            noise = V_ROUNDING * max(1.0, abs(v0))
+            accelerated = False
+            if self.anderson:
+                if last is not None:
+                    d_w.append(w - last[0])
+                    d_f.append(step - last[1])
+                    if len(d_w) > self.anderson:
+                        del d_w[0], d_f[0]
+                last = (w, step)
+                if d_w:
+                    fm, wm = np.stack(d_f, 1), np.stack(d_w, 1)
+                    gamma = np.linalg.lstsq(fm, step, rcond=1e-10)[0]
+                    w_try = w + step - (wm + fm) @ gamma
+                    r_t, jac_t, kp_t, states_t = evaluate(w_try)
+                    v = float(w_try @ w_try + lam * r_t @ r_t)
+                    accelerated = bool(np.isfinite(v) and v < v0 + (noise if -slope <= noise else 0.0))
+                    if not accelerated:  # the extrapolation overshot: restart from the Gauss-Newton step
+                        d_w.clear()
+                        d_f.clear()
             alpha = 1.0
-            while alpha > 1e-8:
+            while not accelerated and alpha > 1e-8:
                 w_try = w + alpha * step
                 r_t, jac_t, kp_t, states_t = evaluate(w_try)
                 v = float(w_try @ w_try + lam * r_t @ r_t)
-                if np.isfinite(v) and v <= v0 + 2e-4 * alpha * slope:
+                if np.isfinite(v) and (v <= v0 + 2e-4 * alpha * slope or (-slope <= noise and v <= v0 + noise)):
                     break
                 alpha *= 0.5
             else:
-                term, msg = Termination.FAILED, "line search failed"
-                break
+                if not accelerated:
+                    term, msg = Termination.FAILED, "line search failed"
+                    break
             if self.memory:
                 self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t)
             moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
             history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
-                            "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
+                            "accelerated": accelerated, "key_joint_move_m": moved,
+                            "goal_error_m": float(np.linalg.norm(r_t))})
             w, r, jac, kp, states = w_try, r_t, jac_t, kp_t, states_t
             # a full step only: a backtracked step moves little far from the optimum too (measured: a batch
             # window stopped 23 mm from it after a halved step)
@@ -639,6 +681,8 @@ def make_solver(nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, **kw):
         return GaussNewton(nlp, tol, **{"memory": SR1_MEMORY, **kw})
     if name == "gauss-newton-adaptive":
         return GaussNewton(nlp, tol, **{"memory": SR1_MEMORY, "adaptive": True, **kw})
+    if name == "gauss-newton-anderson":
+        return GaussNewton(nlp, tol, **{"anderson": ANDERSON_MEMORY, **kw})
     if name == "scipy-lbfgsb":
         return ScipyLBFGSB(nlp, tol, **kw)
     if name in ("ipopt", "ipopt-lbfgs", "fatrop", "alpaqa", "sqpmethod"):
