@@ -27,8 +27,11 @@ from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import GoalNLP, ProblemSpec
 from trajopt_nlp.solvers import make_solver
 from trajopt_nlp.terms import (
+    OBSTACLE_KINDS,
     OBSTACLE_PARAMS,
+    SHAPES,
     Obstacle,
+    obstacle_help,
     penalty,
     signed_distance_sym,
 )
@@ -36,7 +39,8 @@ from trajopt_nlp.terms import (
 pytestmark = pytest.mark.data
 
 OBSTACLES = (Obstacle("sphere", (0.3, -0.2, 1.1, 0.15)), Obstacle("box", (0.1, 0.2, 0.5, 0.6, 0.5, 1.4)),
-             Obstacle("cylinder", (-0.4, 0.3, 0.2, 0.0, 1.8)))
+             Obstacle("cylinder", (-0.4, 0.3, 0.2, 0.0, 1.8)),
+             Obstacle("capsule", (-0.5, -0.4, 0.6, 0.4, 0.5, 1.3, 0.2)))
 
 
 def _points(n: int, seed: int = 0) -> np.ndarray:
@@ -64,6 +68,8 @@ def _near_kink(obstacle: Obstacle, p: np.ndarray, eps: float = 1e-3) -> bool:
     v = np.array(obstacle.values)
     if obstacle.kind == "sphere":
         return bool(np.linalg.norm(p - v[:3]) < eps)
+    if obstacle.kind == "capsule":  # on its axis segment, where the nearest point is not unique
+        return bool(obstacle.signed_distance(p[None])[0] + v[6] < eps)
     if obstacle.kind == "box":
         local = p - 0.5 * (v[:3] + v[3:])
         d = np.abs(local) - 0.5 * (v[3:] - v[:3])
@@ -115,11 +121,38 @@ def test_penalty_is_the_squared_hinge_at_zero_multipliers_and_its_gradient_is_ex
 def test_obstacle_parsing_and_errors() -> None:
     assert Obstacle.parse(["sphere", "0.4", "0.1", "1.3", "0.15"]) == Obstacle("sphere", (0.4, 0.1, 1.3, 0.15))
     for bad in (["sphere", "1", "2", "3"], ["sphere", "0", "0", "0", "-1"], ["box", "0", "0", "0", "1", "1", "-1"],
-                ["cylinder", "0", "0", "0.2", "2", "1"], ["cone", "1"], ["sphere", "a", "b", "c", "d"], []):
+                ["cylinder", "0", "0", "0.2", "2", "1"], ["cone", "1"], ["sphere", "a", "b", "c", "d"], [],
+                ["capsule", "0", "0", "0", "1", "1", "1", "0"], ["capsule", "0", "0", "0", "1", "1", "1"]):
         with pytest.raises(ValueError):
             Obstacle.parse(bad)
     with pytest.raises(ValueError, match="exact for spheres"):
         OBSTACLES[1].segment_distance(np.zeros((1, 3)), np.ones((1, 3)))
+
+
+@pytest.mark.parametrize("kind", sorted(SHAPES))
+def test_every_shape_is_one_registered_class_whose_outline_lies_on_its_surface(kind: str) -> None:
+    """The registry is what the CLI, the problem and the plots read: parsing round-trips its usage, the
+    canonical parameters fit the parameter block, and every wireframe point has signed distance 0."""
+    obstacle = next(o for o in OBSTACLES if o.kind == kind)
+    shape = SHAPES[kind]
+    assert obstacle.shape is shape and shape.size() == len(obstacle.values) == OBSTACLE_KINDS[kind]
+    assert Obstacle.parse([kind, *map(str, obstacle.values)]) == obstacle
+    assert obstacle.parameters(BaseFrame(0.3, -0.2, 0.9)).shape == (OBSTACLE_PARAMS,)
+    lines = obstacle.outline(16)
+    assert lines.ndim == 3 and lines.shape[1:] == (16, 3)
+    np.testing.assert_allclose(obstacle.signed_distance(lines.reshape(-1, 3)), 0.0, atol=1e-9)
+    assert kind in obstacle_help()
+
+
+def test_capsule_distance_is_the_distance_to_its_segment_minus_the_radius() -> None:
+    """Oracle: the nearest of 20001 points along the segment (spacing 60 µm)."""
+    capsule = OBSTACLES[3]
+    v = np.array(capsule.values)
+    seg = v[:3] + np.linspace(0, 1, 20001)[:, None] * (v[3:6] - v[:3])
+    pts = _points(300, seed=4)
+    brute = np.array([np.linalg.norm(seg - p, axis=1).min() for p in pts]) - v[6]
+    np.testing.assert_allclose(capsule.signed_distance(pts), brute, atol=1e-6)
+    assert (brute < 0).any() and (brute > 0).any()
 
 
 # ---------------------------------------------------------------------------- the problem with obstacles
@@ -200,18 +233,24 @@ def _world_body_points(nlp: GoalNLP, states: np.ndarray) -> np.ndarray:
     return nlp.body_points.points(fp)
 
 
-@pytest.mark.parametrize("solver", ["newton", "ipopt"])
-def test_a_sphere_on_the_free_path_is_avoided_and_the_goal_still_reached(solver: str) -> None:
+@pytest.mark.parametrize(("solver", "kind"), [("newton", "sphere"), ("ipopt", "sphere"), ("newton", "capsule")])
+def test_a_sphere_on_the_free_path_is_avoided_and_the_goal_still_reached(solver: str, kind: str) -> None:
+    """A sphere (or a capsule across the path, of the same radius) on the free solution's wrist path."""
     formulation, inequality = ("single", "penalty") if solver == "newton" else ("multiple", "constraint")
-    nlp, model, canon, goal, st = obstacle_problem(formulation, inequality, kinds=("sphere",), horizon=6)
-    far = np.array([50.0, 50.0, 50.0, 0.1, 0, 0, 0])
-    p_free = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, far)
+    nlp, model, canon, goal, st = obstacle_problem(formulation, inequality, kinds=(kind,), horizon=6)
+    far = {"sphere": Obstacle("sphere", (50, 50, 50, 0.1)),
+           "capsule": Obstacle("capsule", (50, 50, 50, 51, 50, 50, 0.1))}
+    p_free = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, far[kind].parameters())
     slv = make_solver(nlp, solver, 1e-6)
     free = slv.solve(p_free)
     assert free.status == "solved" and free.goal_error < 0.01
     # a sphere through the free solution's wrist path, half-way
     wrist = _world_body_points(nlp, free.states)[:, list(nlp.body_points.frames).index("right_wrist")]
     sphere = Obstacle("sphere", (*wrist[2], 0.04))
+    if kind == "capsule":  # a bar across the path (horizontal, perpendicular to it), through the same point
+        across = np.cross(wrist[3] - wrist[1], [0.0, 0.0, 1.0])
+        across = 0.1 * across / np.linalg.norm(across)
+        sphere = Obstacle("capsule", (*(wrist[2] - across), *(wrist[2] + across), 0.04))
     p = nlp.pack(nlp.unpack(p_free).replace(obstacles=sphere.parameters()))
     assert float(np.min(np.asarray(nlp.clearance(free.w, p)))) < -0.04  # the free path goes through it
     res = slv.solve(p)
@@ -225,7 +264,7 @@ def test_a_sphere_on_the_free_path_is_avoided_and_the_goal_still_reached(solver:
     frames = list(nlp.body_points.frames)
     from trajopt_nlp.terms import SEGMENTS
 
-    for a, b in SEGMENTS:
+    for a, b in SEGMENTS if kind == "sphere" else ():
         if a in frames and b in frames:
             d = sphere.segment_distance(pts[:, frames.index(a)], pts[:, frames.index(b)])
             assert d.min() >= margin - 0.005, (a, b, d.min())

@@ -509,6 +509,6 @@ def test_predict_batch_equals_one_at_a_time(pred: Predictor, unconditioned, monk
         for k in one.key_joints:
             np.testing.assert_allclose(b.key_joints[k], one.key_joints[k], atol=1e-4)
         np.testing.assert_allclose(b.gru_states, one.gru_states, atol=1e-9)
-    assert (DEFAULT_SOLVER in batch[0].solver) == (min_active > len(obs))
+    assert batch[0].solver.endswith(f" + {DEFAULT_SOLVER}") == (min_active > len(obs))  # handed over below min_active
     with pytest.raises(ValueError, match="goals must be"):
         pred.predict_batch(obs, goals[:-1], horizon_s=HORIZON_S)

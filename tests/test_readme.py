@@ -17,3 +17,17 @@ def test_readme_speed_section_is_generated_from_the_results() -> None:
     text = (ROOT / "README.md").read_text()
     block = text.split(mod.BEGIN, 1)[1].split(mod.END, 1)[0]
     assert block.strip() == mod.speed_section(out).strip(), "rerun: python benchmarks/readme_speed.py"
+
+
+def test_the_default_solver_is_the_committed_train_actor_selection() -> None:
+    """DEFAULT_SOLVER and ANDERSON_MEMORY are what the selection rule picks from the committed train-actor
+    rows (python -m trajopt_nlp.solver_selection), recomputed here."""
+    from trajopt_nlp.predictor import DEFAULT_SOLVER
+    from trajopt_nlp.solvers import ANDERSON_MEMORY
+
+    sel = json.loads((ROOT / "benchmarks/results/solver_selection.json").read_text())
+    assert sel["actors"].startswith("train") and sel["windows"] >= 50
+    ok = {n: r for n, r in sel["rows"].items() if r["failures"] == 0 and r["max_key_joint_dev_mm"] <= 1.0}
+    chosen = min(ok, key=lambda n: ok[n]["evaluations_mean"])
+    assert chosen == sel["chosen"] == f"gauss-newton-anderson, memory {ANDERSON_MEMORY}"
+    assert DEFAULT_SOLVER == "gauss-newton-anderson"

@@ -173,6 +173,8 @@ def _run_evaluate_reading(args: argparse.Namespace) -> int:
 
 
 def _add_predict(p: argparse.ArgumentParser) -> None:
+    from trajopt_nlp.terms import obstacle_help  # the shapes' registry
+
     p.add_argument("file", type=Path, nargs="?", default=None,
                    help="observed motion (.amc/.bvh); default: the shipped demo, 1 s of a person stepping to a "
                         "shelf and reaching (HDM05, CC BY-SA 3.0; trajopt_nlp/demo/README.md)")
@@ -192,8 +194,7 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                    help="temperature of the goal posterior P ∝ exp(-V/τ) (default: chosen on the train actors)")
     p.add_argument("--no-goal", action="store_true", help="only the unconditioned GRU prediction")
     p.add_argument("--obstacle", nargs="+", action="append", default=None, metavar="KIND",
-                   help="an obstacle every body point keeps --margin from, world metres: 'sphere X Y Z R', "
-                        "'box X0 Y0 Z0 X1 Y1 Z1' (axis-aligned corners) or 'cylinder X Y R Z0 Z1' (vertical); "
+                   help=f"an obstacle every body point keeps --margin from, world metres: {obstacle_help()}; "
                         "repeatable")
     p.add_argument("--margin", type=float, default=None, help="obstacle margin in metres (default 0.05)")
     p.add_argument("--joint-limits", action="store_true",
@@ -214,8 +215,19 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gif", type=Path, default=None, help="also write an animated GIF: the observed, then the "
                                                           "predicted frames")
     p.add_argument("--json", type=Path, default=None, help="write the prediction as JSON")
+    p.add_argument("--bvh", type=Path, default=None,
+                   help="also write the observed frames followed by the prediction as a BVH file (cm, Y up, the "
+                        "model's fps), for Blender, MotionBuilder and the like")
     add_reader_arguments(p)
     _add_frame_map(p)
+
+
+def _refuse_overwriting_inputs(outputs: list[Path | None], inputs: list[Path | None]) -> None:
+    """An output that is one of the input files (after resolving links) would destroy it: refuse."""
+    given = [p.resolve() for p in inputs if p is not None]
+    for out in outputs:
+        if out is not None and out.resolve() in given:
+            raise ValueError(f"{out} is an input file; choose another output path (nothing you gave is overwritten)")
 
 
 def _run_predict(args: argparse.Namespace) -> int:
@@ -226,6 +238,9 @@ def _run_predict(args: argparse.Namespace) -> int:
     from trajopt_nlp.data import load_motion
     from trajopt_nlp.predictor import DEFAULT_LAMBDA, Predictor
 
+    beside = sorted(args.file.parent.glob("*.asf")) if args.file is not None and args.asf is None else []
+    _refuse_overwriting_inputs([args.out, args.gif, args.json, args.bvh],
+                               [args.file, args.asf, args.model, args.frame_map, *beside])
     pred = Predictor.load(args.model)
     fps = pred.fps
     n_obs = pred.model.cfg.observed_frames
@@ -314,6 +329,14 @@ def _run_predict(args: argparse.Namespace) -> int:
     if args.gif:
         write_prediction_gif(skeleton, observed, result, truth, args.gif)
         print(f"wrote {args.gif}")
+    if args.bvh:
+        from trajopt_nlp.data import Motion
+        from trajopt_nlp.data.bvh import write_bvh
+
+        args.bvh.parent.mkdir(parents=True, exist_ok=True)
+        write_bvh(args.bvh, Motion(skeleton, fps, np.concatenate([observed, result.states]),
+                                   f"{source}, then {len(result.states)} predicted frames"))
+        print(f"wrote {args.bvh} ({len(observed)} observed + {len(result.states)} predicted frames at {fps:g} Hz)")
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         out = result.to_dict() if goal_set is None else goal_set.to_dict()

@@ -266,31 +266,6 @@ def _draw_pose(ax, layer: _Layer, i: int, lw: float, alpha: float) -> None:
 OBSTACLE_COLOUR = "#b03a2e"
 
 
-def obstacle_outline(obstacle, n: int = 24) -> np.ndarray:
-    """Wireframe polylines [L, P, 3] (world frame) of an obstacle: a sphere's three great circles and
-    two parallels, a box's 12 edges, a cylinder's end circles and four vertical edges."""
-    v = np.array(obstacle.values)
-    t = np.linspace(0, 2 * np.pi, n)
-    c, s = np.cos(t), np.sin(t)
-    z0 = np.zeros_like(t)
-    if obstacle.kind == "sphere":
-        r, ctr = v[3], v[:3]
-        rings = [np.stack([c, s, z0], 1), np.stack([c, z0, s], 1), np.stack([z0, c, s], 1)]
-        rings += [np.stack([np.sqrt(1 - h * h) * c, np.sqrt(1 - h * h) * s, np.full_like(t, h)], 1)
-                  for h in (-0.6, 0.6)]
-        return np.stack([ctr + r * ring for ring in rings])
-    if obstacle.kind == "box":
-        lo, hi = v[:3], v[3:]
-        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
-        edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
-        return np.stack([np.linspace(corners[i], corners[j], n) for i, j in edges])
-    x, y, r, za, zb = v
-    lines = [np.stack([x + r * c, y + r * s, np.full_like(t, z)], 1) for z in (za, zb)]
-    lines += [np.linspace([x + r * np.cos(a), y + r * np.sin(a), za], [x + r * np.cos(a), y + r * np.sin(a), zb], n)
-              for a in np.arange(4) * np.pi / 2]
-    return np.stack(lines)
-
-
 class _PredictionScene:
     """What the prediction PNG and GIF draw: the observed second, the trajectories, the goal, the view."""
 
@@ -315,7 +290,7 @@ class _PredictionScene:
         self.n_obs = len(observed)
         pts = [np.concatenate([a, b]) for layer in (self.observed, *self.layers) for _, a, b in layer.segs]
         pts = np.concatenate(pts + ([self.goal[None]] if self.goal is not None else [])
-                             + [obstacle_outline(o).reshape(-1, 3) for o in self.obstacles])
+                             + [o.outline().reshape(-1, 3) for o in self.obstacles])
         self.lo, self.hi = pts.min(axis=0), pts.max(axis=0)
         self.view = (12.0, facing_azimuth(skeleton, observed[-1:]) - 70.0)
 
@@ -350,7 +325,7 @@ class _PredictionScene:
     def draw_goal(self, ax) -> None:
         """The goal star and the obstacles."""
         for o in self.obstacles:
-            for line in obstacle_outline(o):
+            for line in o.outline():
                 ax.plot(*line.T, color=OBSTACLE_COLOUR, lw=0.8, alpha=0.6)
         if self.goal is not None:
             ax.scatter(*self.goal, marker="*", s=160, color=GOAL_COLOUR, edgecolor="black", zorder=10)

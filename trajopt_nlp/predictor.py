@@ -23,11 +23,13 @@ from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, Symb
 from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import GoalNLP, GoalParameters, ProblemSpec
 from trajopt_nlp.solvers import (
+    ANDERSON_MEMORY,
     CLEARANCE_TOL,
     DEFAULT_TOL,
     GOAL_TOL,
     SOLVERS,
     STOPS,
+    Solver,
     SolveResult,
     Termination,
     formulation_for,
@@ -54,6 +56,8 @@ DEFAULT_STOP = "practical"
 #: evaluation of n windows costs about 16 + 0.8 n ms (measured: 17 ms for 1, 29 for 16, 68 for 64), one
 #: CasADi iterate 2 ms, so below ~16 windows one at a time is cheaper
 BATCH_MIN_ACTIVE = 16
+#: predict_batch's batched Gauss-Newton accelerates each window like the default solver does
+BATCH_ANDERSON = ANDERSON_MEMORY if DEFAULT_SOLVER == "gauss-newton-anderson" else 0
 #: The solvers that take a stopping rule (the others stop at their first-order tolerance).
 STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "gauss-newton-anderson",
                      "torch-gauss-newton", "newton")
@@ -142,6 +146,22 @@ class _Window:
     extra: dict = field(default_factory=dict)  # "warnings": what the caller should know (also logged)
 
 
+@dataclass(frozen=True)
+class _Task:
+    """A checked goal-conditioned request: what to solve (spec, solver) and for which goal."""
+
+    goal: np.ndarray  # the user's goal, world frame
+    name: str  # the solver's name
+    spec: ProblemSpec
+    solver: Solver
+    goal_canonical: np.ndarray  # the goal the solver gets (made plausible), canonical frame
+    check: dict  # the plausibility check of the goal (Predictor._plausible_goal)
+    lam: float
+    obstacles: tuple[Obstacle, ...] = ()
+    margin: float = DEFAULT_MARGIN
+    limits: JointLimits | None = None
+
+
 class Predictor:
     """Goal-conditioned motion prediction with a trained GRU checkpoint."""
 
@@ -157,6 +177,7 @@ class Predictor:
         self._metrics: dict[tuple[str, float], DeltaMetric] = {}
         self._limits: dict[int, tuple[Skeleton, JointLimits]] = {}
         self._adopted: dict[int, tuple[Skeleton, Skeleton]] = {}  # id(skeleton) -> (it, it with the model's map)
+        self._arms: dict[tuple, tuple[Skeleton, float | None]] = {}  # (id(skeleton), hand) -> (it, arm length)
 
     @classmethod
     def load(cls, path: str | Path | None = None, **kw) -> Predictor:
@@ -232,6 +253,9 @@ class Predictor:
         from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
 
         skeleton = self.model_skeleton(skeleton)
+        key = (id(skeleton), hand)
+        if key in self._arms and self._arms[key][0] is skeleton:
+            return self._arms[key][1]
         have = resolve_frames(skeleton).frames
         arms = []
         for side in (sorted(HAND_FRAMES) if hand is None else [hand]):
@@ -241,7 +265,8 @@ class Predictor:
             if all(f in have for f in chain):
                 p = semantic_positions(skeleton, np.zeros((1, skeleton.layout().dim)), chain)[0]
                 arms.append(float(np.linalg.norm(p[1] - p[0]) + np.linalg.norm(p[2] - p[1])))
-        return max(arms) if arms else None
+        self._arms[key] = (skeleton, max(arms) if arms else None)  # cached: a rest-pose FK per call otherwise
+        return self._arms[key][1]
 
     def plausible_reach(self, skeleton: Skeleton, horizon_s: float, hand: str | None = None) -> float:
         """How far (m) a hand can plausibly travel in ``horizon_s``: twice the arm (:meth:`arm_length`, else
@@ -363,61 +388,78 @@ class Predictor:
         joint within :meth:`joint_limits` (the same way).
         """
         t_start = time.perf_counter()
-        (win,) = self._windows([observed], skeleton, horizon_s)
+        (win,) = self._windows([observed], skeleton, horizon_s)  # canonical frame, encoder, the GRU's own
         if goal is None:
             return Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints, win.gru_key_joints,
                               extra=dict(win.extra))
-        obstacles = tuple(obstacles)
+        task = self._task(win, goal, hand, frame, solver, lam, horizon_s, constraint, formulation, tol, metric,
+                          ramp, stop, tuple(obstacles), margin, joint_limits)
+        res = task.solver.solve(self._parameters(win, task), self._warm_start(task, warm_start))
+        pred = self._prediction(win, res, task.goal, task.spec.frame, task.name, horizon_s, goal_tol,
+                                time.perf_counter() - t_start, task.check)  # world frame, the one status rule
+        pred.extra.update(self._term_reports(win, task, pred))
+        return pred
+
+    # -- the stages of a goal-conditioned prediction ---------------------------------------------
+    def _task(self, win: _Window, goal, hand: str, frame: str | None, solver: str | None, lam: float,
+              horizon_s: float, constraint: str, formulation: str | None, tol: float, metric: str | None,
+              ramp: float | None, stop: str, obstacles: tuple[Obstacle, ...], margin: float,
+              joint_limits: bool) -> _Task:
+        """The checked request: the problem's spec, its (cached) solver, and the goal it is given."""
         if any(not isinstance(o, Obstacle) for o in obstacles):
             raise ValueError("obstacles must be trajopt_nlp.terms.Obstacle objects")
         if not (np.isfinite(margin) and margin >= 0):
             raise ValueError(f"margin must be a non-negative number of metres, got {margin}")
         if solver is None:
             solver = DEFAULT_OBSTACLE_SOLVER if obstacles or joint_limits else DEFAULT_SOLVER
-        limits = self.joint_limits(win.skeleton) if joint_limits else None
         goal, frame = self._goal_and_frame(goal, hand, frame, win.skeleton, lam, solver, stop)
-        steps, skeleton, base = win.steps, win.skeleton, win.base
-        if formulation is None:
-            formulation = formulation_for(solver)
-        spec = ProblemSpec(steps, frame, formulation, constraint, metric or self.default_metric,
-                           DEFAULT_RAMP if ramp is None else float(ramp), tuple(o.kind for o in obstacles),
+        if solver in TORCH_SOLVERS and (constraint != "penalty" or obstacles or joint_limits):
+            raise ValueError(f"{solver} solves the penalty problem only, without obstacles or joint limits")
+        limits = self.joint_limits(win.skeleton) if joint_limits else None
+        spec = ProblemSpec(win.steps, frame, formulation or formulation_for(solver), constraint,
+                           metric or self.default_metric, DEFAULT_RAMP if ramp is None else float(ramp),
+                           tuple(o.kind for o in obstacles),
                            "constraint" if solver in HARD_INEQUALITY_SOLVERS else "penalty",
                            limits.dofs if limits is not None else ())
         target, check = self._plausible_goal(win, goal, frame, horizon_s)
-        goal_c = base.point_to_canonical(target)
-        solv = self.solver(skeleton, spec, solver, tol, stop)
-        w0 = None
-        if warm_start is not None:
-            warm_start = np.asarray(warm_start, dtype=float)
-            d = self.ck.layout.dim
-            if formulation != "single" or warm_start.shape != (steps, d) or not np.all(np.isfinite(warm_start)):
-                raise ValueError(f"warm_start must be a finite δ of shape ({steps}, {d}) for a "
-                                 f"single-shooting solver, got {warm_start.shape} with {formulation!r}")
-            w0 = self.metric(spec.metric, spec.ramp).whiten(warm_start).ravel()
-        if solver in TORCH_SOLVERS:  # the goal term only; the parameters without building the CasADi NLP
-            if constraint != "penalty" or obstacles or joint_limits:
-                raise ValueError(f"{solver} solves the penalty problem only, without obstacles or joint limits")
-            params = GoalParameters(win.h0, win.x0, win.offset, goal_c, lam).vector()
-        else:
-            obs_params = np.concatenate([o.parameters(base) for o in obstacles]) if obstacles else None
-            bounds = limits.around(win.states[-1]) if limits is not None else None
-            params = self.problem(skeleton, spec).parameters(win.h0, win.x0, goal_c, lam, win.offset, obs_params,
-                                                             margin, limits=bounds)
-        res: SolveResult = solv.solve(params, w0)  # every solver: the one Solver protocol
-        pred = self._prediction(win, res, goal, frame, solver, horizon_s, goal_tol, time.perf_counter() - t_start,
-                                check)
-        if limits is not None:
-            lo, hi = limits.around(win.states[-1])
-            pred.extra["joint_limits"] = {
-                "max_violation": limits.violation(pred.states, lo, hi),
-                "gru_max_violation": limits.violation(pred.gru_states, lo, hi), "dofs": len(limits.dofs),
-                "from_asf": sum("asf" in s for s in limits.source),
-                "from_training": sum("training" in s for s in limits.source)}
-        if obstacles:
-            pred.extra["obstacles"] = self.obstacle_report(skeleton, pred.states, obstacles, margin)
-            pred.extra["obstacles"]["gru_min_distance_m"] = self.obstacle_report(
-                skeleton, pred.gru_states, obstacles, margin)["min_distance_m"]
-        return pred
+        return _Task(goal, solver, spec, self.solver(win.skeleton, spec, solver, tol, stop),
+                     win.base.point_to_canonical(target), check, lam, obstacles, margin, limits)
+
+    def _parameters(self, win: _Window, task: _Task) -> np.ndarray:
+        """The packed :class:`GoalParameters` of this window and task (world obstacles in its canonical frame)."""
+        if task.name in TORCH_SOLVERS:  # the goal term only; the parameters without building the CasADi NLP
+            return GoalParameters(win.h0, win.x0, win.offset, task.goal_canonical, task.lam).vector()
+        obstacles = np.concatenate([o.parameters(win.base) for o in task.obstacles]) if task.obstacles else None
+        bounds = task.limits.around(win.states[-1]) if task.limits is not None else None
+        return self.problem(win.skeleton, task.spec).parameters(win.h0, win.x0, task.goal_canonical, task.lam,
+                                                                 win.offset, obstacles, task.margin, limits=bounds)
+
+    def _warm_start(self, task: _Task, warm_start: np.ndarray | None) -> np.ndarray | None:
+        """The solver's start from a δ [T, D] (normalised units), whitened in the task's metric."""
+        if warm_start is None:
+            return None
+        warm_start = np.asarray(warm_start, dtype=float)
+        steps, d = task.spec.horizon, self.ck.layout.dim
+        if task.spec.formulation != "single" or warm_start.shape != (steps, d) or not np.all(np.isfinite(warm_start)):
+            raise ValueError(f"warm_start must be a finite δ of shape ({steps}, {d}) for a "
+                             f"single-shooting solver, got {warm_start.shape} with {task.spec.formulation!r}")
+        return self.metric(task.spec.metric, task.spec.ramp).whiten(warm_start).ravel()
+
+    def _term_reports(self, win: _Window, task: _Task, pred: Prediction) -> dict:
+        """What the JSON says of the terms beyond the goal: joint-limit violations, obstacle clearances."""
+        out: dict = {}
+        if task.limits is not None:
+            lo, hi = task.limits.around(win.states[-1])
+            out["joint_limits"] = {
+                "max_violation": task.limits.violation(pred.states, lo, hi),
+                "gru_max_violation": task.limits.violation(pred.gru_states, lo, hi), "dofs": len(task.limits.dofs),
+                "from_asf": sum("asf" in s for s in task.limits.source),
+                "from_training": sum("training" in s for s in task.limits.source)}
+        if task.obstacles:
+            out["obstacles"] = self.obstacle_report(win.skeleton, pred.states, task.obstacles, task.margin)
+            out["obstacles"]["gru_min_distance_m"] = self.obstacle_report(
+                win.skeleton, pred.gru_states, task.obstacles, task.margin)["min_distance_m"]
+        return out
 
     def joint_limits(self, skeleton: Skeleton) -> JointLimits:
         """The joint limits of ``skeleton``: its ASF limits lines (1-/2-DOF bones), else the checkpoint's
@@ -468,8 +510,9 @@ class Predictor:
                            DEFAULT_RAMP if ramp is None else float(ramp))
         key = ("batch", id(wins[0].skeleton), spec, tol, stop, max_iter)
         if key not in self._solvers:
+            # the default solver's algorithm, batched (Anderson-accelerated like it)
             self._solvers[key] = TorchGaussNewton(self.model, wins[0].skeleton, frame, spec.horizon, tol, max_iter,
-                                                  self.metric(spec.metric, spec.ramp), stop)
+                                                  self.metric(spec.metric, spec.ramp), stop, BATCH_ANDERSON)
         plaus = [self._plausible_goal(w, g, frame, horizon_s) for w, (g, _) in zip(wins, checked, strict=True)]
         goals_c = np.stack([w.base.point_to_canonical(t) for w, (t, _) in zip(wins, plaus, strict=True)])
         params = np.stack([GoalParameters(w.h0, w.x0, w.offset, g, lam).vector()
@@ -483,7 +526,7 @@ class Predictor:
                 w = wins[i]
                 done = finish.solve(nlp.parameters(w.h0, w.x0, goals_c[i], lam, w.offset), r.w)
                 done.iterations += r.iterations
-                done.solver = f"torch-gauss-newton + {DEFAULT_SOLVER}"
+                done.solver = f"{r.solver} + {DEFAULT_SOLVER}"
                 results[i] = done
         per = (time.perf_counter() - t_start) / len(wins)
         return [self._prediction(w, r, g, frame, r.solver, horizon_s, goal_tol, per, c)

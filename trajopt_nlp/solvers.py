@@ -39,7 +39,7 @@ import casadi as ca
 import numpy as np
 
 from trajopt_nlp.nlp import GoalNLP
-from trajopt_nlp.terms import ACTIVE_ROWS, AL_ROUNDS
+from trajopt_nlp.terms import ACTIVE_ROWS, AL_ROUNDS, SHAPES
 
 SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "gauss-newton-anderson", "ipopt",
            "fatrop", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod")
@@ -59,7 +59,9 @@ SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1 and -adaptive
 SLOW_RATE = 0.5  # gauss-newton-adaptive turns the secant term on when moves shrink by less than this
 #: relative rounding level of V (a few hundred ulps: V sums ~1e3 squares) below which a change is no change
 V_ROUNDING = 1e-13
-ANDERSON_MEMORY = 3  # past iterates that gauss-newton-anderson extrapolates from
+#: Past iterates gauss-newton-anderson extrapolates from, chosen on the train actors
+#: (benchmarks/results/solver_selection.json, python -m trajopt_nlp.solver_selection)
+ANDERSON_MEMORY = 1
 
 
 def formulation_for(solver: str) -> str:
@@ -268,7 +270,11 @@ class GaussNewton:
         ss: list[np.ndarray] = []
         history: list[dict] = []
 
+        evaluations = 0
+
         def evaluate(w: np.ndarray):
+            nonlocal evaluations
+            evaluations += 1
             r, jac, kp, states = nlp.iterate_numeric(w, p)
             return r.ravel(), jac, kp, states
 
@@ -348,6 +354,7 @@ class GaussNewton:
                 break
         res = _finish(nlp, self.name, w, p, term, it, t0, msg, evaluated=(states, r))
         res.extra["history"] = history
+        res.extra["evaluations"] = evaluations  # of nlp.iterate: the cost, machine-independent
         return res
 
     def _update(self, ss: list, ys: list, s: np.ndarray, y: np.ndarray) -> None:
@@ -391,7 +398,7 @@ class NewtonKrylov:
         # precondition with the most active inequalities' rows (_active_rows): measured on the demo, a sphere
         # solved in 57 iterations and 3.6 s against 381 and 23 s; with a box and a cylinder, whose distances
         # have edges where the active rows keep changing, it was 2x slower, so not there
-        self.active_rows = not any(k in ("box", "cylinder") for k in nlp.spec.obstacles)
+        self.active_rows = all(SHAPES[k].smooth for k in nlp.spec.obstacles)
         self.hard = nlp.spec.constraint == "hard"
 
     def _inner(self, w: np.ndarray, p: np.ndarray, nu: np.ndarray, mu: float, tol: float,

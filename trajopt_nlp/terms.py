@@ -11,9 +11,13 @@ and checks both against finite differences in the tests.
 
 Obstacles
 ---------
-Spheres, axis-aligned boxes and vertical cylinders, given in the **world** frame as on the CLI:
+Spheres, axis-aligned boxes, vertical cylinders and capsules, given in the **world** frame as on the CLI:
 
-* ``sphere X Y Z R``; ``box X0 Y0 Z0 X1 Y1 Z1`` (opposite corners); ``cylinder X Y R Z0 Z1``.
+* ``sphere X Y Z R``; ``box X0 Y0 Z0 X1 Y1 Z1`` (opposite corners); ``cylinder X Y R Z0 Z1``;
+  ``capsule X0 Y0 Z0 X1 Y1 Z1 R`` (the points within R of a segment).
+
+Each shape is one :class:`Shape` subclass in :data:`SHAPES` (its numbers, checks, canonical
+parameters, signed distances and wireframe); everything else reads the registry.
 
 The problem lives in the canonical frame of the observed window (a yaw and a horizontal shift,
 :class:`~trajopt_nlp.canonical.BaseFrame`), where an axis-aligned box is turned by the base's yaw:
@@ -44,16 +48,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import ClassVar
 
 import casadi as ca
 import numpy as np
 
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
 
-#: Numbers per obstacle on the CLI (world frame).
-OBSTACLE_KINDS: dict[str, int] = {"sphere": 4, "box": 6, "cylinder": 5}
-#: Numbers per obstacle in the problem's parameters (canonical frame): sphere (cx, cy, cz, r, 0, 0, 0),
-#: box (cx, cy, cz, hx, hy, hz, yaw), cylinder (cx, cy, r, z0, z1, 0, 0).
+#: Numbers per obstacle in the problem's parameters (canonical frame); each shape's own layout
+#: (:meth:`Shape.parameters`), zero-padded.
 OBSTACLE_PARAMS = 7
 DEFAULT_MARGIN = 0.05  # m
 #: Penalty weight μ (m⁻²) of ``μ Σ min(c, 0)²`` for the solvers that take inequalities as a penalty: with
@@ -79,59 +82,247 @@ INEQUALITY_FORMS = ("penalty", "constraint")
 LIMIT_SLACK = 0.1
 
 
+def _norm(v: ca.MX) -> ca.MX:
+    return ca.sqrt(ca.sumsqr(v) + SMOOTH_EPS ** 2) - SMOOTH_EPS
+
+
+def _box_like_distance(d) -> ca.MX | np.ndarray:
+    """Signed distance from the per-axis excesses d (outside a face: d > 0) of a box-like shape."""
+    if isinstance(d, np.ndarray):
+        return np.linalg.norm(np.maximum(d, 0.0), axis=1) + np.minimum(d.max(axis=1), 0.0)
+    return _norm(ca.fmax(d, 0)) + ca.fmin(ca.mmax(d), 0)
+
+
+def _ring(centre: np.ndarray, u: np.ndarray, v: np.ndarray, r: float, n: int) -> np.ndarray:
+    t = np.linspace(0, 2 * np.pi, n)
+    return centre + r * (np.cos(t)[:, None] * u + np.sin(t)[:, None] * v)
+
+
+class Shape:
+    """One obstacle shape, in one place: its CLI numbers and their checks, its parameters in the canonical
+    frame, its exact signed distance (numpy, the oracle) and the smoothed symbolic one, and its wireframe.
+
+    A new shape is a subclass here, registered in :data:`SHAPES`, with its tests; nothing else changes
+    (the CLI, the problem, the solvers, the JSON and the plots read the registry).
+    """
+
+    kind: ClassVar[str]
+    usage: ClassVar[str]  # the CLI numbers, e.g. "X Y Z R"
+    note: ClassVar[str] = ""  # for the CLI's help
+    #: the signed distance has no edges (outside the shape): the Newton solver's active-row preconditioner
+    #: helps (measured: a sphere 57 iterations instead of 381; boxes and cylinders were slower with it)
+    smooth: ClassVar[bool] = False
+
+    @classmethod
+    def size(cls) -> int:
+        return len(cls.usage.split())
+
+    @staticmethod
+    def check(v: np.ndarray) -> str | None:
+        """What is wrong with these numbers, or None."""
+        return None
+
+    @staticmethod
+    def parameters(v: np.ndarray, point, yaw: float) -> np.ndarray:
+        """The canonical parameters (at most :data:`OBSTACLE_PARAMS`); ``point`` maps a world point to the
+        canonical frame, ``yaw`` is the world-to-canonical rotation about the vertical."""
+        raise NotImplementedError
+
+    @staticmethod
+    def signed_distance(v: np.ndarray, q: np.ndarray) -> np.ndarray:
+        """Exact signed distance [N] (m, negative inside) of world points q [N, 3]."""
+        raise NotImplementedError
+
+    @staticmethod
+    def signed_distance_sym(q: ca.MX, theta: ca.MX) -> ca.MX:
+        """Signed distance of point ``q`` (3, canonical frame) for canonical parameters ``theta``."""
+        raise NotImplementedError
+
+    @staticmethod
+    def outline(v: np.ndarray, n: int) -> list[np.ndarray]:
+        """Wireframe polylines, each [P, 3] (world frame)."""
+        raise NotImplementedError
+
+
+class Sphere(Shape):
+    kind, usage, smooth = "sphere", "X Y Z R", True
+
+    @staticmethod
+    def check(v: np.ndarray) -> str | None:
+        return None if v[3] > 0 else f"sphere radius must be positive, got {v[3]}"
+
+    @staticmethod
+    def parameters(v: np.ndarray, point, yaw: float) -> np.ndarray:
+        return np.concatenate([point(v[:3]), [v[3]]])
+
+    @staticmethod
+    def signed_distance(v: np.ndarray, q: np.ndarray) -> np.ndarray:
+        return np.linalg.norm(q - v[:3], axis=1) - v[3]
+
+    @staticmethod
+    def signed_distance_sym(q: ca.MX, theta: ca.MX) -> ca.MX:
+        return _norm(q - theta[0:3]) - theta[3]
+
+    @staticmethod
+    def outline(v: np.ndarray, n: int) -> list[np.ndarray]:
+        e = np.eye(3)
+        rings = [_ring(v[:3], e[i], e[j], v[3], n) for i, j in ((0, 1), (0, 2), (1, 2))]
+        return rings + [_ring(v[:3] + [0, 0, h * v[3]], e[0], e[1], np.sqrt(1 - h * h) * v[3], n) for h in (-0.6, 0.6)]
+
+
+class Box(Shape):
+    """Axis-aligned in the world; turned by the base's yaw in the canonical frame."""
+
+    kind, usage, note = "box", "X0 Y0 Z0 X1 Y1 Z1", "axis-aligned corners"
+
+    @staticmethod
+    def check(v: np.ndarray) -> str | None:
+        ok = all(v[i] < v[i + 3] for i in range(3))
+        return None if ok else f"box corners must satisfy X0 < X1, Y0 < Y1, Z0 < Z1, got {list(v)}"
+
+    @staticmethod
+    def parameters(v: np.ndarray, point, yaw: float) -> np.ndarray:
+        return np.concatenate([point(0.5 * (v[:3] + v[3:])), 0.5 * (v[3:] - v[:3]), [yaw]])
+
+    @staticmethod
+    def signed_distance(v: np.ndarray, q: np.ndarray) -> np.ndarray:
+        return _box_like_distance(np.abs(q - 0.5 * (v[:3] + v[3:])) - 0.5 * (v[3:] - v[:3]))
+
+    @staticmethod
+    def signed_distance_sym(q: ca.MX, theta: ca.MX) -> ca.MX:
+        c, s = ca.cos(theta[6]), ca.sin(theta[6])
+        rel = q - theta[0:3]
+        local = ca.vertcat(c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1], rel[2])  # Rz(-yaw) rel
+        return _box_like_distance(ca.fabs(local) - theta[3:6])
+
+    @staticmethod
+    def outline(v: np.ndarray, n: int) -> list[np.ndarray]:
+        lo, hi = v[:3], v[3:]
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
+        return [np.linspace(corners[i], corners[j], n) for i, j in edges]
+
+
+class Cylinder(Shape):
+    """Vertical."""
+
+    kind, usage, note = "cylinder", "X Y R Z0 Z1", "vertical"
+
+    @staticmethod
+    def check(v: np.ndarray) -> str | None:
+        return None if v[2] > 0 and v[3] < v[4] else f"cylinder needs R > 0 and Z0 < Z1, got {list(v)}"
+
+    @staticmethod
+    def parameters(v: np.ndarray, point, yaw: float) -> np.ndarray:
+        c = point(np.array([v[0], v[1], 0.0]))
+        return np.array([c[0], c[1], v[2], v[3], v[4]])
+
+    @staticmethod
+    def signed_distance(v: np.ndarray, q: np.ndarray) -> np.ndarray:
+        return _box_like_distance(np.stack([np.linalg.norm(q[:, :2] - v[:2], axis=1) - v[2],
+                                            np.abs(q[:, 2] - 0.5 * (v[3] + v[4])) - 0.5 * (v[4] - v[3])], axis=1))
+
+    @staticmethod
+    def signed_distance_sym(q: ca.MX, theta: ca.MX) -> ca.MX:
+        return _box_like_distance(ca.vertcat(_norm(q[0:2] - theta[0:2]) - theta[2],
+                                             ca.fabs(q[2] - 0.5 * (theta[3] + theta[4])) - 0.5 * (theta[4] - theta[3])))
+
+    @staticmethod
+    def outline(v: np.ndarray, n: int) -> list[np.ndarray]:
+        x, y, r, za, zb = v
+        e = np.eye(3)
+        lines = [_ring(np.array([x, y, z]), e[0], e[1], r, n) for z in (za, zb)]
+        rims = [np.array([x + r * np.cos(a), y + r * np.sin(a)]) for a in np.arange(4) * np.pi / 2]
+        return lines + [np.linspace([*p, za], [*p, zb], n) for p in rims]
+
+
+class Capsule(Shape):
+    """The points within R of the segment between two points (a bar, a pipe, a table's edge, an arm):
+    the shape a new term needs no more than this class for."""
+
+    kind, usage, smooth, note = "capsule", "X0 Y0 Z0 X1 Y1 Z1 R", True, "within R of a segment"
+
+    @staticmethod
+    def check(v: np.ndarray) -> str | None:
+        return None if v[6] > 0 else f"capsule radius must be positive, got {v[6]}"
+
+    @staticmethod
+    def parameters(v: np.ndarray, point, yaw: float) -> np.ndarray:
+        return np.concatenate([point(v[:3]), point(v[3:6]), [v[6]]])
+
+    @staticmethod
+    def signed_distance(v: np.ndarray, q: np.ndarray) -> np.ndarray:
+        a, ab = v[:3], v[3:6] - v[:3]
+        t = np.clip((q - a) @ ab / max(float(ab @ ab), 1e-300), 0.0, 1.0)
+        return np.linalg.norm(q - (a + t[:, None] * ab), axis=1) - v[6]
+
+    @staticmethod
+    def signed_distance_sym(q: ca.MX, theta: ca.MX) -> ca.MX:
+        a, ab = theta[0:3], theta[3:6] - theta[0:3]
+        t = ca.fmin(ca.fmax(ca.dot(q - a, ab) / (ca.sumsqr(ab) + SMOOTH_EPS ** 2), 0), 1)
+        return _norm(q - a - t * ab) - theta[6]
+
+    @staticmethod
+    def outline(v: np.ndarray, n: int) -> list[np.ndarray]:
+        a, b, r = v[:3], v[3:6], v[6]
+        axis = b - a if np.linalg.norm(b - a) > 0 else np.array([0.0, 0.0, 1.0])
+        axis = axis / np.linalg.norm(axis)
+        u = np.cross(axis, [1.0, 0.0, 0.0] if abs(axis[0]) < 0.9 else [0.0, 1.0, 0.0])
+        u /= np.linalg.norm(u)
+        w = np.cross(axis, u)
+        lines = [_ring(c, u, w, r, n) for c in (a, b)]
+        return lines + [np.linspace(a + r * d, b + r * d, n) for d in (u, -u, w, -w)]
+
+
+#: Every obstacle shape, by the kind the CLI and the API name it with.
+SHAPES: dict[str, type[Shape]] = {c.kind: c for c in (Sphere, Box, Cylinder, Capsule)}
+#: Numbers per obstacle on the CLI (world frame).
+OBSTACLE_KINDS: dict[str, int] = {k: c.size() for k, c in SHAPES.items()}
+
+
 @dataclass(frozen=True)
 class Obstacle:
-    """One obstacle in the world frame, as given on the CLI (see the module docstring)."""
+    """One obstacle in the world frame, as given on the CLI (see the module docstring and :data:`SHAPES`)."""
 
     kind: str
     values: tuple[float, ...]
 
     def __post_init__(self) -> None:
-        if self.kind not in OBSTACLE_KINDS:
-            raise ValueError(f"obstacle kind must be one of {sorted(OBSTACLE_KINDS)}, got {self.kind!r}")
+        if self.kind not in SHAPES:
+            raise ValueError(f"obstacle kind must be one of {sorted(SHAPES)}, got {self.kind!r}")
         v = tuple(float(x) for x in self.values)
         object.__setattr__(self, "values", v)
-        n = OBSTACLE_KINDS[self.kind]
+        n = self.shape.size()
         if len(v) != n or not all(np.isfinite(v)):
             raise ValueError(f"a {self.kind} takes {n} finite numbers ({self.usage()}), got {list(self.values)}")
-        if self.kind == "sphere" and v[3] <= 0:
-            raise ValueError(f"sphere radius must be positive, got {v[3]}")
-        if self.kind == "box" and not all(v[i] < v[i + 3] for i in range(3)):
-            raise ValueError(f"box corners must satisfy X0 < X1, Y0 < Y1, Z0 < Z1, got {list(v)}")
-        if self.kind == "cylinder" and not (v[2] > 0 and v[3] < v[4]):
-            raise ValueError(f"cylinder needs R > 0 and Z0 < Z1, got {list(v)}")
+        problem = self.shape.check(np.array(v))
+        if problem:
+            raise ValueError(problem)
+
+    @property
+    def shape(self) -> type[Shape]:
+        return SHAPES[self.kind]
 
     def usage(self) -> str:
-        return {"sphere": "X Y Z R", "box": "X0 Y0 Z0 X1 Y1 Z1", "cylinder": "X Y R Z0 Z1"}[self.kind]
+        return self.shape.usage
 
     def parameters(self, base=None) -> np.ndarray:
         """The :data:`OBSTACLE_PARAMS` numbers of this obstacle in the canonical frame of ``base``
-        (a :class:`~trajopt_nlp.canonical.BaseFrame`; ``None``: the world frame)."""
-        v = np.array(self.values)
+        (a :class:`~trajopt_nlp.canonical.BaseFrame`; ``None``: the world frame), zero-padded."""
 
         def point(p: np.ndarray) -> np.ndarray:
             return p if base is None else base.point_to_canonical(p)
 
-        yaw = 0.0 if base is None else -base.yaw
-        if self.kind == "sphere":
-            return np.concatenate([point(v[:3]), [v[3], 0.0, 0.0, 0.0]])
-        if self.kind == "box":
-            return np.concatenate([point(0.5 * (v[:3] + v[3:])), 0.5 * (v[3:] - v[:3]), [yaw]])
-        c = point(np.array([v[0], v[1], 0.0]))
-        return np.array([c[0], c[1], v[2], v[3], v[4], 0.0, 0.0])
+        theta = self.shape.parameters(np.array(self.values), point, 0.0 if base is None else -base.yaw)
+        return np.concatenate([theta, np.zeros(OBSTACLE_PARAMS - len(theta))])
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """Exact signed distance [N] (m, negative inside) of world points [N, 3] (the numpy oracle)."""
-        q = np.atleast_2d(np.asarray(points, dtype=float))
-        v = np.array(self.values)
-        if self.kind == "sphere":
-            return np.linalg.norm(q - v[:3], axis=1) - v[3]
-        if self.kind == "box":
-            d = np.abs(q - 0.5 * (v[:3] + v[3:])) - 0.5 * (v[3:] - v[:3])
-        else:
-            d = np.stack([np.linalg.norm(q[:, :2] - v[:2], axis=1) - v[2],
-                          np.abs(q[:, 2] - 0.5 * (v[3] + v[4])) - 0.5 * (v[4] - v[3])], axis=1)
-        return np.linalg.norm(np.maximum(d, 0.0), axis=1) + np.minimum(d.max(axis=1), 0.0)
+        return self.shape.signed_distance(np.array(self.values), np.atleast_2d(np.asarray(points, dtype=float)))
+
+    def outline(self, n: int = 24) -> np.ndarray:
+        """Wireframe polylines [L, n, 3] (world frame) for the plots."""
+        return np.stack(self.shape.outline(np.array(self.values), n))
 
     def segment_distance(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         """Exact distance [N] from segments a[N, 3]–b[N, 3] to a sphere's surface (spheres only: the
@@ -146,8 +337,8 @@ class Obstacle:
     @classmethod
     def parse(cls, tokens: Sequence[str]) -> Obstacle:
         """From CLI tokens: a kind, then its numbers (``sphere 0.4 0.1 1.3 0.15``)."""
-        if not tokens or tokens[0] not in OBSTACLE_KINDS:
-            raise ValueError(f"--obstacle takes a kind ({', '.join(OBSTACLE_KINDS)}) and its numbers, got {tokens}")
+        if not tokens or tokens[0] not in SHAPES:
+            raise ValueError(f"--obstacle takes a kind ({', '.join(SHAPES)}) and its numbers, got {tokens}")
         try:
             values = tuple(float(x) for x in tokens[1:])
         except ValueError:
@@ -155,25 +346,16 @@ class Obstacle:
         return cls(tokens[0], values)
 
 
-def _norm(v: ca.MX) -> ca.MX:
-    return ca.sqrt(ca.sumsqr(v) + SMOOTH_EPS ** 2) - SMOOTH_EPS
+def obstacle_help() -> str:
+    """The CLI's description of the shapes, from the registry."""
+    return ", ".join(f"'{k} {c.usage}'" + (f" ({c.note})" if c.note else "") for k, c in SHAPES.items())
 
 
 def signed_distance_sym(kind: str, q: ca.MX, theta: ca.MX) -> ca.MX:
     """Signed distance of point ``q`` (3) to an obstacle of ``kind`` with canonical parameters ``theta``."""
-    if kind == "sphere":
-        return _norm(q - theta[0:3]) - theta[3]
-    if kind == "box":
-        c, s = ca.cos(theta[6]), ca.sin(theta[6])
-        rel = q - theta[0:3]
-        local = ca.vertcat(c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1], rel[2])  # Rz(-yaw) rel
-        d = ca.fabs(local) - theta[3:6]
-        return _norm(ca.fmax(d, 0)) + ca.fmin(ca.mmax(d), 0)
-    if kind == "cylinder":
-        d = ca.vertcat(_norm(q[0:2] - theta[0:2]) - theta[2],
-                       ca.fabs(q[2] - 0.5 * (theta[3] + theta[4])) - 0.5 * (theta[4] - theta[3]))
-        return _norm(ca.fmax(d, 0)) + ca.fmin(ca.mmax(d), 0)
-    raise ValueError(f"unknown obstacle kind {kind!r}")
+    if kind not in SHAPES:
+        raise ValueError(f"unknown obstacle kind {kind!r}")
+    return SHAPES[kind].signed_distance_sym(q, theta)
 
 
 @dataclass(frozen=True)

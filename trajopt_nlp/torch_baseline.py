@@ -131,10 +131,15 @@ class TorchGaussNewton:
     :meth:`solve_batch` solves B independent windows (or goals) at once: every tensor carries the
     batch, so the GRU's products are matrix–matrix ones, and each window keeps its own step length,
     stopping test and iteration count (a finished window is frozen while the others go on).
+
+    ``anderson > 0``: each window's iterates are Anderson-accelerated as in
+    :class:`~trajopt_nlp.solvers.GaussNewton` (``gauss-newton-anderson``; the extrapolated point is kept
+    if it lowers V, else that window's memory is cleared and its next trial is the Gauss–Newton step).
     """
 
     def __init__(self, model: MotionGRU, skeleton: Skeleton, frame: str, horizon: int, tol: float = 1e-6,
-                 max_iter: int = 100, metric: DeltaMetric | None = None, stop: str = "strict") -> None:
+                 max_iter: int = 100, metric: DeltaMetric | None = None, stop: str = "strict",
+                 anderson: int = 0) -> None:
         from trajopt_nlp.kinematics import KEY_FRAMES
         from trajopt_nlp.solvers import STOPS
 
@@ -143,6 +148,10 @@ class TorchGaussNewton:
         self.model = model.double().eval()
         self.fk = TorchSkeletonFK(skeleton)
         self.frame, self.T, self.tol, self.max_iter, self.stop = frame, horizon, tol, max_iter, stop
+        if anderson < 0:
+            raise ValueError(f"anderson must be >= 0, got {anderson}")
+        self.anderson = int(anderson)
+        self.name = "torch-gauss-newton-anderson" if self.anderson else "torch-gauss-newton"
         self.key_frames = tuple(KEY_FRAMES)
         metric = DeltaMetric.identity(model.cfg.state_dim) if metric is None else metric
         self.factors = torch.as_tensor(metric.stacked(horizon))
@@ -159,7 +168,7 @@ class TorchGaussNewton:
         batch of a few costs as much as a batch of many); those come back with ``termination``
         :attr:`Termination.UNFINISHED` and their last iterate, for a single-window solver to finish.
         """
-        from trajopt_nlp.solvers import GOAL_TOL, KEY_JOINT_TOL
+        from trajopt_nlp.solvers import GOAL_TOL, KEY_JOINT_TOL, V_ROUNDING
 
         t0 = time.perf_counter()
         m, T = self.model, self.T
@@ -190,6 +199,12 @@ class TorchGaussNewton:
         terms = [Termination.MAX_ITER] * b
         eye = torch.eye(3, dtype=torch.float64)
         alpha = torch.ones(b, dtype=torch.float64)
+        # Anderson, per window: differences of iterates and of Gauss-Newton steps, the last (iterate, step), and
+        # whether the iterate is new since its step was last recorded
+        d_w: list[list[torch.Tensor]] = [[] for _ in range(b)]
+        d_f: list[list[torch.Tensor]] = [[] for _ in range(b)]
+        last: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * b
+        fresh = torch.ones(b, dtype=torch.bool)
         # one batched evaluation per round: a window whose trial fails Armijo keeps its iterate and halves its
         # step for the next round (the same accepted iterates as backtracking inside each iteration, but the
         # trials of all windows share one evaluation)
@@ -206,12 +221,37 @@ class TorchGaussNewton:
             step = -(g - torch.einsum("bin,bi->bn", jac, torch.linalg.solve(small, jg)))
             slope = (g * step).sum(1)
             v0 = (z * z).sum(1) + lam * (r * r).sum(1)
+            noise = V_ROUNDING * v0.abs().clamp(min=1.0)  # a change of V below its rounding error is none
             idx = torch.nonzero(~done).ravel()
             z_try = z[idx] + alpha[idx, None] * step[idx]
+            accel = torch.zeros(len(idx), dtype=torch.bool)
+            if self.anderson:
+                for j, i in enumerate(idx.tolist()):
+                    if fresh[i]:  # a new iterate: record the differences to the last one
+                        if last[i] is not None:
+                            d_w[i].append(z[i] - last[i][0])
+                            d_f[i].append(step[i] - last[i][1])
+                            if len(d_w[i]) > self.anderson:
+                                del d_w[i][0], d_f[i][0]
+                        last[i] = (z[i].clone(), step[i].clone())
+                        fresh[i] = False
+                        if d_w[i]:
+                            fm, wm = torch.stack(d_f[i], 1), torch.stack(d_w[i], 1)
+                            gamma = torch.linalg.lstsq(fm, step[i, :, None], rcond=1e-10).solution[:, 0]
+                            z_try[j] = z[i] + step[i] - (wm + fm) @ gamma
+                            accel[j] = True
             r_t, jac_t, st_t = evaluate(z_try, idx)
             v = (z_try * z_try).sum(1) + lam * (r_t * r_t).sum(1)
-            ok = torch.isfinite(v) & (v <= v0[idx] + 2e-4 * alpha[idx] * slope[idx])
-            sel, bad = idx[ok], idx[~ok]
+            flat = -slope[idx] <= noise[idx]
+            ok_gn = v <= v0[idx] + 2e-4 * alpha[idx] * slope[idx]
+            ok_gn |= flat & (v <= v0[idx] + noise[idx])
+            ok_aa = v < v0[idx] + torch.where(flat, noise[idx], torch.zeros_like(v))
+            ok = torch.isfinite(v) & torch.where(accel, ok_aa, ok_gn)
+            for i in idx[accel & ~ok].tolist():  # the extrapolation overshot: its next trial is Gauss-Newton's
+                d_w[i].clear()
+                d_f[i].clear()
+            sel, bad = idx[ok], idx[~ok & ~accel]
+            fresh[sel] = True
             z_new, r_new, jac_new, st_new = z.clone(), r.clone(), jac.clone(), states.clone()
             z_new[sel], r_new[sel], jac_new[sel], st_new[sel] = z_try[ok], r_t[ok], jac_t[ok], st_t[ok]
             iters[sel] += 1
@@ -257,7 +297,7 @@ class TorchGaussNewton:
         for i in range(b):
             v = float(z[i] @ z[i] + lam * r[i] @ r[i])
             err = float(r[i].norm())
-            res = SolveResult("torch-gauss-newton", "", z[i].numpy().copy(), deltas[i], states[i].numpy(), v, err,
+            res = SolveResult(self.name, "", z[i].numpy().copy(), deltas[i], states[i].numpy(), v, err,
                               int(iters[i]), wall, msgs[i], termination=terms[i])
             res.status = res.status_at(err)
             out.append(res)

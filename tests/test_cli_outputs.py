@@ -1,0 +1,57 @@
+"""What ``trajopt-nlp predict`` writes besides the plot: a BVH of the prediction, and never over an input.
+
+Oracles: the BVH reader (:func:`read_bvh`, which parses what :func:`write_bvh` wrote) and the numpy
+skeleton FK (``semantic_positions``), against the key joints in the prediction's own JSON.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from trajopt_nlp.cli import EXIT_USAGE, main
+from trajopt_nlp.data.bvh import read_bvh
+from trajopt_nlp.demo import DEMO_AMC, DEMO_ASF
+from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
+
+STEPS = 24  # 1 s at the model's 24 Hz
+
+
+@pytest.fixture(scope="module")
+def user_clip(tmp_path_factory) -> Path:
+    """A user's AMC + ASF in their own folder (the shipped demo excerpt)."""
+    d = tmp_path_factory.mktemp("mocap")
+    shutil.copy(DEMO_ASF, d / DEMO_ASF.name)
+    return Path(shutil.copy(DEMO_AMC, d / DEMO_AMC.name))
+
+
+def test_predict_writes_a_bvh_of_the_observed_and_predicted_frames(user_clip: Path, tmp_path: Path) -> None:
+    bvh, js = tmp_path / "out" / "pred.bvh", tmp_path / "pred.json"
+    assert main(["predict", str(user_clip), "--out", str(tmp_path / "p.png"), "--json", str(js), "--bvh",
+                 str(bvh)]) == 0
+    back = read_bvh(bvh)
+    result = json.loads(js.read_text())
+    assert back.fps == pytest.approx(24.0)
+    n_obs = len(back.states) - STEPS
+    assert n_obs >= 2
+    # the BVH's last STEPS frames are the prediction: its wrist, by the numpy FK of the file read back, is the
+    # JSON's wrist (the BVH stores cm with 6 decimals and Euler angles)
+    wrist = semantic_positions(back.skeleton, back.states[n_obs:], ["right_wrist"])[:, 0]
+    np.testing.assert_allclose(wrist, np.asarray(result["key_joints"]["right_wrist"]), atol=1e-3)
+    assert np.linalg.norm(wrist[-1] - np.asarray(result["goal"])) < 0.01
+
+
+@pytest.mark.parametrize("flag", ["--out", "--json", "--bvh", "--gif"])
+def test_predict_never_writes_over_an_input_file(user_clip: Path, flag: str, capsys) -> None:
+    for target in (user_clip, user_clip.with_name(DEMO_ASF.name)):
+        before = target.read_bytes()
+        args = ["predict", str(user_clip), flag, str(target)]
+        if flag != "--out":
+            args += ["--out", str(user_clip.parent / "plot.png")]
+        assert main(args) == EXIT_USAGE
+        assert "is an input file" in capsys.readouterr().err
+        assert target.read_bytes() == before
