@@ -178,6 +178,7 @@ class Predictor:
         self._limits: dict[int, tuple[Skeleton, JointLimits]] = {}
         self._adopted: dict[int, tuple[Skeleton, Skeleton]] = {}  # id(skeleton) -> (it, it with the model's map)
         self._arms: dict[tuple, tuple[Skeleton, float | None]] = {}  # (id(skeleton), hand) -> (it, arm length)
+        self._checked: dict[int, Skeleton] = {}  # id(skeleton) -> it, once it passed check_skeleton
 
     @classmethod
     def load(cls, path: str | Path | None = None, **kw) -> Predictor:
@@ -325,14 +326,14 @@ class Predictor:
     # -- inputs --------------------------------------------------------------------------------
     def _observed(self, observed: Motion | np.ndarray, skeleton: Skeleton | None) -> tuple[np.ndarray, Skeleton]:
         if isinstance(observed, Motion):
-            self.ck.check_skeleton(observed.skeleton, observed.source or "the observed motion")
+            self._check_skeleton(observed.skeleton, observed.source or "the observed motion")
             if abs(observed.fps - self.fps) > 1e-9:
                 observed = observed.resample(self.fps)
             states, skeleton = observed.states, observed.skeleton
         else:
             states = np.asarray(observed, dtype=float)
             skeleton = skeleton or self.ck.skeleton
-            self.ck.check_skeleton(skeleton)
+            self._check_skeleton(skeleton)
         skeleton = self.model_skeleton(skeleton)
         if states.ndim != 2 or states.shape[1] != self.ck.layout.dim:
             raise ValueError(f"observed states must be [t, {self.ck.layout.dim}], got {states.shape}")
@@ -342,6 +343,12 @@ class Predictor:
             raise ValueError("observed states contain NaN or inf")
         n = self.model.cfg.observed_frames
         return states[-n:], skeleton
+
+    def _check_skeleton(self, skeleton: Skeleton, what: str = "the given skeleton") -> None:
+        """The checkpoint's topology check, once per skeleton object (it compares every bone's axes)."""
+        if self._checked.get(id(skeleton)) is not skeleton:
+            self.ck.check_skeleton(skeleton, what)
+            self._checked[id(skeleton)] = skeleton
 
     def model_skeleton(self, skeleton: Skeleton) -> Skeleton:
         """``skeleton`` with the checkpoint's frame map when it has none, so a model trained with
