@@ -55,3 +55,26 @@ def test_predict_never_writes_over_an_input_file(user_clip: Path, flag: str, cap
         assert main(args) == EXIT_USAGE
         assert "is an input file" in capsys.readouterr().err
         assert target.read_bytes() == before
+
+
+def test_predict_refuses_the_default_inputs_hard_links_and_one_path_for_two_outputs(user_clip: Path, tmp_path: Path,
+                                                                                     capsys) -> None:
+    """The shipped demo and model (read when no file or --model is given) and a hard link to the motion file are
+    inputs too; two outputs on one path would lose one of them."""
+    import os
+
+    from trajopt_nlp.checkpoint import default_model_path
+
+    link = tmp_path / "link.amc"
+    os.link(user_clip, link)
+    before = user_clip.read_bytes()
+    cases = [(["predict", "--json", str(DEMO_ASF)], "is an input file"),
+             (["predict", "--bvh", str(DEMO_AMC)], "is an input file"),
+             (["predict", "--json", str(default_model_path())], "is an input file"),
+             (["predict", str(user_clip), "--json", str(link)], "is an input file"),
+             (["predict", str(user_clip), "--out", str(tmp_path / "a.png"), "--gif", str(tmp_path / "a.png")],
+              "two outputs")]
+    for args, message in cases:
+        assert main(args) == EXIT_USAGE, args
+        assert message in capsys.readouterr().err, args
+    assert user_clip.read_bytes() == before and not (tmp_path / "a.png").exists()

@@ -505,6 +505,7 @@ def test_anderson_acceleration_keeps_v_decreasing_and_reaches_the_optimum(monkey
     kp = [np.asarray(pr.nlp.iterate_numeric(r.w, pr.p)[2]) for r in (ref, practical)]
     assert np.max(np.linalg.norm(kp[0] - kp[1], axis=0)) < 1e-3
     assert values(practical)[-1] <= solvers.GOAL_TOL
+    assert practical.extra["history"][-1]["full"]  # a shortened extrapolation never ends it
     # the V of each iterate, recomputed: strictly decreasing
     trace = []
     orig = pr.nlp.iterate_numeric
@@ -533,11 +534,13 @@ def test_anderson_acceleration_keeps_v_decreasing_and_reaches_the_optimum(monkey
         solvers.GaussNewton(pr.nlp, anderson=2, memory=3)
 
 
-def test_torch_gauss_newton_takes_the_casadi_gauss_newton_steps() -> None:
-    """The same algorithm in torch autograd: the same iterates, so the benchmark's time ratio is per iteration."""
+@pytest.mark.parametrize("anderson", [0, 1, 3])
+def test_torch_gauss_newton_takes_the_casadi_gauss_newton_steps(anderson: int) -> None:
+    """The same algorithm in torch autograd: the same iterates, so the benchmark's time ratio is per iteration
+    (and predict_batch's Anderson-accelerated torch solver is the default's algorithm)."""
     pr = solve_problem("single", "penalty")
-    ours = make_solver(pr.nlp, "gauss-newton", 1e-6).solve(pr.p)
-    theirs = TorchGaussNewton(pr.model, skeleton(), pr.frame, T_SOLVE, 1e-6).solve(pr.p)
+    ours = solvers.GaussNewton(pr.nlp, 1e-6, anderson=anderson).solve(pr.p)
+    theirs = TorchGaussNewton(pr.model, skeleton(), pr.frame, T_SOLVE, 1e-6, anderson=anderson).solve(pr.p)
     assert ours.status == theirs.status == "solved"
     assert ours.iterations == theirs.iterations
     np.testing.assert_allclose(theirs.w, ours.w, atol=1e-8)

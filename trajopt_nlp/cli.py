@@ -222,12 +222,45 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     _add_frame_map(p)
 
 
+def _same_file(a: Path, b: Path) -> bool:
+    """The same file: one resolved path (symbolic links), or one inode (hard links)."""
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return a.exists() and b.exists() and a.samefile(b)
+    except OSError:
+        return False
+
+
 def _refuse_overwriting_inputs(outputs: list[Path | None], inputs: list[Path | None]) -> None:
-    """An output that is one of the input files (after resolving links) would destroy it: refuse."""
-    given = [p.resolve() for p in inputs if p is not None]
-    for out in outputs:
-        if out is not None and out.resolve() in given:
+    """An output that is one of the input files, or another output, would destroy it: refuse."""
+    given = [p for p in inputs if p is not None]
+    seen: list[Path] = []
+    for out in (o for o in outputs if o is not None):
+        if any(_same_file(out, p) for p in given):
             raise ValueError(f"{out} is an input file; choose another output path (nothing you gave is overwritten)")
+        if any(_same_file(out, o) for o in seen):
+            raise ValueError(f"{out} is given for two outputs; choose one path per output")
+        seen.append(out)
+
+
+def _predict_inputs(args: argparse.Namespace) -> list[Path | None]:
+    """Every file ``predict`` reads: the motion (the shipped demo without one) and its ASF, the
+    checkpoint (the shipped one without --model), the frame map."""
+    from trajopt_nlp.checkpoint import default_model_path
+    from trajopt_nlp.data.asf_amc import find_asf
+    from trajopt_nlp.demo import DEMO_AMC, DEMO_ASF
+
+    motion = args.file if args.file is not None else DEMO_AMC
+    asf = args.asf
+    if args.file is None:
+        asf = DEMO_ASF
+    elif asf is None and motion.suffix.lower() == ".amc":
+        try:
+            asf = find_asf(motion)
+        except FileNotFoundError:
+            asf = None  # the reader will say so
+    return [motion, asf, args.model or default_model_path(), args.frame_map]
 
 
 def _run_predict(args: argparse.Namespace) -> int:
@@ -238,9 +271,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     from trajopt_nlp.data import load_motion
     from trajopt_nlp.predictor import DEFAULT_LAMBDA, Predictor
 
-    beside = sorted(args.file.parent.glob("*.asf")) if args.file is not None and args.asf is None else []
-    _refuse_overwriting_inputs([args.out, args.gif, args.json, args.bvh],
-                               [args.file, args.asf, args.model, args.frame_map, *beside])
+    _refuse_overwriting_inputs([args.out, args.gif, args.json, args.bvh], _predict_inputs(args))
     pred = Predictor.load(args.model)
     fps = pred.fps
     n_obs = pred.model.cfg.observed_frames

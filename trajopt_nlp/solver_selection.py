@@ -3,11 +3,12 @@
 ``python -m trajopt_nlp.solver_selection`` (writes ``benchmarks/results/solver_selection.{json,md}``):
 seeded windows of the train actors (1 s observed, 1 s predicted, the goal is the true right wrist at
 the end), each solved by every Gauss–Newton variant with the practical stop, and once to tol 1e-9
-(Newton) as the reference of the key-joint deviation. Two passes, timings pooled; one thread. The
-default (:data:`trajopt_nlp.predictor.DEFAULT_SOLVER`) is the variant with the fewest evaluations (calls
-of the iterate: residual, Jacobian, key joints; each costs the same in every variant, so this is the
-time without the machine's noise) among those within 1 mm of the reference on every window, and the
-Anderson memory (:data:`trajopt_nlp.solvers.ANDERSON_MEMORY`) the same way among its rows.
+(Newton) as the reference of the key-joint deviation. Two passes, timings pooled; one thread. One row
+is chosen among all of them (each Anderson memory is a row): the fewest evaluations (calls of the
+iterate: residual, Jacobian, key joints; each costs the same in every variant, so this is the time
+without the machine's noise) among the rows with no failure and within 1 mm of the reference on every
+window. It sets :data:`trajopt_nlp.predictor.DEFAULT_SOLVER` and
+:data:`trajopt_nlp.solvers.ANDERSON_MEMORY` (``tests/test_readme.py`` checks them against the file).
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ import os
 import time
 from pathlib import Path
 
-import numpy as np
+os.environ.setdefault("OMP_NUM_THREADS", "1")  # a timing script: one BLAS thread, set before numpy loads it
+
+import numpy as np  # noqa: E402
 
 #: (row name, solver, keyword arguments of make_solver)
 CANDIDATES = (("gauss-newton", "gauss-newton", {}),
@@ -40,7 +43,6 @@ def train_windows(data, fps: float, n: int, seed: int):
 
 
 def run(args: argparse.Namespace) -> dict:
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
     import torch
 
     from trajopt_nlp.benchmark import _max_dev_mm

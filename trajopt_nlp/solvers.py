@@ -61,7 +61,7 @@ SLOW_RATE = 0.5  # gauss-newton-adaptive turns the secant term on when moves shr
 V_ROUNDING = 1e-13
 #: Past iterates gauss-newton-anderson extrapolates from, chosen on the train actors
 #: (benchmarks/results/solver_selection.json, python -m trajopt_nlp.solver_selection)
-ANDERSON_MEMORY = 1
+ANDERSON_MEMORY = 2
 
 
 def formulation_for(solver: str) -> str:
@@ -341,13 +341,15 @@ class GaussNewton:
             if self.memory:
                 self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t)
             moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
+            # a full step only: a backtracked step moves little far from the optimum too (measured: a batch
+            # window stopped 23 mm from it after a halved step); an extrapolated one counts if it is at least
+            # as long as the Gauss-Newton step (with memory 1 after a full step it is that step scaled)
+            full = alpha == 1.0 and (not accelerated or np.linalg.norm(w_try - w) >= np.linalg.norm(step))
             history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
-                            "accelerated": accelerated, "key_joint_move_m": moved,
+                            "accelerated": accelerated, "full": bool(full), "key_joint_move_m": moved,
                             "goal_error_m": float(np.linalg.norm(r_t))})
             w, r, jac, kp, states = w_try, r_t, jac_t, kp_t, states_t
-            # a full step only: a backtracked step moves little far from the optimum too (measured: a batch
-            # window stopped 23 mm from it after a halved step)
-            if (self.stop == "practical" and alpha == 1.0 and moved < KEY_JOINT_TOL
+            if (self.stop == "practical" and full and moved < KEY_JOINT_TOL
                     and np.linalg.norm(r) <= GOAL_TOL):
                 term = Termination.CONVERGED
                 msg = f"converged: a full step moved the key joints < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"

@@ -256,7 +256,10 @@ class TorchGaussNewton:
             z_new[sel], r_new[sel], jac_new[sel], st_new[sel] = z_try[ok], r_t[ok], jac_t[ok], st_t[ok]
             iters[sel] += 1
             full = torch.zeros(b, dtype=torch.bool)
-            full[sel] = alpha[sel] == 1.0  # the practical stop counts full steps only (as GaussNewton)
+            full[sel] = alpha[sel] == 1.0  # the practical stop counts full steps only (as GaussNewton) ...
+            # ... and extrapolations at least as long as the Gauss-Newton step
+            longer = (z_try - z[idx]).norm(dim=1) >= step[idx].norm(dim=1)
+            full[sel] &= (~accel | longer)[ok]
             alpha[sel] = 1.0
             alpha[bad] *= 0.5
             failed = torch.zeros(b, dtype=torch.bool)
