@@ -205,7 +205,7 @@ class Predictor:
         skeleton = self.model_skeleton(skeleton)
         key = id(skeleton)
         if key not in self._kin:
-            self.ck.check_skeleton(skeleton, skeleton.source or f"skeleton {skeleton.name!r}")
+            self._check_skeleton(skeleton, skeleton.source or f"skeleton {skeleton.name!r}")
             km = KinematicModel.from_skeleton(skeleton)
             self._kin[key] = (skeleton, km, SymbolicKinematics(km))
         return self._kin[key][1], self._kin[key][2]

@@ -180,6 +180,68 @@ KEY_JOINT_TOL = 1e-4
 # ... and the hand is within GOAL_TOL of the goal.
 
 
+class AndersonMemory:
+    """Type-II Anderson acceleration (Walker & Ni 2011) of the fixed-point map w ↦ w + Δ(w), Δ the
+    Gauss–Newton step: from the last ``size`` differences of iterates ΔW and of steps ΔF, the
+    extrapolated iterate is w + Δ − (ΔW + ΔF) γ with γ = argmin ‖Δ − ΔF γ‖. One per window (the numpy
+    :class:`GaussNewton` and the torch batch solver share it)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = int(size)
+        self._dw: list[np.ndarray] = []
+        self._df: list[np.ndarray] = []
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
+
+    def propose(self, w: np.ndarray, step: np.ndarray) -> np.ndarray | None:
+        """Record the new iterate ``w`` and its step; the extrapolated point, or None with no history."""
+        if self._last is not None:
+            self._dw.append(w - self._last[0])
+            self._df.append(step - self._last[1])
+            if len(self._dw) > self.size:
+                del self._dw[0], self._df[0]
+        self._last = (np.array(w, dtype=float), np.array(step, dtype=float))
+        if not self._dw:
+            return None
+        fm, wm = np.stack(self._df, 1), np.stack(self._dw, 1)
+        gamma = np.linalg.lstsq(fm, step, rcond=1e-10)[0]
+        return w + step - (wm + fm) @ gamma
+
+    def reset(self) -> None:
+        """Forget the differences (an extrapolation overshot); the last iterate stays the reference."""
+        self._dw.clear()
+        self._df.clear()
+
+
+# The acceptance tests of the Gauss-Newton solvers, on floats or (batched) torch tensors alike. A change of V
+# below its rounding error (V_ROUNDING relative) counts as no change: near the optimum the predicted decrease
+# g·Δ drops below it, and the Armijo test alone would refuse the (contracting) full step.
+def rounding_noise(v0):
+    """The rounding level of V at ``v0``."""
+    a = abs(v0)
+    return V_ROUNDING * (max(a, 1.0) if isinstance(a, float) else a.clamp(min=1.0))
+
+
+def armijo_accepts(v, v0, alpha, slope):
+    """A (damped) Gauss-Newton trial: the Armijo decrease, or no change beyond rounding where none is predicted."""
+    noise = rounding_noise(v0)
+    return (v <= v0 + 2e-4 * alpha * slope) | ((-slope <= noise) & (v <= v0 + noise))
+
+
+def extrapolation_accepts(v, v0, slope):
+    """An extrapolated trial: V must drop (to rounding, where the Gauss-Newton step predicts no decrease)."""
+    noise = rounding_noise(v0)
+    return v < v0 + noise * (-slope <= noise)
+
+
+def full_step(alpha, accelerated, length, step_length):
+    """Whether an accepted trial may end the practical stop: a full step only (a backtracked step moves little
+    far from the optimum too: a batch window once stopped 23 mm from it after a halved step), and an
+    extrapolation only if it is at least as long as the Gauss-Newton step (with memory 1 after a full step
+    it is that step scaled by 1 − γ). ``accelerated``: a bool, or a bool tensor with the other arguments."""
+    if isinstance(accelerated, bool):
+        return alpha == 1.0 and (not accelerated or length >= step_length)
+    return (alpha == 1.0) & (~accelerated | (length >= step_length))
+
 class GaussNewton:
     """Gauss–Newton (penalty) / Gauss–Newton SQP (hard constraint) on the single-shooting NLP.
 
@@ -280,9 +342,7 @@ class GaussNewton:
 
         r, jac, kp, states = evaluate(w)
         term, msg, it = Termination.MAX_ITER, "max_iter reached", 0
-        d_w: list[np.ndarray] = []  # Anderson: differences of iterates and of their Gauss-Newton steps
-        d_f: list[np.ndarray] = []
-        last: tuple[np.ndarray, np.ndarray] | None = None
+        anderson = AndersonMemory(self.anderson) if self.anderson else None
         use_secant = self.memory > 0 and not self.adaptive
         for it in range(1, self.max_iter + 1):  # noqa: B007 (it is reported after the loop)
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
@@ -305,33 +365,21 @@ class GaussNewton:
                 step = self._direction(g, jac, lam, ys, ss)
                 slope = float(g @ step)
             v0 = float(w @ w + lam * r @ r)
-            # a change of V below its rounding error counts as no change: near the optimum the predicted
-            # decrease g·Δ drops below it, and the Armijo test would refuse the (contracting) full step
-            noise = V_ROUNDING * max(1.0, abs(v0))
             accelerated = False
-            if self.anderson:
-                if last is not None:
-                    d_w.append(w - last[0])
-                    d_f.append(step - last[1])
-                    if len(d_w) > self.anderson:
-                        del d_w[0], d_f[0]
-                last = (w, step)
-                if d_w:
-                    fm, wm = np.stack(d_f, 1), np.stack(d_w, 1)
-                    gamma = np.linalg.lstsq(fm, step, rcond=1e-10)[0]
-                    w_try = w + step - (wm + fm) @ gamma
-                    r_t, jac_t, kp_t, states_t = evaluate(w_try)
-                    v = float(w_try @ w_try + lam * r_t @ r_t)
-                    accelerated = bool(np.isfinite(v) and v < v0 + (noise if -slope <= noise else 0.0))
-                    if not accelerated:  # the extrapolation overshot: restart from the Gauss-Newton step
-                        d_w.clear()
-                        d_f.clear()
+            w_aa = anderson.propose(w, step) if anderson is not None else None
+            if w_aa is not None:
+                w_try = w_aa
+                r_t, jac_t, kp_t, states_t = evaluate(w_try)
+                v = float(w_try @ w_try + lam * r_t @ r_t)
+                accelerated = bool(np.isfinite(v) and extrapolation_accepts(v, v0, slope))
+                if not accelerated:  # the extrapolation overshot: restart from the Gauss-Newton step
+                    anderson.reset()
             alpha = 1.0
             while not accelerated and alpha > 1e-8:
                 w_try = w + alpha * step
                 r_t, jac_t, kp_t, states_t = evaluate(w_try)
                 v = float(w_try @ w_try + lam * r_t @ r_t)
-                if np.isfinite(v) and (v <= v0 + 2e-4 * alpha * slope or (-slope <= noise and v <= v0 + noise)):
+                if np.isfinite(v) and armijo_accepts(v, v0, alpha, slope):
                     break
                 alpha *= 0.5
             else:
@@ -341,10 +389,7 @@ class GaussNewton:
             if self.memory:
                 self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t)
             moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
-            # a full step only: a backtracked step moves little far from the optimum too (measured: a batch
-            # window stopped 23 mm from it after a halved step); an extrapolated one counts if it is at least
-            # as long as the Gauss-Newton step (with memory 1 after a full step it is that step scaled)
-            full = alpha == 1.0 and (not accelerated or np.linalg.norm(w_try - w) >= np.linalg.norm(step))
+            full = full_step(alpha, accelerated, np.linalg.norm(w_try - w), np.linalg.norm(step))
             history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
                             "accelerated": accelerated, "full": bool(full), "key_joint_move_m": moved,
                             "goal_error_m": float(np.linalg.norm(r_t))})

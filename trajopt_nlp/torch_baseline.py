@@ -168,7 +168,14 @@ class TorchGaussNewton:
         batch of a few costs as much as a batch of many); those come back with ``termination``
         :attr:`Termination.UNFINISHED` and their last iterate, for a single-window solver to finish.
         """
-        from trajopt_nlp.solvers import GOAL_TOL, KEY_JOINT_TOL, V_ROUNDING
+        from trajopt_nlp.solvers import (
+            GOAL_TOL,
+            KEY_JOINT_TOL,
+            AndersonMemory,
+            armijo_accepts,
+            extrapolation_accepts,
+            full_step,
+        )
 
         t0 = time.perf_counter()
         m, T = self.model, self.T
@@ -199,11 +206,8 @@ class TorchGaussNewton:
         terms = [Termination.MAX_ITER] * b
         eye = torch.eye(3, dtype=torch.float64)
         alpha = torch.ones(b, dtype=torch.float64)
-        # Anderson, per window: differences of iterates and of Gauss-Newton steps, the last (iterate, step), and
-        # whether the iterate is new since its step was last recorded
-        d_w: list[list[torch.Tensor]] = [[] for _ in range(b)]
-        d_f: list[list[torch.Tensor]] = [[] for _ in range(b)]
-        last: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * b
+        # Anderson, per window (the numpy solver's memory), and whether its iterate is new since it last proposed
+        memories = [AndersonMemory(self.anderson) for _ in range(b)] if self.anderson else None
         fresh = torch.ones(b, dtype=torch.bool)
         # one batched evaluation per round: a window whose trial fails Armijo keeps its iterate and halves its
         # step for the next round (the same accepted iterates as backtracking inside each iteration, but the
@@ -221,45 +225,30 @@ class TorchGaussNewton:
             step = -(g - torch.einsum("bin,bi->bn", jac, torch.linalg.solve(small, jg)))
             slope = (g * step).sum(1)
             v0 = (z * z).sum(1) + lam * (r * r).sum(1)
-            noise = V_ROUNDING * v0.abs().clamp(min=1.0)  # a change of V below its rounding error is none
             idx = torch.nonzero(~done).ravel()
             z_try = z[idx] + alpha[idx, None] * step[idx]
             accel = torch.zeros(len(idx), dtype=torch.bool)
-            if self.anderson:
+            if memories is not None:
                 for j, i in enumerate(idx.tolist()):
-                    if fresh[i]:  # a new iterate: record the differences to the last one
-                        if last[i] is not None:
-                            d_w[i].append(z[i] - last[i][0])
-                            d_f[i].append(step[i] - last[i][1])
-                            if len(d_w[i]) > self.anderson:
-                                del d_w[i][0], d_f[i][0]
-                        last[i] = (z[i].clone(), step[i].clone())
+                    if fresh[i]:  # a new iterate (a backtracking window keeps its Gauss-Newton trial)
                         fresh[i] = False
-                        if d_w[i]:
-                            fm, wm = torch.stack(d_f[i], 1), torch.stack(d_w[i], 1)
-                            gamma = torch.linalg.lstsq(fm, step[i, :, None], rcond=1e-10).solution[:, 0]
-                            z_try[j] = z[i] + step[i] - (wm + fm) @ gamma
+                        w_aa = memories[i].propose(z[i].numpy(), step[i].numpy())
+                        if w_aa is not None:
+                            z_try[j] = torch.as_tensor(w_aa)
                             accel[j] = True
             r_t, jac_t, st_t = evaluate(z_try, idx)
             v = (z_try * z_try).sum(1) + lam * (r_t * r_t).sum(1)
-            flat = -slope[idx] <= noise[idx]
-            ok_gn = v <= v0[idx] + 2e-4 * alpha[idx] * slope[idx]
-            ok_gn |= flat & (v <= v0[idx] + noise[idx])
-            ok_aa = v < v0[idx] + torch.where(flat, noise[idx], torch.zeros_like(v))
-            ok = torch.isfinite(v) & torch.where(accel, ok_aa, ok_gn)
+            ok = torch.isfinite(v) & torch.where(accel, extrapolation_accepts(v, v0[idx], slope[idx]),
+                                                 armijo_accepts(v, v0[idx], alpha[idx], slope[idx]))
             for i in idx[accel & ~ok].tolist():  # the extrapolation overshot: its next trial is Gauss-Newton's
-                d_w[i].clear()
-                d_f[i].clear()
+                memories[i].reset()
             sel, bad = idx[ok], idx[~ok & ~accel]
             fresh[sel] = True
             z_new, r_new, jac_new, st_new = z.clone(), r.clone(), jac.clone(), states.clone()
             z_new[sel], r_new[sel], jac_new[sel], st_new[sel] = z_try[ok], r_t[ok], jac_t[ok], st_t[ok]
             iters[sel] += 1
-            full = torch.zeros(b, dtype=torch.bool)
-            full[sel] = alpha[sel] == 1.0  # the practical stop counts full steps only (as GaussNewton) ...
-            # ... and extrapolations at least as long as the Gauss-Newton step
-            longer = (z_try - z[idx]).norm(dim=1) >= step[idx].norm(dim=1)
-            full[sel] &= (~accel | longer)[ok]
+            full = torch.zeros(b, dtype=torch.bool)  # what may end the practical stop, as in GaussNewton
+            full[sel] = full_step(alpha[idx], accel, (z_try - z[idx]).norm(dim=1), step[idx].norm(dim=1))[ok]
             alpha[sel] = 1.0
             alpha[bad] *= 0.5
             failed = torch.zeros(b, dtype=torch.bool)
