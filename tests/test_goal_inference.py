@@ -17,8 +17,10 @@ from _goal_setup import FPS, make_model, skeleton, window
 from trajopt_nlp.checkpoint import save_checkpoint
 from trajopt_nlp.goal_inference import (
     DEFAULT_TAU,
+    POSTERIOR,
     distractor_goals,
     goal_probabilities,
+    laplace_log_dets,
     predict_goal_set,
     select_tau,
     summarise,
@@ -69,6 +71,29 @@ def test_tau_selection_minimises_the_true_goal_nll() -> None:
     assert sel["tau"] == min(nll, key=nll.get)
     res = summarise(per, sel["tau"])
     assert res["top1"] == pytest.approx(2 / 3) and res["chance"] == pytest.approx(1 / 3) and res["n"] == 3
+
+
+def test_laplace_form_adds_half_the_log_determinant() -> None:
+    per = [{"candidates": [[0, 0, 0]] * 3, "costs": c, "gru_hand": [0, 0, 0], "log_dets": d}
+           for c, d in (([1.0, 4.0, 5.0], [20.0, 20.0, 20.0]), ([2.0, 6.0, 3.0], [21.0, 18.0, 25.0]))]
+    tau = 2.0
+    same = summarise(per[:1], tau, "laplace")["per_window"][0]["probabilities"]
+    np.testing.assert_allclose(same, summarise(per[:1], tau)["per_window"][0]["probabilities"], rtol=1e-12)
+    got = summarise(per[1:], tau, "laplace")["per_window"][0]["probabilities"]
+    logit = -np.array(per[1]["costs"]) / tau - 0.5 * np.array(per[1]["log_dets"])
+    np.testing.assert_allclose(got, np.exp(logit) / np.exp(logit).sum(), rtol=1e-12)
+    with pytest.raises(ValueError, match="posterior"):
+        summarise(per, tau, "bayes")
+
+
+def test_the_posterior_and_tau_are_the_committed_train_selection() -> None:
+    from pathlib import Path
+
+    sel = json.loads((Path(__file__).parents[1] / "benchmarks/results/goal_tau_selection.json").read_text())
+    assert sel["actors"] == ["bd", "bk", "dg"]
+    forms = sel["posteriors"]
+    assert sel["posterior"] == POSTERIOR == min(forms, key=lambda f: forms[f]["mean_nll"])
+    assert forms[POSTERIOR]["tau"] == pytest.approx(DEFAULT_TAU, rel=1e-5)
 
 
 @pytest.fixture(scope="module")
@@ -122,3 +147,30 @@ def test_implausible_candidates_get_no_probability() -> None:
     np.testing.assert_allclose(goal_probabilities(v, 1.0, ["solver_failed"] * 3), np.full(3, 1 / 3))
     with pytest.raises(ValueError, match="statuses"):
         goal_probabilities(v, 1.0, ["solved"])
+
+
+@pytest.mark.data
+def test_laplace_log_dets_are_those_of_the_hand_jacobian_at_the_optimum(pred) -> None:
+    """log det(I + λJJᵀ) of each candidate, J by central differences of the residual at the solve's optimum."""
+    from types import SimpleNamespace
+
+    from trajopt_nlp.predictor import DEFAULT_LAMBDA
+
+    obs = window()
+    own = pred.predict(obs, horizon_s=T / FPS).key_joints["right_wrist"][-1]
+    goals = np.stack([own + [0.1, 0.0, 0.05], own + [-0.05, 0.1, 0.0]])
+    win = SimpleNamespace(observed=obs, skeleton=pred.skeleton, predicted_s=T / FPS)
+    dets = laplace_log_dets(pred, win, goals)
+    (w_, ) = pred._windows([obs], pred.skeleton, T / FPS)
+    task = pred._task(w_, goals[0], "right", None, None, DEFAULT_LAMBDA, T / FPS, "penalty", None, 1e-6, None, None,
+                      "practical", (), 0.0, False)
+    p = pred._parameters(w_, task)
+    x = task.solver.solve(p).w
+    nlp = pred.problem(pred.skeleton, task.spec)
+    h = 1e-6
+    def r(v: np.ndarray) -> np.ndarray:
+        return np.asarray(nlp.residual_value(v, p)).ravel()
+
+    jac = np.stack([(r(x + h * e) - r(x - h * e)) / (2 * h) for e in np.eye(x.size)], axis=1)
+    assert len(dets) == 2 and np.all(np.isfinite(dets)) and min(dets) > 0
+    assert dets[0] == pytest.approx(np.linalg.slogdet(np.eye(3) + DEFAULT_LAMBDA * jac @ jac.T)[1], rel=1e-5)

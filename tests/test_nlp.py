@@ -468,6 +468,9 @@ def test_buffered_function_equals_the_plain_call() -> None:
     again = pr.nlp.iterate_numeric(w2, pr.p)
     np.testing.assert_array_equal(fast[1], plain[1])
     assert np.abs(again[1] - fast[1]).max() > 0
+    r, kp, states = pr.nlp.value_numeric(w, pr.p)  # the forward sweep alone: the same values
+    for a, b in zip((r, kp, states), (fast[0], fast[2], fast[3]), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-14)
 
 
 def test_practical_stop_ends_early_close_to_the_strict_optimum() -> None:
@@ -484,6 +487,43 @@ def test_practical_stop_ends_early_close_to_the_strict_optimum() -> None:
     assert np.max(np.linalg.norm(kp[0] - kp[1], axis=0)) < 1e-3
     with pytest.raises(ValueError, match="stop must be one of"):
         make_solver(pr.nlp, "gauss-newton", stop="soon")
+
+
+@pytest.mark.parametrize("solver", ["gauss-newton", "gauss-newton-anderson"])
+def test_practical_stop_checks_the_expected_last_step_by_a_forward_sweep(solver: str) -> None:
+    """When the next step is expected to end the practical stop, the full Gauss-Newton step is tried with a
+    forward sweep (no Jacobian) first; a solve that ends there returns that point's own states and V, and
+    still ends near the strict optimum."""
+    pr = make_problem(make_model("damped", horizon=T_GRAD), T_GRAD)
+    ref = make_solver(pr.nlp, "newton", 1e-10).solve(pr.p)
+    res = make_solver(pr.nlp, solver, 1e-9, stop="practical").solve(pr.p)
+    assert res.status == "solved", res.message
+    hist = res.extra["history"]
+    assert res.extra["forward_evaluations"] >= 1 and hist[-1]["confirm"] and hist[-1]["full"]
+    assert hist[-1]["key_joint_move_m"] < solvers.KEY_JOINT_TOL
+    # the states and V of the point returned, not of the point before it
+    _, states, cost, r = (np.asarray(a) for a in pr.nlp.report(res.w, pr.p))
+    np.testing.assert_allclose(res.states, states.T, rtol=1e-12, atol=1e-12)
+    assert res.cost == pytest.approx(float(cost.ravel()[0]), rel=1e-12)
+    assert res.goal_error == pytest.approx(float(np.linalg.norm(r)), rel=1e-9, abs=1e-15)
+    kp = [np.asarray(pr.nlp.iterate_numeric(x.w, pr.p)[2]) for x in (ref, res)]
+    assert np.max(np.linalg.norm(kp[0] - kp[1], axis=0)) < 1e-3
+    # every trial is one evaluation: the Jacobian-free ones that ended or continued, and the full ones
+    assert res.extra["evaluations"] + res.extra["forward_evaluations"] >= len(hist) + 1
+
+
+def test_expect_last_reads_the_moves_of_the_last_steps() -> None:
+    tol = solvers.KEY_JOINT_TOL
+
+    def h(*moves: float) -> list[dict]:
+        return [{"key_joint_move_m": m} for m in moves]
+
+    assert not solvers.expect_last([])
+    assert solvers.expect_last(h(0.5 * tol))  # a small step that did not end it (shortened, or goal away)
+    assert not solvers.expect_last(h(10 * tol))
+    assert solvers.expect_last(h(10 * tol, 2 * tol))  # next, at the same rate: 0.4 tol
+    assert not solvers.expect_last(h(3 * tol, 2 * tol))  # next: 1.3 tol
+    assert not solvers.expect_last(h(2 * tol, 3 * tol))  # growing
 
 
 def test_anderson_acceleration_keeps_v_decreasing_and_reaches_the_optimum(monkeypatch) -> None:

@@ -15,9 +15,15 @@ variance 1/(2λ)); τ = 2 is that MAP reading. The noise scale is the long-run c
 GRU's one-step residuals (:mod:`trajopt_nlp.metric`), not a calibrated predictive density, so τ is
 chosen on the **train actors'** reaches by the smallest mean negative log-probability of the true
 goal (:func:`select_tau`, ``python -m trajopt_nlp.goal_inference``). The ranking, and so the top-1
-accuracy, does not depend on τ: the most probable goal is the one with the smallest V_k. A Laplace
-correction (the log-determinant of the hand's linearised predictive covariance) was not used: its
-λ part is the same for every goal, and the rest needs calibrating like τ.
+accuracy, does not depend on τ: the most probable goal is the one with the smallest V_k.
+
+The alternative, a Laplace approximation of the same model's marginal likelihood of g_k, adds
+−½ log det(I + λ J Jᵀ) to the log-probability (J: the 3 x (D T) Jacobian of the hand at the optimum,
+white units; with prior variance τ/2 and goal variance τ/(2λ) the scale factors are the same for
+every goal, so it needs no parameter beyond τ). It is measured in the same selection, each form with
+its own τ, and the one with the smaller mean negative log-probability of the true goal on the train
+actors is used (:data:`POSTERIORS`, ``benchmarks/results/goal_tau_selection.json``): it was not the
+Laplace one.
 
 The evaluation protocol (``trajopt-nlp evaluate --set reaching --goal-inference``): the candidates
 of a reach window are its true goal plus 3 distractors at the true goal's height and horizontal
@@ -46,6 +52,10 @@ DISTRACTOR_ANGLES_DEG = (60.0, -60.0, 180.0)
 IMPLAUSIBLE_STATUSES = ("goal_unreachable", "solver_failed")
 #: The τ grid :func:`select_tau` searches (log-spaced).
 TAU_GRID = tuple(float(t) for t in np.round(np.logspace(-1, 3, 41), 6))
+#: The posteriors the train-actor selection compares: P ∝ exp(−V/τ), and its Laplace form, exp(−V/τ) times
+#: det(I + λJJᵀ)^(−1/2); POSTERIOR is the one it chose (benchmarks/results/goal_tau_selection.json).
+POSTERIORS = ("exp(-V/tau)", "laplace")
+POSTERIOR = "exp(-V/tau)"
 
 
 def goal_probabilities(costs: np.ndarray, tau: float = DEFAULT_TAU, statuses: list[str] | None = None) -> np.ndarray:
@@ -171,29 +181,57 @@ def window_costs(predictor, windows: list, hand: str = "right", **predict_kw) ->
     return out
 
 
-def summarise(per_window: list[dict], tau: float) -> dict:
+def summarise(per_window: list[dict], tau: float, posterior: str = POSTERIOR) -> dict:
     """Top-1 accuracy and mean negative log-probability of the true goal (candidate 0), and the GRU-only
-    nearest-goal baseline."""
+    nearest-goal baseline. ``posterior`` ``"laplace"`` adds τ/2 log det(I + λJJᵀ) (``log_dets`` of each
+    window, :func:`laplace_log_dets`) to the costs: the Laplace form of :data:`POSTERIORS`."""
     if not per_window:
         raise ValueError("no windows")
+    if posterior not in POSTERIORS:
+        raise ValueError(f"posterior must be one of {POSTERIORS}, got {posterior!r}")
     k = len(per_window[0]["candidates"])
-    probs = [goal_probabilities(np.array(r["costs"]), tau, r.get("statuses")) for r in per_window]
+
+    def costs(r: dict) -> np.ndarray:
+        v = np.array(r["costs"], dtype=float)
+        return v + 0.5 * tau * np.array(r["log_dets"], dtype=float) if posterior == "laplace" else v
+
+    probs = [goal_probabilities(costs(r), tau, r.get("statuses")) for r in per_window]
     top1 = [int(np.argmax(p) == 0) for p in probs]
     nll = [float(-np.log(max(p[0], 1e-300))) for p in probs]
     gru = [int(np.argmin(np.linalg.norm(np.array(r["candidates"]) - np.array(r["gru_hand"]), axis=1)) == 0)
            for r in per_window]
     return {"top1": float(np.mean(top1)), "n": len(per_window), "candidates": k, "chance": 1.0 / k,
-            "tau": float(tau), "mean_nll": float(np.mean(nll)), "mean_p_true": float(np.mean([p[0] for p in probs])),
+            "tau": float(tau), "posterior": posterior, "mean_nll": float(np.mean(nll)),
+            "mean_p_true": float(np.mean([p[0] for p in probs])),
             "gru_nearest": {"top1": float(np.mean(gru))},
             "per_window": [{**r, "probabilities": p.tolist(), "top1": t}
                            for r, p, t in zip(per_window, probs, top1, strict=True)]}
 
 
-def select_tau(per_window: list[dict], grid: tuple[float, ...] = TAU_GRID) -> dict:
+def select_tau(per_window: list[dict], grid: tuple[float, ...] = TAU_GRID, posterior: str = POSTERIOR) -> dict:
     """τ with the smallest mean negative log-probability of the true goal over ``per_window``."""
-    scores = {t: summarise(per_window, t)["mean_nll"] for t in grid}
+    scores = {t: summarise(per_window, t, posterior)["mean_nll"] for t in grid}
     best = min(scores, key=scores.get)
     return {"tau": best, "mean_nll": scores[best], "grid": {f"{t:g}": v for t, v in scores.items()}}
+
+
+def laplace_log_dets(predictor, window, candidates: np.ndarray, hand: str = "right") -> list[float]:
+    """log det(I + λ J Jᵀ) at each candidate's optimum (J: the hand's Jacobian in white units, one more
+    evaluation after the default solve), for the Laplace form of the posterior."""
+    from trajopt_nlp.kinematics import HAND_FRAMES
+    from trajopt_nlp.predictor import DEFAULT_LAMBDA
+
+    (win,) = predictor._windows([window.observed], window.skeleton, window.predicted_s)
+    out = []
+    for g in candidates:
+        task = predictor._task(win, g, hand, HAND_FRAMES[hand], None, DEFAULT_LAMBDA, window.predicted_s, "penalty",
+                               None, 1e-6, None, None, "practical", (), 0.0, False)
+        p = predictor._parameters(win, task)
+        res = task.solver.solve(p)
+        _, jac = predictor.problem(win.skeleton, task.spec).residual(res.w, p)
+        jac = np.asarray(jac)
+        out.append(float(np.linalg.slogdet(np.eye(len(jac)) + DEFAULT_LAMBDA * jac @ jac.T)[1]))
+    return out
 
 
 def markdown_goal_inference(res: dict, title: str) -> str:
@@ -227,14 +265,25 @@ def main(argv: list[str] | None = None) -> int:
     wins = reaching_windows(data, pred.fps, shifted=False, reach_list=reaches(data, TRAIN_ACTORS))
     t0 = time.perf_counter()
     per = window_costs(pred, wins)
-    sel = select_tau(per)
-    res = summarise(per, sel["tau"])
-    out = {"actors": list(TRAIN_ACTORS), "selection": sel, "result": res, "seconds": time.perf_counter() - t0}
+    for r, w in zip(per, wins, strict=True):
+        r["log_dets"] = laplace_log_dets(pred, w, np.array(r["candidates"]))
+    forms = {f: select_tau(per, posterior=f) for f in POSTERIORS}
+    chosen = min(forms, key=lambda f: forms[f]["mean_nll"])
+    sel = forms[chosen]
+    res = summarise(per, sel["tau"], chosen)
+    out = {"actors": list(TRAIN_ACTORS), "posterior": chosen, "selection": sel, "result": res,
+           "posteriors": {f: {"tau": v["tau"], "mean_nll": v["mean_nll"],
+                              "top1": summarise(per, v["tau"], f)["top1"]} for f, v in forms.items()},
+           "seconds": time.perf_counter() - t0}
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(out, indent=1))
     md = markdown_goal_inference(res, f"Goal inference on the train actors' reaches ({', '.join(TRAIN_ACTORS)}): "
                                       f"τ chosen here")
-    md += "\nτ minimises the mean −log P(true goal) over the grid " + ", ".join(sel["grid"]) + ".\n"
+    md += ("\nThe posterior's two forms, each with the τ that minimises its mean −log P(true goal) over the grid "
+           + ", ".join(sel["grid"]) + "; the smaller mean −log P is used:\n\n"
+           "| posterior | τ | top-1 | mean −log P(true goal) |\n| --- | --- | --- | --- |\n"
+           + "".join(f"| {'**' + f + '**' if f == chosen else f} | {v['tau']:g} | {v['top1']:.3f} "
+                     f"| {v['mean_nll']:.3f} |\n" for f, v in out["posteriors"].items()))
     args.markdown.write_text(md)
     print(md)
     return 0

@@ -332,6 +332,10 @@ class GoalNLP:
         self.iterate = ca.Function("iterate", [w, p], [residual, ca.jacobian(residual, w), key_points, s_raw],
                                    ["w", "p"], ["r", "J", "key_points", "states"])
         self.iterate_numeric = BufferedFunction(self.iterate) if spec.formulation == "single" else None
+        # the same without the Jacobian (one forward sweep): for trial points that may end a solve
+        self.value = ca.Function("value", [w, p], [residual, key_points, s_raw], ["w", "p"],
+                                 ["r", "key_points", "states"])
+        self.value_numeric = BufferedFunction(self.value) if spec.formulation == "single" else None
         # everything a result reports, in one call
         self.report = ca.Function("report", [w, p], [delta, s_raw, f, residual], ["w", "p"],
                                   ["delta", "states", "V", "r"])

@@ -4,11 +4,13 @@
 seeded windows of the train actors (1 s observed, 1 s predicted, the goal is the true right wrist at
 the end), each solved by every Gauss–Newton variant with the practical stop, and once to tol 1e-9
 (Newton) as the reference of the key-joint deviation. Two passes, timings pooled; one thread. One row
-is chosen among all of them (each Anderson memory is a row): the fewest evaluations (calls of the
+is chosen among all of them (each Anderson memory is a row): the smallest cost among the rows with no
+failure and within 1 mm of the reference on every window. The cost counts evaluations (calls of the
 iterate: residual, Jacobian, key joints; each costs the same in every variant, so this is the time
-without the machine's noise) among the rows with no failure and within 1 mm of the reference on every
-window. It sets :data:`trajopt_nlp.predictor.DEFAULT_SOLVER` and
-:data:`trajopt_nlp.solvers.ANDERSON_MEMORY` (``tests/test_readme.py`` checks them against the file).
+without the machine's noise) plus forward evaluations (residual and key joints only, for the trial
+expected to end the practical stop), weighted by their time ratio to an iterate measured in the same
+run. It sets :data:`trajopt_nlp.predictor.DEFAULT_SOLVER` and :data:`trajopt_nlp.solvers.ANDERSON_MEMORY`
+(``tests/test_readme.py`` checks them against the file).
 """
 
 from __future__ import annotations
@@ -40,6 +42,23 @@ def train_windows(data, fps: float, n: int, seed: int):
     wins = test_windows(motions, k, k, k // 2)
     pick = np.random.default_rng(seed).choice(len(wins), size=min(n, len(wins)), replace=False)
     return [wins[i] for i in sorted(pick)]
+
+
+def forward_cost_ratio(nlp, p: np.ndarray, repeats: int = 200) -> float:
+    """The time of one forward evaluation (``nlp.value``: residual, key joints) over one iterate's
+    (``nlp.iterate``: the same plus the Jacobian), medians on the same point."""
+    w = np.zeros(nlp.w.numel())
+
+    def median_s(f) -> float:
+        f(w, p)
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            f(w, p)
+            ts.append(time.perf_counter() - t)
+        return float(np.median(ts))
+
+    return median_s(nlp.value_numeric) / median_s(nlp.iterate_numeric)
 
 
 def run(args: argparse.Namespace) -> dict:
@@ -82,7 +101,12 @@ def run(args: argparse.Namespace) -> dict:
                 dt = time.perf_counter() - t
                 out = pred._prediction(win, res, g, frame, row, 1.0, 0.01, dt, {})
                 rows[row].append((1e3 * dt, res.iterations, _max_dev_mm(out, ref), out.status,
-                                  res.extra["evaluations"]))
+                                  res.extra["evaluations"], res.extra["forward_evaluations"]))
+    sk, obs, g = cases[0]
+    (win,) = pred._windows([obs], sk, 1.0)
+    nlp = pred.problem(sk, spec)
+    ratio = forward_cost_ratio(nlp, nlp.parameters(win.h0, win.x0, win.base.point_to_canonical(g), DEFAULT_LAMBDA,
+                                                   win.offset))
     table = {}
     for row, r in rows.items():
         ms = np.array([x[0] for x in r])
@@ -90,25 +114,30 @@ def run(args: argparse.Namespace) -> dict:
                       "p90_ms": float(np.percentile(ms, 90)),
                       "iterations_mean": float(np.mean([x[1] for x in r])),
                       "evaluations_mean": float(np.mean([x[4] for x in r])),
+                      "forward_evaluations_mean": float(np.mean([x[5] for x in r])),
+                      "cost_mean": float(np.mean([x[4] + ratio * x[5] for x in r])),
                       "max_key_joint_dev_mm": float(max(x[2] for x in r)),
                       "failures": int(sum(x[3] != "solved" for x in r))}
     ok = {n: v for n, v in table.items() if v["max_key_joint_dev_mm"] <= MAX_DEV_MM and v["failures"] == 0}
-    chosen = min(ok, key=lambda n: ok[n]["evaluations_mean"]) if ok else None
+    chosen = min(ok, key=lambda n: ok[n]["cost_mean"]) if ok else None
     out = {"windows": len(cases), "seed": args.seed, "passes": args.passes, "actors": "train (bd, bk, dg)",
            "stop": "practical", "lambda": DEFAULT_LAMBDA, "metric": pred.default_metric, "rows": table,
-           "chosen": chosen,
-           "rule": f"fewest evaluations (mean) among rows with 0 failures and deviation <= {MAX_DEV_MM} mm"}
+           "chosen": chosen, "forward_cost_ratio": ratio,
+           "rule": f"the smallest cost (mean: evaluations + {ratio:.2f} x forward evaluations, the measured "
+                   f"time ratio) among rows with 0 failures and deviation <= {MAX_DEV_MM} mm"}
     return out
 
 
 def markdown(out: dict) -> str:
     lines = [f"# Solver selection on the train actors ({out['windows']} windows, seed {out['seed']}, "
              f"{out['passes']} passes, practical stop, one thread)", "",
-             "| solver | evaluations (mean) | mean ms | median ms | p90 ms | iterations (mean) "
-             "| key-joint dev max (mm) | failures |", "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "| solver | cost (mean) | evaluations (mean) | forward evaluations (mean) | mean ms | median ms | p90 ms "
+             "| iterations (mean) | key-joint dev max (mm) | failures |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for n, r in out["rows"].items():
         mark = "**" if n == out["chosen"] else ""
-        lines.append(f"| {mark}{n}{mark} | {r['evaluations_mean']:.2f} | {r['mean_ms']:.1f} | {r['median_ms']:.1f} | "
+        lines.append(f"| {mark}{n}{mark} | {r['cost_mean']:.2f} | {r['evaluations_mean']:.2f} | "
+                     f"{r['forward_evaluations_mean']:.2f} | {r['mean_ms']:.1f} | {r['median_ms']:.1f} | "
                      f"{r['p90_ms']:.1f} | {r['iterations_mean']:.2f} | {r['max_key_joint_dev_mm']:.3f} | "
                      f"{r['failures']} |")
     lines += ["", f"Chosen (bold): {out['rule']}. Key-joint deviation: the largest distance over every key joint "

@@ -61,7 +61,7 @@ SLOW_RATE = 0.5  # gauss-newton-adaptive turns the secant term on when moves shr
 V_ROUNDING = 1e-13
 #: Past iterates gauss-newton-anderson extrapolates from, chosen on the train actors
 #: (benchmarks/results/solver_selection.json, python -m trajopt_nlp.solver_selection)
-ANDERSON_MEMORY = 2
+ANDERSON_MEMORY = 1
 
 
 def formulation_for(solver: str) -> str:
@@ -178,6 +178,20 @@ STOPS = ("strict", "practical")
 #: The practical stopping rule: the key joints moved less than this between two iterates (m) ...
 KEY_JOINT_TOL = 1e-4
 # ... and the hand is within GOAL_TOL of the goal.
+PRACTICAL_CONVERGED = f"converged: a full step moved the key joints < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
+
+
+def expect_last(history: list[dict]) -> bool:
+    """Whether the next Gauss-Newton step is expected to end the practical stop: the last step moved the key
+    joints less than :data:`KEY_JOINT_TOL` (it did not end it, being shortened or with the hand still away), or
+    the moves shrink so that the next one, at the last rate, would. The Gauss-Newton solvers then try the full
+    Gauss-Newton step (not an extrapolation) with one forward sweep first: a guess that only decides the cost."""
+    if not history:
+        return False
+    m = [h["key_joint_move_m"] for h in history[-2:]]
+    if m[-1] < KEY_JOINT_TOL:
+        return True
+    return len(m) == 2 and 0 < m[1] < m[0] and m[1] ** 2 / m[0] < KEY_JOINT_TOL
 
 
 class AndersonMemory:
@@ -332,7 +346,7 @@ class GaussNewton:
         ss: list[np.ndarray] = []
         history: list[dict] = []
 
-        evaluations = 0
+        evaluations = forward_only = 0
 
         def evaluate(w: np.ndarray):
             nonlocal evaluations
@@ -340,10 +354,17 @@ class GaussNewton:
             r, jac, kp, states = nlp.iterate_numeric(w, p)
             return r.ravel(), jac, kp, states
 
+        def value(w: np.ndarray):
+            nonlocal forward_only
+            forward_only += 1
+            r, kp, states = nlp.value_numeric(w, p)
+            return r.ravel(), kp, states
+
         r, jac, kp, states = evaluate(w)
         term, msg, it = Termination.MAX_ITER, "max_iter reached", 0
         anderson = AndersonMemory(self.anderson) if self.anderson else None
         use_secant = self.memory > 0 and not self.adaptive
+        confirm = False  # the next trial is expected to end the practical stop
         for it in range(1, self.max_iter + 1):  # noqa: B007 (it is reported after the loop)
             if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
                 term, msg = Termination.FAILED, "non-finite residual or Jacobian"
@@ -365,43 +386,62 @@ class GaussNewton:
                 step = self._direction(g, jac, lam, ys, ss)
                 slope = float(g @ step)
             v0 = float(w @ w + lam * r @ r)
-            accelerated = False
+            accepted = accelerated = False
             w_aa = anderson.propose(w, step) if anderson is not None else None
-            if w_aa is not None:
+            alpha = 1.0
+            if confirm:
+                # the full Gauss-Newton step, the one the practical stop counts, first by one forward sweep:
+                # if it ends the solve, its Jacobian is never needed
+                w_try = w + step
+                r_t, kp_t, states_t = value(w_try)
+                v = float(w_try @ w_try + lam * r_t @ r_t)
+                if np.isfinite(v) and armijo_accepts(v, v0, 1.0, slope):
+                    moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
+                    if moved < KEY_JOINT_TOL and np.linalg.norm(r_t) <= GOAL_TOL:
+                        history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": 1.0,
+                                        "accelerated": False, "full": True, "confirm": True,
+                                        "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
+                        w, r, states = w_try, r_t, states_t
+                        term, msg = Termination.CONVERGED, PRACTICAL_CONVERGED
+                        break
+                    r_t, jac_t, kp_t, states_t = evaluate(w_try)  # not the last: go on from it
+                    accepted = True
+                else:
+                    alpha = 0.5
+            elif w_aa is not None:
                 w_try = w_aa
                 r_t, jac_t, kp_t, states_t = evaluate(w_try)
                 v = float(w_try @ w_try + lam * r_t @ r_t)
-                accelerated = bool(np.isfinite(v) and extrapolation_accepts(v, v0, slope))
+                accepted = accelerated = bool(np.isfinite(v) and extrapolation_accepts(v, v0, slope))
                 if not accelerated:  # the extrapolation overshot: restart from the Gauss-Newton step
                     anderson.reset()
-            alpha = 1.0
-            while not accelerated and alpha > 1e-8:
+            while not accepted and alpha > 1e-8:
                 w_try = w + alpha * step
                 r_t, jac_t, kp_t, states_t = evaluate(w_try)
                 v = float(w_try @ w_try + lam * r_t @ r_t)
-                if np.isfinite(v) and armijo_accepts(v, v0, alpha, slope):
-                    break
-                alpha *= 0.5
-            else:
-                if not accelerated:
-                    term, msg = Termination.FAILED, "line search failed"
-                    break
+                accepted = bool(np.isfinite(v) and armijo_accepts(v, v0, alpha, slope))
+                if not accepted:
+                    alpha *= 0.5
+            if not accepted:
+                term, msg = Termination.FAILED, "line search failed"
+                break
             if self.memory:
                 self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t)
             moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
             full = full_step(alpha, accelerated, np.linalg.norm(w_try - w), np.linalg.norm(step))
             history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
-                            "accelerated": accelerated, "full": bool(full), "key_joint_move_m": moved,
-                            "goal_error_m": float(np.linalg.norm(r_t))})
+                            "accelerated": accelerated, "full": bool(full), "confirm": confirm,
+                            "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
             w, r, jac, kp, states = w_try, r_t, jac_t, kp_t, states_t
-            if (self.stop == "practical" and full and moved < KEY_JOINT_TOL
-                    and np.linalg.norm(r) <= GOAL_TOL):
-                term = Termination.CONVERGED
-                msg = f"converged: a full step moved the key joints < {1e3 * KEY_JOINT_TOL:g} mm, goal reached"
-                break
+            if self.stop == "practical":
+                if full and moved < KEY_JOINT_TOL and np.linalg.norm(r) <= GOAL_TOL:
+                    term, msg = Termination.CONVERGED, PRACTICAL_CONVERGED
+                    break
+                confirm = expect_last(history)
         res = _finish(nlp, self.name, w, p, term, it, t0, msg, evaluated=(states, r))
         res.extra["history"] = history
         res.extra["evaluations"] = evaluations  # of nlp.iterate: the cost, machine-independent
+        res.extra["forward_evaluations"] = forward_only  # of nlp.value (no Jacobian, about a fifth of the cost)
         return res
 
     def _update(self, ss: list, ys: list, s: np.ndarray, y: np.ndarray) -> None:
@@ -593,7 +633,7 @@ class NewtonKrylov:
                 term, msg = Termination.CONVERGED, f"converged: inequalities hold to {INEQUALITY_TOL:g}"
                 break
             if self.stop == "practical":
-                r, _, key, _ = nlp.iterate_numeric(w, p)
+                r, key, _ = nlp.value_numeric(w, p)
                 cost = float(w @ w + prm.lam * np.sum(r ** 2))
                 moved = np.inf if key_prev is None else float(np.max(np.linalg.norm(key - key_prev, axis=0)))
                 settled = moved < KEY_JOINT_TOL or abs(cost - cost_prev) <= ROUND_COST_RTOL * max(cost, 1e-12)

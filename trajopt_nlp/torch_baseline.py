@@ -171,6 +171,7 @@ class TorchGaussNewton:
         from trajopt_nlp.solvers import (
             GOAL_TOL,
             KEY_JOINT_TOL,
+            PRACTICAL_CONVERGED,
             AndersonMemory,
             armijo_accepts,
             extrapolation_accepts,
@@ -269,8 +270,7 @@ class TorchGaussNewton:
                     stop_now = torch.zeros(b, dtype=torch.bool)
                     stop_now[near] = moved < KEY_JOINT_TOL
                     for i in torch.nonzero(stop_now).ravel().tolist():
-                        msgs[i] = (f"converged: a full step moved the key joints < {1e3 * KEY_JOINT_TOL:g} mm, "
-                                   "goal reached")
+                        msgs[i] = PRACTICAL_CONVERGED
                         terms[i] = Termination.CONVERGED
                     done |= stop_now
                 # a window away from the goal keeps older key joints: when it gets near, its first comparison
