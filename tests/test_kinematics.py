@@ -104,6 +104,33 @@ def test_skeleton_model_matches_skeleton_fk(mm_clip, models):
         assert np.abs(sem[:, k] - ref_k).max() <= FK_TOL
 
 
+def test_the_reporting_fk_is_the_skeleton_model_and_matches_the_numpy_oracle(mm_clip):
+    """world_positions / bone_positions (what predictions, evaluation and plots use) against skeleton_fk,
+    one model per skeleton object."""
+    from trajopt_nlp.kinematics import bone_positions, kinematic_model, world_positions
+    from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
+
+    skel, real = mm_clip
+    km = kinematic_model(skel)
+    assert kinematic_model(skel) is km
+    states = np.concatenate([real, [km.random_state(np.random.default_rng(2), angle=3.0) for _ in range(5)]])
+    joints, tips = bone_positions(skel, states)
+    ref_j, ref_t = skeleton_fk(skel, states)
+    assert joints.keys() == ref_j.keys() and tips.keys() == ref_t.keys()
+    for b in ref_j:
+        assert np.abs(joints[b] - ref_j[b]).max() <= FK_TOL
+    for b in ref_t:
+        assert np.abs(tips[b] - ref_t[b]).max() <= FK_TOL
+    got = world_positions(skel, states, KEY_FRAMES)
+    assert got.shape == (len(states), len(KEY_FRAMES), 3)
+    assert np.abs(got - semantic_positions(skel, states, KEY_FRAMES)).max() <= FK_TOL
+    assert world_positions(skel, states[0], ("right_wrist",)).shape == (1, 1, 3)
+    from dataclasses import replace
+
+    other = replace(skel, name="copy")  # another object: its own model
+    assert kinematic_model(other) is not km
+
+
 def test_skeleton_model_structure(models):
     km = models["asf"][0]
     assert km.frame_scheme == "asf"

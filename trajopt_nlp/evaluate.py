@@ -23,7 +23,7 @@ from trajopt_nlp.checkpoint import Checkpoint
 from trajopt_nlp.data import Motion
 from trajopt_nlp.dataset import TEST_ACTORS, check_disjoint, load_resampled, short_clips, source_file, test_clips
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
-from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
+from trajopt_nlp.kinematics.pinocchio_model import world_positions
 from trajopt_nlp.plausibility import PlausibilityStats
 from trajopt_nlp.plausibility import summarise as summarise_plausibility
 
@@ -51,8 +51,8 @@ def horizon_frames(fps: float) -> list[int]:
 
 
 def key_joint_positions(motion_or_skeleton, states: np.ndarray, frames: tuple[str, ...] = KEY_FRAMES) -> np.ndarray:
-    """World positions [N, K, 3] of the key joints (numeric skeleton FK, tested equal to Pinocchio)."""
-    return semantic_positions(getattr(motion_or_skeleton, "skeleton", motion_or_skeleton), states, frames)
+    """World positions [N, K, 3] of the key joints (:func:`~trajopt_nlp.kinematics.world_positions`)."""
+    return world_positions(getattr(motion_or_skeleton, "skeleton", motion_or_skeleton), states, frames)
 
 
 def zero_velocity(observed: np.ndarray, steps: int) -> np.ndarray:

@@ -1,8 +1,9 @@
 """Skeleton pictures for eyeballing data and predictions (matplotlib, Agg, no display needed).
 
-Bones are drawn as lines between the joint and tip positions of :func:`skeleton_fk`, one 3D
-panel per frame, all panels with the same scale, view and equal aspect, Z up, floor grid at z = 0.
-Limbs are coloured by side so a mirrored skeleton or swapped arms are obvious.
+Bones are drawn as lines between the joint and tip positions of
+:func:`~trajopt_nlp.kinematics.bone_positions`, one 3D panel per frame, all panels with the same
+scale, view and equal aspect, Z up, floor grid at z = 0. Limbs are coloured by side so a mirrored
+skeleton or swapped arms are obvious.
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
 from trajopt_nlp.data.motion import Motion
 from trajopt_nlp.data.skeleton import Skeleton
-from trajopt_nlp.kinematics.skeleton_fk import semantic_positions, skeleton_fk
+from trajopt_nlp.kinematics.pinocchio_model import bone_positions, world_positions
 
 #: Colour per body group (right arm and left arm must stay distinct).
 GROUP_COLOURS = {
@@ -96,7 +97,7 @@ def skeleton_segments(skeleton: Skeleton, states: np.ndarray) -> list[tuple[str,
     Each bone gives joint → tip; a link parent joint → joint is added where the parent's tip is not
     already there (a parent with several children, e.g. BVH hips and chest).
     """
-    joints, tips = skeleton_fk(skeleton, states)
+    joints, tips = bone_positions(skeleton, states)
     groups = bone_groups(skeleton)
     segs = []
     for b in skeleton.bones:
@@ -113,7 +114,7 @@ def skeleton_segments(skeleton: Skeleton, states: np.ndarray) -> list[tuple[str,
 
 def facing_azimuth(skeleton: Skeleton, states: np.ndarray) -> float:
     """Azimuth (degrees from +x) the body faces, averaged over ``states``, from left minus right joints."""
-    joints, _ = skeleton_fk(skeleton, states)
+    joints, _ = bone_positions(skeleton, states)
     groups = bone_groups(skeleton)
     left = [joints[n] for n, g in groups.items() if g.startswith("left")]
     right = [joints[n] for n, g in groups.items() if g.startswith("right")]
@@ -295,7 +296,7 @@ class _PredictionScene:
         self.view = (12.0, facing_azimuth(skeleton, observed[-1:]) - 70.0)
 
     def _layer(self, skeleton: Skeleton, name: str, colour: str, states: np.ndarray) -> _Layer:
-        hand = semantic_positions(skeleton, states, (self.hand,))[:, 0]
+        hand = world_positions(skeleton, states, (self.hand,))[:, 0]
         return _Layer(name, colour, skeleton_segments(skeleton, states), hand)
 
     def axes(self, ax, zoom: float) -> None:

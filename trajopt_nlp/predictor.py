@@ -251,7 +251,7 @@ class Predictor:
         rest pose, from the semantic frames (:func:`~trajopt_nlp.kinematics.frames.resolve_frames`, with
         the model's frame map), so for any skeleton; ``None`` when it has no such frames."""
         from trajopt_nlp.kinematics.frames import resolve_frames
-        from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
+        from trajopt_nlp.kinematics.pinocchio_model import world_positions
 
         skeleton = self.model_skeleton(skeleton)
         key = (id(skeleton), hand)
@@ -264,7 +264,7 @@ class Predictor:
                 raise ValueError(f"hand must be one of {sorted(HAND_FRAMES)}, got {hand!r}")
             chain = (f"{side}_shoulder", f"{side}_elbow", HAND_FRAMES[side])
             if all(f in have for f in chain):
-                p = semantic_positions(skeleton, np.zeros((1, skeleton.layout().dim)), chain)[0]
+                p = world_positions(skeleton, np.zeros((1, skeleton.layout().dim)), chain)[0]
                 arms.append(float(np.linalg.norm(p[1] - p[0]) + np.linalg.norm(p[2] - p[1])))
         self._arms[key] = (skeleton, max(arms) if arms else None)  # cached: a rest-pose FK per call otherwise
         return self._arms[key][1]

@@ -111,7 +111,7 @@ from scipy.ndimage import uniform_filter1d
 from trajopt_nlp.data import Motion, Skeleton, load_motion
 from trajopt_nlp.dataset import REACH_CLASSES, TEST_ACTORS, ClipInfo, hdm05_clips, load_clip
 from trajopt_nlp.kinematics.frames import HAND_FRAMES
-from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
+from trajopt_nlp.kinematics.pinocchio_model import world_positions
 
 #: +1: the reach goes up (arrival near max height); -1: down (near min height).
 REACH_DIRECTION = {"grabHighR": 1, "depositFloorR": -1}
@@ -157,8 +157,8 @@ SPEED_PROTOCOL = (
 
 
 def wrist_positions(skeleton: Skeleton, states: np.ndarray, frame: str = "right_wrist") -> np.ndarray:
-    """World positions [N, 3] of a semantic frame (default the right wrist) by the numeric skeleton FK."""
-    return semantic_positions(skeleton, states, (frame,))[:, 0]
+    """World positions [N, 3] of a semantic frame (default the right wrist)."""
+    return world_positions(skeleton, states, (frame,))[:, 0]
 
 
 def wrist_speed(wrist: np.ndarray, fps: float, smooth: int = SPEED_SMOOTH_FRAMES) -> np.ndarray:

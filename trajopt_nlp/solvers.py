@@ -61,7 +61,7 @@ SLOW_RATE = 0.5  # gauss-newton-adaptive turns the secant term on when moves shr
 V_ROUNDING = 1e-13
 #: Past iterates gauss-newton-anderson extrapolates from, chosen on the train actors
 #: (benchmarks/results/solver_selection.json, python -m trajopt_nlp.solver_selection)
-ANDERSON_MEMORY = 1
+ANDERSON_MEMORY = 2
 
 
 def formulation_for(solver: str) -> str:

@@ -1,4 +1,5 @@
-"""Human kinematics: numeric skeleton FK, Pinocchio models and CasADi symbolic FK built from them."""
+"""Human kinematics: Pinocchio models (the FK every report uses: :func:`world_positions`), the CasADi
+symbolic FK built from them, and an independent numpy skeleton FK (the test oracle)."""
 
 from trajopt_nlp.kinematics.frames import (
     FRAME_SCHEMES,
@@ -13,8 +14,11 @@ from trajopt_nlp.kinematics.frames import (
 from trajopt_nlp.kinematics.pinocchio_model import (
     JointMap,
     KinematicModel,
+    bone_positions,
     example_robot_data_path,
+    kinematic_model,
     so3_right_jacobian,
+    world_positions,
 )
 from trajopt_nlp.kinematics.skeleton_fk import local_rotations, skeleton_fk
 from trajopt_nlp.kinematics.symbolic import SymbolicKinematics, expmap_so3
@@ -26,6 +30,9 @@ __all__ = [
     "KEY_FRAMES",
     "SEMANTIC_NAMES",
     "JointMap",
+    "bone_positions",
+    "kinematic_model",
+    "world_positions",
     "KinematicModel",
     "MissingFrameError",
     "SymbolicKinematics",

@@ -28,6 +28,7 @@ wrist, not at a hand tip), so a semantic name never means a different point.
 from __future__ import annotations
 
 import importlib.metadata
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -422,3 +423,40 @@ def _add_semantic_frames(
         model.addFrame(pin.Frame(sem, j, x, pin.FrameType.OP_FRAME))
         out[sem] = ref
     return out
+
+
+# ------------------------------------------------------------------------- the reporting FK
+#: Pinocchio models of the skeletons seen last (by object), newest last
+_MODELS: OrderedDict[int, tuple[Skeleton, KinematicModel]] = OrderedDict()
+_MODELS_KEPT = 64
+
+
+def kinematic_model(skeleton: Skeleton) -> KinematicModel:
+    """The Pinocchio model of ``skeleton`` (built once per skeleton object, the last 64 kept)."""
+    hit = _MODELS.get(id(skeleton))
+    if hit is None or hit[0] is not skeleton:
+        hit = (skeleton, KinematicModel.from_skeleton(skeleton))
+        _MODELS[id(skeleton)] = hit
+        while len(_MODELS) > _MODELS_KEPT:
+            _MODELS.popitem(last=False)
+    _MODELS.move_to_end(id(skeleton))
+    return hit[1]
+
+
+def world_positions(skeleton: Skeleton, states: np.ndarray, frames: list[str] | tuple[str, ...]) -> np.ndarray:
+    """World positions [N, F, 3] of named frames (semantic ones such as ``right_wrist``, or the model's own)
+    at states [N, D]: the one FK the library reports, evaluates and draws with (Pinocchio). A missing
+    semantic frame raises :class:`~trajopt_nlp.kinematics.frames.MissingFrameError`."""
+    return kinematic_model(skeleton).frame_positions(np.atleast_2d(np.asarray(states, dtype=float)), frames)
+
+
+def bone_positions(skeleton: Skeleton, states: np.ndarray) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """World positions of each bone's joint and tip, ``(joints, tips)``, each ``{bone: [N, 3]}``, plus
+    ``joints['base']``; by :func:`world_positions` (bones without an end offset have tip = joint)."""
+    km = kinematic_model(skeleton)
+    states = np.atleast_2d(np.asarray(states, dtype=float))
+    names = [b.name for b in skeleton.bones]
+    pos = world_positions(skeleton, states, [km.bone_frame(n) for n in names] + [km.tip_frame(n) for n in names])
+    joints = {"base": states[:, 0:3].copy(), **{n: pos[:, i] for i, n in enumerate(names)}}
+    tips = {n: pos[:, len(names) + i] for i, n in enumerate(names)}
+    return joints, tips

@@ -1,7 +1,8 @@
 """Numeric forward kinematics straight from a :class:`Skeleton` (numpy, vectorised over frames).
 
-This is independent of Pinocchio on purpose: it is the oracle the Pinocchio model is tested
-against, and the fast path for evaluation and plotting.
+This is independent of Pinocchio on purpose: it is the oracle the Pinocchio model (the FK the
+library reports, evaluates and draws with, :func:`~trajopt_nlp.kinematics.world_positions`) is
+tested against, and the reference of the BVH and ASF/AMC loaders' tests.
 """
 
 from __future__ import annotations
