@@ -84,6 +84,8 @@ def test_laplace_form_adds_half_the_log_determinant() -> None:
     np.testing.assert_allclose(got, np.exp(logit) / np.exp(logit).sum(), rtol=1e-12)
     with pytest.raises(ValueError, match="posterior"):
         summarise(per, tau, "bayes")
+    with pytest.raises(ValueError, match="log_dets"):
+        summarise([{k: v for k, v in per[0].items() if k != "log_dets"}], tau, "laplace")
 
 
 def test_the_posterior_and_tau_are_the_committed_train_selection() -> None:
@@ -93,6 +95,7 @@ def test_the_posterior_and_tau_are_the_committed_train_selection() -> None:
     assert sel["actors"] == ["bd", "bk", "dg"]
     forms = sel["posteriors"]
     assert sel["posterior"] == POSTERIOR == min(forms, key=lambda f: forms[f]["mean_nll"])
+    assert POSTERIOR == "exp(-V/tau)"  # the form goal_probabilities, predict_goal_set and the CLI apply
     assert forms[POSTERIOR]["tau"] == pytest.approx(DEFAULT_TAU, rel=1e-5)
 
 

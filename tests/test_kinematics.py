@@ -131,6 +131,28 @@ def test_the_reporting_fk_is_the_skeleton_model_and_matches_the_numpy_oracle(mm_
     assert kinematic_model(other) is not km
 
 
+@pytest.mark.parametrize("names", [("Spine", "Spine_end", "Arm"), ("universe", "neck", "arm"),
+                                   ("head", "head_joint", "arm")])
+def test_bone_and_tip_frames_are_unique_when_bone_names_collide(names):
+    """A bone named like another's tip frame, like Pinocchio's 'universe' or like a renamed semantic bone gets
+    its own frame (found in review: the drawn joints were up to 1 m off)."""
+    from trajopt_nlp.kinematics import bone_positions
+
+    xyz = ("x", "y", "z")
+    a, b, c = names
+    skel = Skeleton("collide", (Bone(a, None, np.array([0, 0, 0.1]), dofs=xyz, end_offset=np.array([0, 0, 0.2])),
+                                Bone(b, a, np.array([0, 0, 0.3]), dofs=xyz, end_offset=np.array([0, 0, 0.1])),
+                                Bone(c, a, np.array([0.2, 0, 0.3]), dofs=xyz, end_offset=np.array([0.3, 0, 0]))))
+    km = KinematicModel.from_skeleton(skel)
+    frames = [km.bone_frame(n) for n in names] + [km.tip_frame(n) for n in names]
+    assert len(set(frames)) == len(frames) and "universe" not in frames
+    states = np.random.default_rng(3).uniform(-1, 1, (4, skel.layout().dim))
+    joints, tips = bone_positions(skel, states)
+    ref_j, ref_t = skeleton_fk(skel, states)
+    for n in names:
+        assert np.abs(joints[n] - ref_j[n]).max() <= FK_TOL and np.abs(tips[n] - ref_t[n]).max() <= FK_TOL
+
+
 def test_skeleton_model_structure(models):
     km = models["asf"][0]
     assert km.frame_scheme == "asf"

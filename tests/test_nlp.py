@@ -512,6 +512,23 @@ def test_practical_stop_checks_the_expected_last_step_by_a_forward_sweep(solver:
     assert res.extra["evaluations"] + res.extra["forward_evaluations"] >= len(hist) + 1
 
 
+def test_a_refused_last_step_trial_is_not_repeated_and_keeps_the_extrapolation() -> None:
+    """A far goal (found in review): near the optimum the full Gauss-Newton step can fail Armijo while half
+    steps move the key joints < 0.1 mm. The trial must then give way to the Anderson extrapolation and not
+    run again at once; before, it repeated on every iterate, on plain half steps, until max_iter."""
+    pr = make_problem(make_model("damped", horizon=6), 6, shift=np.array([1.5, 0.5, 0.8]))
+    res = solvers.GaussNewton(pr.nlp, 1e-6, max_iter=100, stop="practical", anderson=2).solve(pr.p)
+    assert res.status == "solved", res.message
+    hist = res.extra["history"]
+    refused = [i for i, h in enumerate(hist) if h["refused"]]
+    assert refused and all(hist[i]["confirm"] and not hist[i]["full"] for i in refused)
+    assert all(not hist[i + 1]["confirm"] for i in refused if i + 1 < len(hist))
+    assert any(hist[i]["accelerated"] for i in refused)  # a refused trial, then the extrapolation taken
+    ref = make_solver(pr.nlp, "newton", 1e-10).solve(pr.p)
+    kp = [np.asarray(pr.nlp.iterate_numeric(x.w, pr.p)[2]) for x in (ref, res)]
+    assert np.max(np.linalg.norm(kp[0] - kp[1], axis=0)) < 1e-3
+
+
 def test_expect_last_reads_the_moves_of_the_last_steps() -> None:
     tol = solvers.KEY_JOINT_TOL
 

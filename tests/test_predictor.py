@@ -510,5 +510,11 @@ def test_predict_batch_equals_one_at_a_time(pred: Predictor, unconditioned, monk
             np.testing.assert_allclose(b.key_joints[k], one.key_joints[k], atol=1e-4)
         np.testing.assert_allclose(b.gru_states, one.gru_states, atol=1e-9)
     assert batch[0].solver.endswith(f" + {DEFAULT_SOLVER}") == (min_active > len(obs))  # handed over below min_active
+    # the default, practical stop: the same rule, not the same iterates (the batch has no forward-sweep trial)
+    for o, g, b in zip(obs, goals, pred.predict_batch(obs, goals, horizon_s=HORIZON_S), strict=True):
+        one = pred.predict(o, goal=g, horizon_s=HORIZON_S)
+        assert b.status == one.status == "solved", (b.message, one.message)
+        for k in one.key_joints:
+            np.testing.assert_allclose(b.key_joints[k], one.key_joints[k], atol=1e-3)
     with pytest.raises(ValueError, match="goals must be"):
         pred.predict_batch(obs, goals[:-1], horizon_s=HORIZON_S)

@@ -191,6 +191,9 @@ def summarise(per_window: list[dict], tau: float, posterior: str = POSTERIOR) ->
         raise ValueError(f"posterior must be one of {POSTERIORS}, got {posterior!r}")
     k = len(per_window[0]["candidates"])
 
+    if posterior == "laplace" and any("log_dets" not in r for r in per_window):
+        raise ValueError("the Laplace form needs each window's log_dets (laplace_log_dets)")
+
     def costs(r: dict) -> np.ndarray:
         v = np.array(r["costs"], dtype=float)
         return v + 0.5 * tau * np.array(r["log_dets"], dtype=float) if posterior == "laplace" else v
@@ -217,7 +220,8 @@ def select_tau(per_window: list[dict], grid: tuple[float, ...] = TAU_GRID, poste
 
 def laplace_log_dets(predictor, window, candidates: np.ndarray, hand: str = "right") -> list[float]:
     """log det(I + λ J Jᵀ) at each candidate's optimum (J: the hand's Jacobian in white units, one more
-    evaluation after the default solve), for the Laplace form of the posterior."""
+    evaluation after the default solve), for the Laplace form of the posterior. With the predictor's
+    defaults (solver, λ, practical stop), those of :func:`window_costs` in the selection."""
     from trajopt_nlp.kinematics import HAND_FRAMES
     from trajopt_nlp.predictor import DEFAULT_LAMBDA
 

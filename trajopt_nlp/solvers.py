@@ -386,7 +386,7 @@ class GaussNewton:
                 step = self._direction(g, jac, lam, ys, ss)
                 slope = float(g @ step)
             v0 = float(w @ w + lam * r @ r)
-            accepted = accelerated = False
+            accepted = accelerated = refused = False
             w_aa = anderson.propose(w, step) if anderson is not None else None
             alpha = 1.0
             if confirm:
@@ -399,16 +399,16 @@ class GaussNewton:
                     moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
                     if moved < KEY_JOINT_TOL and np.linalg.norm(r_t) <= GOAL_TOL:
                         history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": 1.0,
-                                        "accelerated": False, "full": True, "confirm": True,
+                                        "accelerated": False, "full": True, "confirm": True, "refused": False,
                                         "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
                         w, r, states = w_try, r_t, states_t
                         term, msg = Termination.CONVERGED, PRACTICAL_CONVERGED
                         break
                     r_t, jac_t, kp_t, states_t = evaluate(w_try)  # not the last: go on from it
                     accepted = True
-                else:
-                    alpha = 0.5
-            elif w_aa is not None:
+                else:  # refused: the extrapolation, else backtracking from half the step, as without the trial
+                    alpha, refused = 0.5, True
+            if not accepted and w_aa is not None:
                 w_try = w_aa
                 r_t, jac_t, kp_t, states_t = evaluate(w_try)
                 v = float(w_try @ w_try + lam * r_t @ r_t)
@@ -430,14 +430,16 @@ class GaussNewton:
             moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
             full = full_step(alpha, accelerated, np.linalg.norm(w_try - w), np.linalg.norm(step))
             history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
-                            "accelerated": accelerated, "full": bool(full), "confirm": confirm,
+                            "accelerated": accelerated, "full": bool(full), "confirm": confirm, "refused": refused,
                             "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
             w, r, jac, kp, states = w_try, r_t, jac_t, kp_t, states_t
             if self.stop == "practical":
                 if full and moved < KEY_JOINT_TOL and np.linalg.norm(r) <= GOAL_TOL:
                     term, msg = Termination.CONVERGED, PRACTICAL_CONVERGED
                     break
-                confirm = expect_last(history)
+                # not again right after a refused trial: near the optimum a full step can keep failing Armijo
+                # while half steps move little, and repeated trials would waste a sweep each
+                confirm = expect_last(history) and not refused
         res = _finish(nlp, self.name, w, p, term, it, t0, msg, evaluated=(states, r))
         res.extra["history"] = history
         res.extra["evaluations"] = evaluations  # of nlp.iterate: the cost, machine-independent

@@ -135,6 +135,14 @@ class TorchGaussNewton:
     ``anderson > 0``: each window's iterates are Anderson-accelerated as in
     :class:`~trajopt_nlp.solvers.GaussNewton` (``gauss-newton-anderson``; the extrapolated point is kept
     if it lowers V, else that window's memory is cleared and its next trial is the Gauss–Newton step).
+
+    With ``stop="strict"`` the iterates are those of :class:`~trajopt_nlp.solvers.GaussNewton`
+    (tested). With ``"practical"`` one thing differs: :class:`~trajopt_nlp.solvers.GaussNewton` tries
+    a step expected to be the last as the plain Gauss–Newton step, by a forward sweep first
+    (:func:`~trajopt_nlp.solvers.expect_last`), which saves the Jacobian of a single window; here each
+    iterate is one batched evaluation of every active window, so the extrapolation is tried as
+    always. Both end by the same rule, so the predictions agree to the practical tolerance (tested to
+    1 mm), not to rounding.
     """
 
     def __init__(self, model: MotionGRU, skeleton: Skeleton, frame: str, horizon: int, tol: float = 1e-6,

@@ -219,11 +219,17 @@ class KinematicModel:
         placed: dict[tuple[str, str], tuple[int, pin.SE3]] = {
             ("joint", ROOT_JOINT): (root, pin.SE3.Identity())
         }
+        taken = {f.name for f in model.frames} | set(SEMANTIC_NAMES)  # "universe", and the semantic frames
         for kind, bone, j, x in pending:
             placed[(kind, bone)] = (j, x)
             fname = f"{bone}_end" if kind == "tip" else bone
             if fname in SEMANTIC_NAMES:  # the semantic frame keeps the name (HDM05 "head")
                 fname = f"{fname}_joint" if kind == "bone" else f"{fname}_tip"
+            base, n = fname, 1
+            while fname in taken:  # a bone named like another's tip ("Spine_end"), or "universe": one frame a name
+                n += 1
+                fname = f"{base}_{n}"
+            taken.add(fname)
             model.addFrame(pin.Frame(fname, j, x, pin.FrameType.OP_FRAME))
             (tip_frames if kind == "tip" else bone_frames)[bone] = fname
         res = resolve_frames(skeleton)
