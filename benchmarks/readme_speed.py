@@ -39,6 +39,10 @@ def speed_section(out: dict) -> str:
         "| --- | --- | --- | --- | --- | --- | --- |",
         f"| one prediction | {pr['median_ms']:.1f} | {pr['p90_ms']:.1f} | {pr['predict_median_ms']:.1f} | "
         f"{pr['iterations_median']:.0f} | {pr['max_key_joint_dev_mm']:.2f} | {pr['failures']} |",
+        *([f"| one prediction, without the last-step trial (the previous default; interleaved, same run) | "
+           f"{nt['median_ms']:.1f} | {nt['p90_ms']:.1f} | | {nt['iterations_median']:.0f} | "
+           f"{nt['max_key_joint_dev_mm']:.2f} | {nt['failures']} |"] if (nt := pr.get("without_last_step_trial"))
+          else []),
         f"| online, warm-started ({on['updates']} updates of {on['clips']} clips) | {on['median_ms']:.1f} | "
         f"{on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | {on['iterations_median']:.0f} | "
         f"{on['max_key_joint_dev_mm']:.2f} | {on['failures']} |", "",

@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
     from trajopt_nlp.nlp import ProblemSpec
     from trajopt_nlp.online import OnlinePredictor
     from trajopt_nlp.predictor import DEFAULT_LAMBDA, DEFAULT_RAMP, DEFAULT_SOLVER, DEFAULT_STOP, Predictor
-    from trajopt_nlp.solvers import DEFAULT_TOL
+    from trajopt_nlp.solvers import DEFAULT_TOL, GOAL_TOL, make_solver
 
     torch.set_num_threads(1)
     if args.windows < 20:
@@ -201,15 +201,33 @@ def run(args: argparse.Namespace) -> int:
         excluded["alpaqa"] = probe_alpaqa(args, ALPAQA_PROBE_S)
 
     # -- the practical stopping rule (the predictor's default) ------------------------------------
-    prows = []
+    # and, interleaved window by window, the same solver without its last-step trial (the previous default)
+    prows, brows = [], []
     for (m, obs, goal), ref in zip(cases, refs, strict=True):
         r = pred.predict(obs, goal=goal, solver=DEFAULT_SOLVER, skeleton=m.skeleton, lam=lam, stop=DEFAULT_STOP)
-        prows.append((1e3 * r.wall_time_s, 1e3 * r.extra["predict_s"], r.iterations, r.status, _max_dev_mm(r, ref)))
+        prows.append((1e3 * r.wall_time_s, 1e3 * r.extra["predict_s"], r.iterations, r.status, _max_dev_mm(r, ref),
+                      r.extra["evaluations"], r.extra["forward_evaluations"]))
+        (win,) = pred._windows([obs], m.skeleton, 1.0)
+        task = pred._task(win, goal, "right", None, DEFAULT_SOLVER, lam, 1.0, "penalty", None, DEFAULT_TOL, None,
+                          None, DEFAULT_STOP, (), 0.0, False)
+        base = make_solver(pred.problem(win.skeleton, task.spec), DEFAULT_SOLVER, DEFAULT_TOL, stop=DEFAULT_STOP,
+                           last_step_trial=False)
+        b = base.solve(pred._parameters(win, task))
+        out_b = pred._prediction(win, b, goal, task.spec.frame, DEFAULT_SOLVER, 1.0, GOAL_TOL, b.wall_time_s, {})
+        brows.append((1e3 * b.wall_time_s, b.iterations, out_b.status, _max_dev_mm(out_b, ref), b.extra["evaluations"]))
+
     practical = {"solver": DEFAULT_SOLVER, "stop": DEFAULT_STOP, **_timing([r[0] for r in prows]),
                  "predict_median_ms": float(np.median([r[1] for r in prows])),
                  "iterations_median": float(np.median([r[2] for r in prows])),
+                 "evaluations_mean": float(np.mean([r[5] for r in prows])),
+                 "forward_evaluations_mean": float(np.mean([r[6] for r in prows])),
                  "max_key_joint_dev_mm": float(np.max([r[4] for r in prows])),
-                 "failures": int(sum(r[3] != "solved" for r in prows))}
+                 "failures": int(sum(r[3] != "solved" for r in prows)),
+                 "without_last_step_trial": {**_timing([r[0] for r in brows]),
+                                             "iterations_median": float(np.median([r[1] for r in brows])),
+                                             "evaluations_mean": float(np.mean([r[4] for r in brows])),
+                                             "max_key_joint_dev_mm": float(np.max([r[3] for r in brows])),
+                                             "failures": int(sum(r[2] != "solved" for r in brows))}}
     print(f"practical: {practical}", flush=True)
 
     # -- online: replay consecutive frames of several clips, with a fixed goal ------------------------
@@ -315,6 +333,10 @@ def markdown(out: dict) -> str:
               f"| {pr['solver']}, one window | {pr['median_ms']:.1f} | {pr['p90_ms']:.1f} | "
               f"{pr['predict_median_ms']:.1f} | {pr['iterations_median']:.0f} | {pr['max_key_joint_dev_mm']:.3f} | "
               f"{pr['failures']} |",
+              *([f"| the same without the last-step trial (the previous default), interleaved | "
+                 f"{nt['median_ms']:.1f} | {nt['p90_ms']:.1f} | | {nt['iterations_median']:.0f} | "
+                 f"{nt['max_key_joint_dev_mm']:.3f} | {nt['failures']} |"] if (nt := pr.get("without_last_step_trial"))
+                else []),
               f"| online, warm-started ({on['updates']} updates, {on['clips']} clips) | {on['median_ms']:.1f} | "
               f"{on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | {on['iterations_median']:.0f} | "
               f"{on['max_key_joint_dev_mm']:.3f} | {on['failures']} |", "",

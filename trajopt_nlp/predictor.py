@@ -478,8 +478,8 @@ class Predictor:
 
     def obstacle_report(self, skeleton: Skeleton, states: np.ndarray, obstacles: tuple[Obstacle, ...],
                         margin: float) -> dict:
-        """The smallest distance (m, numpy FK of the body points, world frame) of ``states`` [T, D] to each
-        obstacle, and overall."""
+        """The smallest exact distance (m, not the solvers' smoothed one; body points by the Pinocchio FK,
+        world frame) of ``states`` [T, D] to each obstacle, and overall."""
         km, _ = self.kinematics(skeleton)
         body = BodyPoints.of(km)
         pts = body.points(km.frame_positions(states, list(body.frames))).reshape(-1, 3)

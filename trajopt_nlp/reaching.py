@@ -13,8 +13,8 @@ kicks, sneaking, squats, lying down) are leg or whole-body motions. The train ac
 
 Arrival detection (per clip, at the clip's own 120 Hz)
 ------------------------------------------------------
-The right-wrist trajectory ``w(t)`` comes from the numeric skeleton FK (semantic frame
-``right_wrist`` = the joint of ASF bone ``rwrist``); its speed ``v(t)`` is the central-difference
+The right-wrist trajectory ``w(t)`` comes from the library's FK (:func:`~trajopt_nlp.kinematics.world_positions`,
+semantic frame ``right_wrist`` = the joint of ASF bone ``rwrist``); its speed ``v(t)`` is the central-difference
 speed smoothed by a 5-frame (42 ms) moving average.
 
 1. **Height band**: ``t_band`` = the first frame where the wrist height is within 2 cm of its

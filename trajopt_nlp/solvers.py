@@ -282,11 +282,15 @@ class GaussNewton:
     as soon as a full (not backtracked) step moved no key joint more than :data:`KEY_JOINT_TOL` and the
     hand is within :data:`GOAL_TOL` of the goal (what a user of the prediction can see).
     Each iterate costs one call of ``nlp.iterate`` (residual, Jacobian and key joints in one forward
-    sweep), which the line search reuses: an accepted trial point is the next iterate.
+    sweep), which the line search reuses: an accepted trial point is the next iterate. With the
+    practical stop and ``last_step_trial`` (default), a step :func:`expect_last` expects to be the last
+    is the full Gauss–Newton step, tried by ``nlp.value`` (no Jacobian) first: if it ends the solve,
+    that Jacobian is never computed; if Armijo refuses it, the extrapolation and the line search go on
+    as without the trial, and the next iterate makes none.
     """
 
     def __init__(self, nlp: GoalNLP, tol: float = DEFAULT_TOL, max_iter: int = 100, memory: int = 0,
-                 stop: str = "strict", adaptive: bool = False, anderson: int = 0) -> None:
+                 stop: str = "strict", adaptive: bool = False, anderson: int = 0, last_step_trial: bool = True) -> None:
         if nlp.spec.formulation != "single":
             raise ValueError("gauss-newton works on the single-shooting formulation")
         if nlp.extra_cost is not None or nlp.ng > (3 if nlp.spec.constraint == "hard" else 0):
@@ -298,6 +302,7 @@ class GaussNewton:
         self.nlp, self.tol, self.max_iter, self.memory, self.stop = nlp, tol, max_iter, int(memory), stop
         self.adaptive = bool(adaptive) and self.memory > 0
         self.anderson = int(anderson)
+        self.last_step_trial = bool(last_step_trial)
         if self.anderson < 0 or (self.anderson and self.memory):
             raise ValueError("anderson takes a non-negative memory, and not together with the secant memory")
         self.name = ("gauss-newton-adaptive" if self.adaptive else "gauss-newton-sr1" if self.memory
@@ -439,7 +444,7 @@ class GaussNewton:
                     break
                 # not again right after a refused trial: near the optimum a full step can keep failing Armijo
                 # while half steps move little, and repeated trials would waste a sweep each
-                confirm = expect_last(history) and not refused
+                confirm = self.last_step_trial and expect_last(history) and not refused
         res = _finish(nlp, self.name, w, p, term, it, t0, msg, evaluated=(states, r))
         res.extra["history"] = history
         res.extra["evaluations"] = evaluations  # of nlp.iterate: the cost, machine-independent
