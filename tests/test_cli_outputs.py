@@ -78,3 +78,19 @@ def test_predict_refuses_the_default_inputs_hard_links_and_one_path_for_two_outp
         assert main(args) == EXIT_USAGE, args
         assert message in capsys.readouterr().err, args
     assert user_clip.read_bytes() == before and not (tmp_path / "a.png").exists()
+
+
+def test_predict_writes_its_default_png_only_when_nothing_is_asked_and_never_over_a_file(
+        user_clip: Path, tmp_path: Path, monkeypatch) -> None:
+    """Found by a new user: every predict wrote ./prediction.png, replacing theirs. Now the default PNG is written
+    only when no output is named, and beside an existing one (prediction-1.png, ...)."""
+    monkeypatch.chdir(tmp_path)
+    mine = tmp_path / "prediction.png"
+    mine.write_bytes(b"my own picture")
+    assert main(["predict", str(user_clip), "--json", "p.json"]) == 0  # an output named: no PNG
+    assert not (tmp_path / "prediction-1.png").exists() and (tmp_path / "p.json").exists()
+    assert main(["predict", str(user_clip)]) == 0
+    assert main(["predict", str(user_clip)]) == 0
+    assert mine.read_bytes() == b"my own picture"
+    for name in ("prediction-1.png", "prediction-2.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

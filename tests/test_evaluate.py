@@ -30,3 +30,18 @@ def test_paired_margin_picks_the_better_baseline_per_horizon_and_pairs_windows()
            "body": {}, "body_sum": {}, "wrist": {}, "gru_minus_best_baseline": m}
     md = markdown_table(res, "t")
     assert "paired over windows" in md and "(zerovel)" in md and "(constvel)" in md
+
+
+def test_one_window_has_no_standard_error_rather_than_zero() -> None:
+    """Found by a new user evaluating one file: "± 0.000" everywhere read as certainty."""
+    from trajopt_nlp.evaluate import markdown_table, paired_margin, summarise
+
+    rng = np.random.default_rng(0)
+    k = len(KEY_FRAMES)
+    errors = {name: [rng.uniform(0.01, 0.2, size=(4, k))] for name in ("zerovel", "constvel", "gru")}
+    res = {"horizons_ms": [125, 250, 375, 500], "n_windows": 1, "key_joints": list(KEY_FRAMES),
+           **summarise(errors, [1, 2, 3, 4]), "gru_minus_best_baseline": paired_margin(errors, [1, 2, 3, 4])}
+    assert res["body_sem"]["gru"] == [None] * 4 and res["gru_minus_best_baseline"]["body"]["sem"] == [None] * 4
+    md = markdown_table(res, "one window")
+    assert "± 0.000" not in md and "(n = 1)" in md
+    assert f"| gru | {res['body_sum']['gru'][0]:.3f} |" in md  # the sum has no standard error column

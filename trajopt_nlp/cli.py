@@ -19,6 +19,8 @@ from trajopt_nlp.data.errors import MotionFileError
 
 #: Exit status for a usage error or a bad input file (argparse uses 2 as well).
 EXIT_USAGE = 2
+#: ``predict``'s PNG when no output is named (never replacing a file: see :func:`_free_path`)
+DEFAULT_PREDICT_PNG = "prediction.png"
 
 #: Exceptions that mean "bad input", reported in one line; anything else is a bug and keeps its traceback.
 USER_ERRORS: tuple[type[BaseException], ...] = (MotionFileError, FileNotFoundError, FileExistsError,
@@ -211,7 +213,10 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                         "train actors' reaches)")
     p.add_argument("--ramp", type=float, default=None, help="time profile γ of the δ metric (default: the predictor's)")
     p.add_argument("--horizon", type=float, default=1.0, help="seconds to predict")
-    p.add_argument("--out", type=Path, default=Path("prediction.png"), help="PNG to write")
+    p.add_argument("--out", type=Path, default=None,
+                   help=f"PNG to write (default, when no other output is asked for: {DEFAULT_PREDICT_PNG} in the "
+                        "current folder, or the first free prediction-N.png: an existing file is never replaced "
+                        "unless you name it here)")
     p.add_argument("--gif", type=Path, default=None, help="also write an animated GIF: the observed, then the "
                                                           "predicted frames")
     p.add_argument("--json", type=Path, default=None, help="write the prediction as JSON")
@@ -220,6 +225,15 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                         "model's fps), for Blender, MotionBuilder and the like")
     add_reader_arguments(p)
     _add_frame_map(p)
+
+
+def _free_path(path: Path) -> Path:
+    """``path``, or the first ``stem-N.suffix`` beside it that does not exist (a default never replaces a file)."""
+    n, cand = 0, path
+    while cand.exists() or cand.is_symlink():
+        n += 1
+        cand = path.with_name(f"{path.stem}-{n}{path.suffix}")
+    return cand
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -271,6 +285,8 @@ def _run_predict(args: argparse.Namespace) -> int:
     from trajopt_nlp.data import load_motion
     from trajopt_nlp.predictor import DEFAULT_LAMBDA, Predictor
 
+    if args.out is None and not (args.gif or args.json or args.bvh):
+        args.out = _free_path(Path(DEFAULT_PREDICT_PNG))
     _refuse_overwriting_inputs([args.out, args.gif, args.json, args.bvh], _predict_inputs(args))
     pred = Predictor.load(args.model)
     fps = pred.fps
@@ -355,8 +371,9 @@ def _run_predict(args: argparse.Namespace) -> int:
               f"unconditioned GRU's: {jl['gru_max_violation']:.3f} rad)")
     from trajopt_nlp.plotting import plot_prediction, write_prediction_gif
 
-    plot_prediction(skeleton, observed, result, truth, args.out)
-    print(f"wrote {args.out}")
+    if args.out is not None:
+        plot_prediction(skeleton, observed, result, truth, args.out)
+        print(f"wrote {args.out}")
     if args.gif:
         write_prediction_gif(skeleton, observed, result, truth, args.gif)
         print(f"wrote {args.gif}")

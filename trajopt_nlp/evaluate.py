@@ -174,7 +174,7 @@ def markdown_table(res: dict, title: str) -> str:
                   "| --- |" + " --- |" * len(hs)]
         sem = res.get(key + "_sem", {})
         for row, vals in res[key].items():
-            cells = [f"{v:.3f}" + (f" ± {sem[row][i]:.3f}" if row in sem else "") for i, v in enumerate(vals)]
+            cells = [_cell(v, sem[row][i] if row in sem else None, row in sem) for i, v in enumerate(vals)]
             lines.append(f"| {row} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["Key joints: " + ", ".join(res["key_joints"]) + ". `body` is their mean distance, averaged over "
@@ -186,8 +186,8 @@ def markdown_table(res: dict, title: str) -> str:
                   "| | " + " | ".join(str(h) for h in hs) + " |", "| --- |" + " --- |" * len(hs)]
         for key in ("body", "wrist"):
             m = margin[key]
-            cells = [f"{1e3 * v:+.1f} ± {1e3 * e:.1f} ({b})" for v, e, b in zip(m["mean"], m["sem"], m["against"],
-                                                                              strict=True)]
+            cells = [f"{1e3 * v:+.1f}" + (f" ± {1e3 * e:.1f}" if e is not None else " (n = 1)") + f" ({b})"
+                     for v, e, b in zip(m["mean"], m["sem"], m["against"], strict=True)]
             lines.append(f"| {key} | " + " | ".join(cells) + " |")
         lines.append("")
     return "\n".join(lines)
@@ -225,12 +225,13 @@ def reaching_rows(ck: Checkpoint | None = None) -> dict[str, ReachRow]:
 
 
 def _mean_sem(values: list[list[float]]) -> tuple[list[float | None], list[float | None]]:
-    """Per horizon: mean and standard error of a ragged list (None where no window counts)."""
+    """Per horizon: mean and standard error of a ragged list (None where no window counts; the standard
+    error is None, not 0, with one window: it is undefined, and a 0 would read as certainty)."""
     mean, sem = [], []
     for v in values:
         a = np.asarray(v, dtype=float)
         mean.append(float(a.mean()) if len(a) else None)
-        sem.append(float(a.std(ddof=1) / np.sqrt(len(a))) if len(a) > 1 else (0.0 if len(a) else None))
+        sem.append(float(a.std(ddof=1) / np.sqrt(len(a))) if len(a) > 1 else None)
     return mean, sem
 
 
@@ -313,10 +314,13 @@ def evaluate_reaching(windows: list, rows: dict[str, ReachRow | list[np.ndarray]
     return res
 
 
-def _cell(v: float | None, s: float | None) -> str:
+def _cell(v: float | None, s: float | None, has_sem: bool = True) -> str:
+    """A mean, ± its standard error; "(n = 1)" where that is undefined (one window), "–" with no window."""
     if v is None:
         return "–"
-    return f"{v:.3f}" + (f" ± {s:.3f}" if s is not None else "")
+    if not has_sem:
+        return f"{v:.3f}"
+    return f"{v:.3f}" + (f" ± {s:.3f}" if s is not None else " (n = 1)")
 
 
 def markdown_reaching(res: dict, title: str) -> str:
@@ -338,7 +342,7 @@ def markdown_reaching(res: dict, title: str) -> str:
         sem = res.get(key + "_sem", {})
         for row, vals in res[key].items():
             s = sem.get(row, [None] * len(vals))
-            lines.append(f"| {row} | " + " | ".join(_cell(v, s[i]) for i, v in enumerate(vals)) + " |")
+            lines.append(f"| {row} | " + " | ".join(_cell(v, s[i], row in sem) for i, v in enumerate(vals)) + " |")
         lines.append("")
     lines += ["Key joints: " + ", ".join(res["key_joints"]) + f". `body_sum` = {nk} x `body`.", ""]
     if "plausibility" in res:
