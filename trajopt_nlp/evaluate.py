@@ -35,9 +35,10 @@ if TYPE_CHECKING:
 HORIZONS_MS = (125, 250, 375, 500, 625, 750, 875, 1000)
 WRIST = "right_wrist"
 PLAUSIBILITY_RULE = ("out_of_range_frac: fraction of predicted frames with any DOF (base height, joints) outside its "
-                     "0.5-99.5 percentile over the train actors; max_speed_ratio: largest |ds/dt| of a DOF over its "
-                     "99.5-percentile training speed (largest over windows; median_max_speed_ratio: median over "
-                     "windows); 'truth' is the ground truth of the same windows")
+                     "0.5-99.5 percentile over the model's training clips (the train actors bd, bk, dg for the "
+                     "shipped model); max_speed_ratio: largest |ds/dt| of a DOF over its 99.5-percentile training "
+                     "speed (largest over windows; median_max_speed_ratio: median over windows); 'truth' is the "
+                     "ground truth of the same windows")
 
 Predictor = Callable[[np.ndarray, int], np.ndarray]  # (observed [t, D], steps) -> predicted [steps, D]
 
