@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
 
     from trajopt_nlp.dataset import default_data_root
     from trajopt_nlp.evaluate import key_joint_positions
-    from trajopt_nlp.predictor import DEFAULT_LAMBDA, DEFAULT_SOLVER, Predictor
+    from trajopt_nlp.predictor import DEFAULT_SOLVER, Predictor
     from trajopt_nlp.solver_selection import train_windows
 
     p = argparse.ArgumentParser(prog="python benchmarks/warm_start_tail.py", description=__doc__.splitlines()[0])
@@ -43,16 +43,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for m, s in train_windows(default_data_root(), pred.fps, args.windows, args.seed):
         obs, goal = m.states[s:s + k], key_joint_positions(m.skeleton, m.states[s + 2 * k - 1:s + 2 * k])[0, 1]
-        (win,) = pred._windows([obs], m.skeleton, 1.0)
-
-        def task(solver: str, tol: float, stop: str, win=win, goal=goal):
-            return pred._task(win, goal, "right", None, solver, DEFAULT_LAMBDA, 1.0, "penalty", None, tol, None,
-                              None, stop, (), 0.0, False)
-
-        ref = task("newton", 1e-9, "strict")
-        prm = pred._parameters(win, ref)
+        _, ref, prm = pred.prepare(obs, goal, m.skeleton, solver="newton", tol=1e-9, stop="strict")
         w_star = ref.solver.solve(prm).w
-        solver = task(DEFAULT_SOLVER, 1e-6, "practical").solver
+        solver = pred.prepare(obs, goal, m.skeleton, solver=DEFAULT_SOLVER, tol=1e-6, stop="practical").task.solver
         row = {}
         for a in FRACTIONS:
             res = solver.solve(prm, (1 - a) * w_star)

@@ -164,10 +164,7 @@ def test_laplace_log_dets_are_those_of_the_hand_jacobian_at_the_optimum(pred) ->
     goals = np.stack([own + [0.1, 0.0, 0.05], own + [-0.05, 0.1, 0.0]])
     win = SimpleNamespace(observed=obs, skeleton=pred.skeleton, predicted_s=T / FPS)
     dets = laplace_log_dets(pred, win, goals)
-    (w_, ) = pred._windows([obs], pred.skeleton, T / FPS)
-    task = pred._task(w_, goals[0], "right", None, None, DEFAULT_LAMBDA, T / FPS, "penalty", None, 1e-6, None, None,
-                      "practical", (), 0.0, False)
-    p = pred._parameters(w_, task)
+    _, task, p = pred.prepare(obs, goals[0], horizon_s=T / FPS)
     x = task.solver.solve(p).w
     nlp = pred.problem(pred.skeleton, task.spec)
     h = 1e-6

@@ -207,12 +207,11 @@ def run(args: argparse.Namespace) -> int:
         r = pred.predict(obs, goal=goal, solver=DEFAULT_SOLVER, skeleton=m.skeleton, lam=lam, stop=DEFAULT_STOP)
         prows.append((1e3 * r.wall_time_s, 1e3 * r.extra["predict_s"], r.iterations, r.status, _max_dev_mm(r, ref),
                       r.extra["evaluations"], r.extra["forward_evaluations"]))
-        (win,) = pred._windows([obs], m.skeleton, 1.0)
-        task = pred._task(win, goal, "right", None, DEFAULT_SOLVER, lam, 1.0, "penalty", None, DEFAULT_TOL, None,
-                          None, DEFAULT_STOP, (), 0.0, False)
+        win, task, prm = pred.prepare(obs, goal, m.skeleton, solver=DEFAULT_SOLVER, lam=lam, tol=DEFAULT_TOL,
+                                      stop=DEFAULT_STOP)
         base = make_solver(pred.problem(win.skeleton, task.spec), DEFAULT_SOLVER, DEFAULT_TOL, stop=DEFAULT_STOP,
                            last_step_trial=False)
-        b = base.solve(pred._parameters(win, task))
+        b = base.solve(prm)
         out_b = pred._prediction(win, b, goal, task.spec.frame, DEFAULT_SOLVER, 1.0, GOAL_TOL, b.wall_time_s, {})
         brows.append((1e3 * b.wall_time_s, b.iterations, out_b.status, _max_dev_mm(out_b, ref), b.extra["evaluations"]))
 

@@ -222,15 +222,11 @@ def laplace_log_dets(predictor, window, candidates: np.ndarray, hand: str = "rig
     """log det(I + λ J Jᵀ) at each candidate's optimum (J: the hand's Jacobian in white units, one more
     evaluation after the default solve), for the Laplace form of the posterior. With the predictor's
     defaults (solver, λ, practical stop), those of :func:`window_costs` in the selection."""
-    from trajopt_nlp.kinematics import HAND_FRAMES
     from trajopt_nlp.predictor import DEFAULT_LAMBDA
 
-    (win,) = predictor._windows([window.observed], window.skeleton, window.predicted_s)
     out = []
     for g in candidates:
-        task = predictor._task(win, g, hand, HAND_FRAMES[hand], None, DEFAULT_LAMBDA, window.predicted_s, "penalty",
-                               None, 1e-6, None, None, "practical", (), 0.0, False)
-        p = predictor._parameters(win, task)
+        win, task, p = predictor.prepare(window.observed, g, window.skeleton, window.predicted_s, hand)
         res = task.solver.solve(p)
         _, jac = predictor.problem(win.skeleton, task.spec).residual(res.w, p)
         jac = np.asarray(jac)

@@ -11,6 +11,7 @@ import logging
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -19,7 +20,7 @@ from trajopt_nlp.canonical import BaseFrame
 from trajopt_nlp.checkpoint import Checkpoint, load_checkpoint
 from trajopt_nlp.data import Motion, Skeleton
 from trajopt_nlp.export import decoder_carry, export_decoder
-from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics
+from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics, kinematic_model
 from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import GoalNLP, GoalParameters, ProblemSpec
 from trajopt_nlp.solvers import (
@@ -162,6 +163,14 @@ class _Task:
     limits: JointLimits | None = None
 
 
+class PreparedSolve(NamedTuple):
+    """A goal-conditioned solve ready to run (:meth:`Predictor.prepare`)."""
+
+    window: _Window
+    task: _Task
+    parameters: np.ndarray
+
+
 class Predictor:
     """Goal-conditioned motion prediction with a trained GRU checkpoint."""
 
@@ -206,7 +215,7 @@ class Predictor:
         key = id(skeleton)
         if key not in self._kin:
             self._check_skeleton(skeleton, skeleton.source or f"skeleton {skeleton.name!r}")
-            km = KinematicModel.from_skeleton(skeleton)
+            km = kinematic_model(skeleton)  # the one world_positions reports with
             self._kin[key] = (skeleton, km, SymbolicKinematics(km))
         return self._kin[key][1], self._kin[key][2]
 
@@ -406,6 +415,18 @@ class Predictor:
                                 time.perf_counter() - t_start, task.check)  # world frame, the one status rule
         pred.extra.update(self._term_reports(win, task, pred))
         return pred
+
+    def prepare(self, observed: Motion | np.ndarray, goal: tuple[float, float, float] | np.ndarray,
+                skeleton: Skeleton | None = None, horizon_s: float = 1.0, hand: str = "right",
+                solver: str | None = None, lam: float = DEFAULT_LAMBDA, tol: float = DEFAULT_TOL,
+                stop: str = DEFAULT_STOP) -> PreparedSolve:
+        """What :meth:`predict` would solve for this goal (the goal term alone), without solving it: the
+        window, the checked task with its (cached) solver, and the packed parameters. For selections and
+        benchmarks that run a solver themselves (``task.solver.solve(parameters)``)."""
+        (win,) = self._windows([observed], skeleton, horizon_s)
+        task = self._task(win, goal, hand, None, solver, lam, horizon_s, "penalty", None, tol, None, None, stop, (),
+                          DEFAULT_MARGIN, False)
+        return PreparedSolve(win, task, self._parameters(win, task))
 
     # -- the stages of a goal-conditioned prediction ---------------------------------------------
     def _task(self, win: _Window, goal, hand: str, frame: str | None, solver: str | None, lam: float,

@@ -365,6 +365,11 @@ class GaussNewton:
             r, kp, states = nlp.value_numeric(w, p)
             return r.ravel(), kp, states
 
+        def record(g, alpha, accelerated, full, confirm, refused, moved, r_t) -> None:
+            history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
+                            "accelerated": accelerated, "full": full, "confirm": confirm, "refused": refused,
+                            "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
+
         r, jac, kp, states = evaluate(w)
         term, msg, it = Termination.MAX_ITER, "max_iter reached", 0
         anderson = AndersonMemory(self.anderson) if self.anderson else None
@@ -403,9 +408,7 @@ class GaussNewton:
                 if np.isfinite(v) and armijo_accepts(v, v0, 1.0, slope):
                     moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
                     if moved < KEY_JOINT_TOL and np.linalg.norm(r_t) <= GOAL_TOL:
-                        history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": 1.0,
-                                        "accelerated": False, "full": True, "confirm": True, "refused": False,
-                                        "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
+                        record(g, 1.0, False, True, True, False, moved, r_t)
                         w, r, states = w_try, r_t, states_t
                         term, msg = Termination.CONVERGED, PRACTICAL_CONVERGED
                         break
@@ -434,9 +437,7 @@ class GaussNewton:
                 self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t)
             moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
             full = full_step(alpha, accelerated, np.linalg.norm(w_try - w), np.linalg.norm(step))
-            history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
-                            "accelerated": accelerated, "full": bool(full), "confirm": confirm, "refused": refused,
-                            "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
+            record(g, alpha, accelerated, bool(full), confirm, refused, moved, r_t)
             w, r, jac, kp, states = w_try, r_t, jac_t, kp_t, states_t
             if self.stop == "practical":
                 if full and moved < KEY_JOINT_TOL and np.linalg.norm(r) <= GOAL_TOL:
