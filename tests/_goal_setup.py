@@ -123,13 +123,15 @@ def gru_end(model: MotionGRU, canon: np.ndarray, horizon: int, frame: str) -> np
 
 def make_problem(model: MotionGRU, horizon: int, formulation: str = "single", constraint: str = "penalty",
                  frame: str = "right_wrist", lam: float = 1000.0, shift: np.ndarray = SHIFT,
-                 variant: str = "mx", start: int = START, metric: DeltaMetric | None = None) -> Problem:
+                 variant: str = "mx", start: int = START, metric: DeltaMetric | None = None,
+                 first_order: bool = False) -> Problem:
     canon = BaseFrame.of_state(window(start)[-1], "yaw_translation").to_canonical(window(start))
     dec = exported(model, variant)
     metric = metric or DeltaMetric.identity(model.cfg.state_dim)
     nlp = GoalNLP(dec.step, kinematics()[1], model.mean.numpy(), model.std.numpy(),
                   ProblemSpec(horizon, frame, formulation, constraint, metric.name, metric.ramp),
-                  rollout=dec.rollout(horizon) if formulation == "single" else None, metric=metric)
+                  rollout=dec.rollout(horizon) if formulation == "single" else None, metric=metric,
+                  first_order_rollout=dec.first_order_rollout(horizon) if first_order else None)
     goal = gru_end(model, canon, horizon, frame) + np.asarray(shift, dtype=float)
     st = initial_state(model, canon)
     return Problem(nlp, nlp.parameters(st.h0, st.x0_n, goal, lam, st.offset_n), canon, goal, lam, frame, model)

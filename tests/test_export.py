@@ -356,3 +356,76 @@ def test_velocity_residual_rollout_and_jacobian_match_torch(variant: str, residu
     Jt = torch.autograd.functional.jacobian(f, torch.tensor(dl.T.copy()).reshape(-1)).numpy()
     # casadi vec is column-major over [D x T] = row-major over [T x D]: the same ordering
     assert np.abs(J - Jt).max() <= 1e-8
+
+
+# -- the fused first-order rollout ------------------------------------------------------------------
+FUSED_MODELS = [("position", 1), ("position", 2), ("velocity", 1), ("damped", 1)]
+
+
+def fused_model(residual: str, num_layers: int) -> MotionGRU:
+    return make_model(num_layers) if residual == "position" else velocity_model(residual)
+
+
+@pytest.mark.parametrize("residual,num_layers", FUSED_MODELS)
+def test_fused_rollout_values_and_reverse_derivatives(residual: str, num_layers: int) -> None:
+    """The fused C step (forward, and its hand-written adjoint for 1..8 directions) against the MX graph's
+    values and CasADi AD, and one directional derivative against central differences."""
+    m = fused_model(residual, num_layers)
+    ref, fused = export_decoder(m, "mx"), export_decoder(m, "kernel")
+    C = ref.weights.carry_size
+    rng = np.random.default_rng(num_layers + 7)
+    h0, x0, dl = rng.standard_normal(C) * 0.7, rng.standard_normal(D), rng.standard_normal((D, T)) * 0.3
+    R, F = ref.rollout(T), fused.first_order_rollout(T)
+    assert "fused" in F.name()
+    S_ref = np.array(R(h0, x0, dl))
+    assert np.abs(np.array(F(h0, x0, dl)) - S_ref).max() <= 1e-12 * max(1.0, np.abs(S_ref).max())
+    H0, X0, DL = ca.MX.sym("h0", C), ca.MX.sym("x0", D), ca.MX.sym("dl", D, T)
+    arg = ca.vertcat(H0, X0, ca.vec(DL))
+    for k in (1, 3, 8):
+        seeds = rng.standard_normal((D * T, k))
+        adj = [np.array(ca.Function("a", [H0, X0, DL], [ca.jtimes(ca.vec(RR(H0, X0, DL)), arg, ca.DM(seeds), True)])(
+            h0, x0, dl)) for RR in (R, F)]
+        assert np.abs(adj[1] - adj[0]).max() <= 1e-10 * np.abs(adj[0]).max(), k
+    # central differences of u·S along a random direction, against the fused reverse sweep
+    u, v = rng.standard_normal(D * T), rng.standard_normal(C + D + D * T)
+    grad = np.array(ca.Function("g", [H0, X0, DL], [ca.gradient(ca.dot(ca.DM(u), ca.vec(F(H0, X0, DL))), arg)])(
+        h0, x0, dl)).ravel()
+
+    def obj(z: np.ndarray) -> float:
+        return float(u @ np.array(F(z[:C], z[C:C + D], z[C + D:].reshape((D, T), order="F"))).ravel(order="F"))
+
+    z0, eps = np.concatenate([h0, x0, dl.ravel(order="F")]), 1e-6
+    fd = (obj(z0 + eps * v) - obj(z0 - eps * v)) / (2 * eps)
+    assert abs(fd - grad @ v) <= 1e-6 * max(1.0, abs(fd))
+
+
+def test_fused_step_columns_are_independent_windows() -> None:
+    """A fused step of width 2 is two width-1 steps side by side, forward and adjoint (the batch layout)."""
+    m = make_model(2)
+    g = export_decoder(m, "kernel")
+    wide = export._FusedStep(g.weights, g._maps, g._tag, width=2)
+    one = export._FusedStep(g.weights, g._maps, g._tag, width=1)
+    C = g.weights.carry_size
+    rng = np.random.default_rng(3)
+    x, h = rng.standard_normal((D, 2)), rng.standard_normal((C, 2))
+    xw, hw, _ = (np.array(o) for o in wide.step(x, h))
+    for c in range(2):
+        x1, h1, _ = (np.array(o) for o in one.step(x[:, c], h[:, c]))
+        assert np.abs(xw[:, c:c + 1] - x1).max() <= 1e-13 and np.abs(hw[:, c:c + 1] - h1).max() <= 1e-13
+    X, Hs = ca.MX.sym("x", D, 2), ca.MX.sym("h", C, 2)
+    seeds = rng.standard_normal((D * 2 + C * 2, 3))
+    gw = ca.Function("gw", [X, Hs], [ca.jtimes(ca.vertcat(*[ca.vec(o) for o in wide.step(X, Hs)[:2]]),
+                                               ca.vertcat(ca.vec(X), ca.vec(Hs)), ca.DM(seeds), True)])
+    Jw = np.array(gw(x, h))
+    x1s, h1s = ca.MX.sym("x", D), ca.MX.sym("h", C)
+    for c in range(2):
+        rows = np.r_[c * D:(c + 1) * D, 2 * D + c * C:2 * D + (c + 1) * C]
+        g1 = ca.Function("g1", [x1s, h1s], [ca.jtimes(ca.vertcat(*one.step(x1s, h1s)[:2]), ca.vertcat(x1s, h1s),
+                                                      ca.DM(seeds[rows]), True)])
+        assert np.abs(np.array(g1(x[:, c], h[:, c])) - Jw[rows]).max() <= 1e-12
+
+
+def test_first_order_rollout_falls_back_without_kernel() -> None:
+    """Without the compiled kernel (variants "mx", "blas") the first-order rollout is the rollout itself."""
+    g = exported("mx", 1)
+    assert g.first_order_rollout(T) is g.rollout(T)

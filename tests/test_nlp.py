@@ -104,12 +104,16 @@ def test_gradient_multiple_shooting_matches_finite_differences() -> None:
     assert np.abs(g - g_fd).max() / np.abs(g).max() < 1e-7
 
 
+@pytest.mark.parametrize("first_order", [False, True])
 @pytest.mark.parametrize("residual", ["position", "velocity", "damped"])
-def test_residual_jacobian_and_hessian_vector_product(residual: str) -> None:
-    """The Gauss-Newton / Newton building blocks: J of the hand residual and Σ yᵢ∇²rᵢ v."""
+def test_residual_jacobian_and_hessian_vector_product(residual: str, first_order: bool) -> None:
+    """The Gauss-Newton / Newton building blocks: J of the hand residual and Σ yᵢ∇²rᵢ v. With
+    ``first_order`` the first-order Functions take the fused C rollout (the predictor's problems) and the
+    Hessian-vector product still the rollout with every derivative."""
     model = make_model(residual, horizon=T_GRAD)
-    pr = make_problem(model, T_GRAD)
+    pr = make_problem(model, T_GRAD, variant="kernel" if first_order else "mx", first_order=first_order)
     nlp, p = pr.nlp, pr.p
+    assert (nlp.first_order_rollout is not None) == first_order
     w = random_delta(nlp.w.numel(), seed=2)
     r, jac = nlp.residual(w, p)
     r, jac = np.asarray(r).ravel(), np.asarray(jac)
@@ -133,6 +137,15 @@ def test_residual_jacobian_and_hessian_vector_product(residual: str) -> None:
     jm = np.asarray(nlp.residual(w - h * v, p)[1])
     hv_fd = (jp - jm).T @ y / (2 * h)
     assert np.abs(hv - hv_fd).max() < 1e-6 * np.abs(hv_fd).max()
+    if first_order:  # every per-iterate Function against the same problem without the fused rollout
+        plain = make_problem(model, T_GRAD, variant="kernel").nlp
+        pairs = [(nlp.iterate_numeric(w, p), plain.iterate_numeric(w, p)),
+                 (nlp.value_numeric(w, p), plain.value_numeric(w, p)),
+                 (nlp.f_grad(w, p), plain.f_grad(w, p)), (nlp.report(w, p), plain.report(w, p))]
+        for got, want in pairs:
+            for a, b in zip(got, want, strict=True):
+                a, b = np.asarray(a), np.asarray(b)
+                assert np.abs(a - b).max() <= 1e-11 * max(1.0, np.abs(b).max())
 
 
 # ============================================================================ 2. Hessians

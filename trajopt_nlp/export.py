@@ -392,6 +392,292 @@ class _LinearMaps:
         return self.node(key)(v)
 
 
+# -- the fused step: one C function per step and one per adjoint sweep -------------------------------
+_FUSED_C = r"""
+/* Y[:, c] (+)= W X[:, c], c < w; W m x n column-major; X, Y with leading dimensions ldx, ldy */
+static void gemm_ld(const double* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
+                    casadi_int w, double* Y, casadi_int ldy, int acc) {
+  /* columns in chunks of 8 (a chunk of Y stays in L1), W's columns streamed 4 at a time once per chunk */
+  casadi_int i, j, c, c0, c1;
+  if (!acc) for (c = 0; c < w; ++c) for (i = 0; i < m; ++i) Y[c * ldy + i] = 0;
+  for (c0 = 0; c0 < w; c0 += 8) {
+    c1 = c0 + 8 < w ? c0 + 8 : w;
+    for (j = 0; j + 4 <= n; j += 4) {
+      const double *w0 = W + j * m, *w1 = w0 + m, *w2 = w1 + m, *w3 = w2 + m;
+      for (c = c0; c < c1; ++c) {
+        const double* xc = X + c * ldx + j;
+        const double x0 = xc[0], x1 = xc[1], x2 = xc[2], x3 = xc[3];
+        double* yc = Y + c * ldy;
+        for (i = 0; i < m; ++i) yc[i] += w0[i] * x0 + w1[i] * x1 + w2[i] * x2 + w3[i] * x3;
+      }
+    }
+    for (; j < n; ++j) {
+      const double* w0 = W + j * m;
+      for (c = c0; c < c1; ++c) {
+        const double x0 = X[c * ldx + j];
+        double* yc = Y + c * ldy;
+        for (i = 0; i < m; ++i) yc[i] += w0[i] * x0;
+      }
+    }
+  }
+}
+typedef double v8 __attribute__((vector_size(64)));
+typedef double v4 __attribute__((vector_size(32)));
+/* Y (+)= W X for w >= 2: 8 (then 4, then 1) rows of Y times up to 4 columns kept in registers over all of n */
+static void gemm_mk(const double* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
+                    casadi_int w, double* Y, casadi_int ldy, int acc) {
+  casadi_int i0, c0, j, c, cw;
+  for (c0 = 0; c0 < w; c0 += 4) {
+    cw = w - c0 < 4 ? w - c0 : 4;
+    const double* xs[4];
+    for (c = 0; c < 4; ++c) xs[c] = X + (c0 + (c < cw ? c : 0)) * ldx;
+    for (i0 = 0; i0 + 8 <= m; i0 += 8) {
+      v8 a0 = {0}, a1 = {0}, a2 = {0}, a3 = {0}, wv;
+      for (j = 0; j < n; ++j) {
+        __builtin_memcpy(&wv, W + j * m + i0, sizeof wv);
+        a0 += wv * xs[0][j]; a1 += wv * xs[1][j]; a2 += wv * xs[2][j]; a3 += wv * xs[3][j];
+      }
+      v8 as[4] = {a0, a1, a2, a3};
+      for (c = 0; c < cw; ++c) {
+        double* y = Y + (c0 + c) * ldy + i0; casadi_int q;
+        for (q = 0; q < 8; ++q) y[q] = acc ? y[q] + as[c][q] : as[c][q];
+      }
+    }
+    for (; i0 + 4 <= m; i0 += 4) {
+      v4 a0 = {0}, a1 = {0}, a2 = {0}, a3 = {0}, wv;
+      for (j = 0; j < n; ++j) {
+        __builtin_memcpy(&wv, W + j * m + i0, sizeof wv);
+        a0 += wv * xs[0][j]; a1 += wv * xs[1][j]; a2 += wv * xs[2][j]; a3 += wv * xs[3][j];
+      }
+      v4 as[4] = {a0, a1, a2, a3};
+      for (c = 0; c < cw; ++c) {
+        double* y = Y + (c0 + c) * ldy + i0; casadi_int q;
+        for (q = 0; q < 4; ++q) y[q] = acc ? y[q] + as[c][q] : as[c][q];
+      }
+    }
+    for (; i0 < m; ++i0)
+      for (c = 0; c < cw; ++c) {
+        double s = 0; const double* xc = xs[c];
+        for (j = 0; j < n; ++j) s += W[j * m + i0] * xc[j];
+        Y[(c0 + c) * ldy + i0] = acc ? Y[(c0 + c) * ldy + i0] + s : s;
+      }
+  }
+}
+/* one column: stream W once (bandwidth-bound); several: the register-blocked kernel */
+static void gemm_any(const double* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
+                     casadi_int w, double* Y, casadi_int ldy, int acc) {
+  if (w >= 3) gemm_mk(W, m, n, X, ldx, w, Y, ldy, acc); else gemm_ld(W, m, n, X, ldx, w, Y, ldy, acc);
+}
+static double sig(double a) { return 0.5 * (1 + tanh(0.5 * a)); }
+
+/* the forward's intermediates (aux), per ncol columns */
+#define FUSED_AUX(NCOL) (FL * 8 * FH * (NCOL) + FD * (NCOL))
+/* forward of ncol columns; the intermediates of layer l go to ws + l * 8 H ncol:
+   G [r; z; n] (3H), GH (3H: W_hh h + b_hh), HP (H: the layer's previous hidden state), HN (H) */
+static void fused_forward(const double* x, const double* h, casadi_int ncol, double* xn, double* hn, double* aux,
+                          double* ws) {
+  casadi_int l, c, i;
+  for (l = 0; l < FL; ++l) {
+    double *G = ws + l * 8 * FH * ncol, *GH = G + 3 * FH * ncol, *HP = GH + 3 * FH * ncol, *HN = HP + FH * ncol;
+    const double* inp = l == 0 ? x : ws + (l - 1) * 8 * FH * ncol + 7 * FH * ncol;
+    casadi_int nin = l == 0 ? FD : FH, ldi = l == 0 ? FD : FH;
+    for (c = 0; c < ncol; ++c) for (i = 0; i < FH; ++i) HP[c * FH + i] = h ? h[c * FC + l * FH + i] : 0;
+    gemm_any(FW_ih[l], 3 * FH, nin, inp, ldi, ncol, G, 3 * FH, 0);
+    gemm_any(FW_hh[l], 3 * FH, FH, HP, FH, ncol, GH, 3 * FH, 0);
+    for (c = 0; c < ncol; ++c) {
+      double *g = G + c * 3 * FH, *gh = GH + c * 3 * FH, *hp = HP + c * FH, *hnew = HN + c * FH;
+      const double *bi = FB_ih[l], *bh = FB_hh[l];
+      for (i = 0; i < 3 * FH; ++i) { g[i] += bi[i]; gh[i] += bh[i]; }
+      for (i = 0; i < FH; ++i) {
+        double r = sig(g[i] + gh[i]), z = sig(g[FH + i] + gh[FH + i]);
+        double n = tanh(g[2 * FH + i] + r * gh[2 * FH + i]);
+        g[i] = r; g[FH + i] = z; g[2 * FH + i] = n;
+        hnew[i] = (1 - z) * n + z * hp[i];
+      }
+    }
+  }
+  {
+    const double* top = ws + (FL - 1) * 8 * FH * ncol + 7 * FH * ncol;
+    double* y = ws + FL * 8 * FH * ncol;
+    gemm_any(FW_out, FD, FH, top, FH, ncol, y, FD, 0);
+    for (c = 0; c < ncol; ++c) {
+      const double* xc = x ? x + c * FD : 0;
+      for (i = 0; i < FD; ++i) {
+        double xi = xc ? xc[i] : 0, out = FC_out[i] * (y[c * FD + i] + FB_out[i]);
+#if FVEL
+        double xp = h ? h[c * FC + FL * FH + i] : 0;
+        if (xn) xn[c * FD + i] = xi + FALPHA[i] * (xi - xp) + out;
+        if (hn) hn[c * FC + FL * FH + i] = xi;
+#else
+        if (xn) xn[c * FD + i] = xi + out;
+#endif
+      }
+      if (hn) for (l = 0; l < FL; ++l) for (i = 0; i < FH; ++i)
+        hn[c * FC + l * FH + i] = ws[l * 8 * FH * ncol + 7 * FH * ncol + c * FH + i];
+    }
+  }
+  if (aux) for (i = 0; i < FUSED_AUX(ncol); ++i) aux[i] = ws[i];
+}
+
+/* adjoint of nk = ncol * k columns of seeds (column j belongs to window j % ncol): (ax', ah') -> (ax, ah) */
+static void fused_adjoint(const double* x, const double* h, const double* fw, casadi_int ncol, casadi_int nk,
+                          const double* sx, const double* sh, double* ax, double* ah, double* ws) {
+  casadi_int l, j, i;
+  double* base = ws + FUSED_AUX(ncol);
+  double *AH = base, *AB = AH + FH * nk, *AGI = AB + FH * nk, *AGH = AGI + 3 * FH * nk, *AHP = AGH + 3 * FH * nk;
+  double *AY = AHP + FH * nk, *AX = AY + FD * nk;
+  if (!fw) { fused_forward(x, h, ncol, 0, 0, 0, ws); fw = ws; }  /* no stored intermediates: recompute */
+  for (j = 0; j < nk; ++j)
+    for (i = 0; i < FD; ++i) {
+      double s = sx ? sx[j * FD + i] : 0;
+      AY[j * FD + i] = FC_out[i] * s;
+#if FVEL
+      AX[j * FD + i] = s + FALPHA[i] * s + (sh ? sh[j * FC + FL * FH + i] : 0);
+      if (ah) ah[j * FC + FL * FH + i] = -FALPHA[i] * s;
+#else
+      AX[j * FD + i] = s;
+#endif
+    }
+  for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) AH[j * FH + i] = sh ? sh[j * FC + (FL - 1) * FH + i] : 0;
+  gemm_any(FW_outT, FH, FD, AY, FD, nk, AH, FH, 1);
+  for (l = FL - 1; l >= 0; --l) {
+    const double *G = fw + l * 8 * FH * ncol, *GH = G + 3 * FH * ncol, *HP = GH + 3 * FH * ncol;
+    for (j = 0; j < nk; ++j) {
+      casadi_int c = j % ncol;
+      const double *g = G + c * 3 * FH, *gh = GH + c * 3 * FH, *hp = HP + c * FH;
+      const double* a = AH + j * FH;
+      double *agi = AGI + j * 3 * FH, *agh = AGH + j * 3 * FH, *ahp = AHP + j * FH;
+      for (i = 0; i < FH; ++i) {
+        double r = g[i], z = g[FH + i], n = g[2 * FH + i];
+        double an = a[i] * (1 - z), az = a[i] * (hp[i] - n);
+        double aan = an * (1 - n * n), aaz = az * z * (1 - z), aar = aan * gh[2 * FH + i] * r * (1 - r);
+        ahp[i] = a[i] * z;
+        agi[i] = aar; agi[FH + i] = aaz; agi[2 * FH + i] = aan;
+        agh[i] = aar; agh[FH + i] = aaz; agh[2 * FH + i] = aan * r;
+      }
+    }
+    gemm_any(FW_hhT[l], FH, 3 * FH, AGH, 3 * FH, nk, AHP, FH, 1);
+    if (ah) for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) ah[j * FC + l * FH + i] = AHP[j * FH + i];
+    if (l > 0) {  /* the layer's input is the hidden state below: its adjoint joins that layer's seed */
+      for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) AB[j * FH + i] = sh ? sh[j * FC + (l - 1) * FH + i] : 0;
+      gemm_any(FW_ihT[l], FH, 3 * FH, AGI, 3 * FH, nk, AB, FH, 1);
+      { double* t = AH; AH = AB; AB = t; }
+    } else {
+      gemm_any(FW_ihT[0], FD, 3 * FH, AGI, 3 * FH, nk, AX, FD, 1);
+    }
+  }
+  if (ax) for (j = 0; j < nk * FD; ++j) ax[j] = AX[j];
+}
+#define FUSED_WORK(NCOL, NK) (FUSED_AUX(NCOL) + (NK) * (10 * FH + 2 * FD))
+/* a structurally zero input (NULL) reads zeros placed after the work of the call */
+#define FUSED_ZEROS(NCOL, NK) \
+  const double *x = arg[0], *h = arg[1]; \
+  if (!x || !h) { double* z = w + FUSED_WORK(NCOL, NK); casadi_int q; \
+    for (q = 0; q < (FD + FC) * (NCOL); ++q) z[q] = 0; if (!x) x = z; if (!h) h = z + FD * (NCOL); }
+#define FUSED_IO(NAME, NI, NO, SPI, SPO, WORK) \
+EXPORT casadi_int NAME##_n_in(void) { return NI; } \
+EXPORT casadi_int NAME##_n_out(void) { return NO; } \
+EXPORT const casadi_int* NAME##_sparsity_in(casadi_int i) { return SPI(i); } \
+EXPORT const casadi_int* NAME##_sparsity_out(casadi_int i) { return SPO(i); } \
+EXPORT int NAME##_work(casadi_int* a, casadi_int* r, casadi_int* iw, casadi_int* w) { \
+  if (a) *a = NI; if (r) *r = NO; if (iw) *iw = 0; if (w) *w = WORK; return 0; }
+"""
+
+
+def _c_vector(name: str, values: np.ndarray) -> str:
+    return f"static const double {name}[{len(values)}] = {{{','.join(float(v).hex() for v in values)}}};"
+
+
+class _FusedStep:
+    """The decoder step as one compiled C function, with its exact adjoint for 1..8 directions.
+
+    :class:`_LinearMaps` makes each product fast, but the rest of a step (gates, slices and their
+    adjoints) stays ~30 CasADi nodes per step and direction; here the whole step and its reverse sweep
+    are one call each (``fused_forward``, ``fused_adjoint``). The step's third output ``aux`` holds its
+    gates, which the adjoint reads instead of recomputing them, and the adjoint's products with several
+    seeds use a register-blocked kernel (``gemm_mk``). ``width`` columns are independent windows. First
+    order only: the Function has reverse derivatives for 1..8 directions (its ``cache``) and no forward
+    or higher ones; see :meth:`CasadiGRU.first_order_rollout`.
+    """
+
+    def __init__(self, weights: GRUWeights, maps: _LinearMaps, tag: str, width: int = 1) -> None:
+        self.weights, self.width, self.tag = weights, width, tag
+        # the forward's intermediates per column: per layer [r; z; n], W_hh h + b_hh, h, h' (8 H), and W_out h'
+        self.aux_size = (8 * weights.hidden_size * weights.num_layers + weights.state_dim) * width
+        for binary in (True, False):  # the weights by .incbin, else as C literals (as _LinearMaps)
+            try:
+                self._lib = _C.build(*self._source(maps, binary))
+                break
+            except RuntimeError:
+                if not binary:
+                    raise
+        self.step = self._function()
+
+    def _source(self, maps: _LinearMaps, binary: bool) -> tuple[str, dict[str, bytes]]:
+        w, n = self.weights, self.width
+        D, H, L, C = w.state_dim, w.hidden_size, w.num_layers, w.carry_size
+        src, blobs = maps._c_source(w.matrices(), binary=binary)
+        parts = [src, "#include <math.h>", f"#define FD {D}", f"#define FH {H}", f"#define FL {L}", f"#define FC {C}",
+                 f"#define FVEL {int(w.velocity)}",
+                 "static const double* const FW_ih[FL] = {" + ",".join(f"W_ih{i}" for i in range(L)) + "};",
+                 "static const double* const FW_ihT[FL] = {" + ",".join(f"W_ih{i}T" for i in range(L)) + "};",
+                 "static const double* const FW_hh[FL] = {" + ",".join(f"W_hh{i}" for i in range(L)) + "};",
+                 "static const double* const FW_hhT[FL] = {" + ",".join(f"W_hh{i}T" for i in range(L)) + "};",
+                 "#define FW_out W_out", "#define FW_outT W_outT",
+                 f"static const double FB_ih[FL][{3 * H}] = {{"
+                 + ",".join("{" + ",".join(float(v).hex() for v in b) + "}" for b in w.b_ih) + "};",
+                 f"static const double FB_hh[FL][{3 * H}] = {{"
+                 + ",".join("{" + ",".join(float(v).hex() for v in b) + "}" for b in w.b_hh) + "};",
+                 _c_vector("FB_out", w.b_out), _c_vector("FC_out", w.out_scale),
+                 _c_vector("FALPHA", w.damping if w.velocity else np.zeros(D)), _FUSED_C]
+        parts.append(f"static const casadi_int sp_x[3] = {{{D}, {n}, 1}}, sp_h[3] = {{{C}, {n}, 1}};")
+        parts.append(f"static const casadi_int sp_aux[3] = {{{self.aux_size}, 1, 1}};")
+        parts.append("static const casadi_int* spf(casadi_int i) { return i == 0 ? sp_x : i == 1 ? sp_h : 0; }")
+        parts.append("static const casadi_int* spfo(casadi_int i) { return i == 0 ? sp_x : i == 1 ? sp_h : "
+                     "i == 2 ? sp_aux : 0; }")
+        parts.append(f"EXPORT int {self.name()}(const double** arg, double** res, casadi_int* iw, double* w, "
+                     f"int mem) {{ FUSED_ZEROS({n}, 0); fused_forward(x, h, {n}, res[0], res[1], res[2], w); "
+                     "return 0; }")
+        parts.append(f"FUSED_IO({self.name()}, 2, 3, spf, spfo, FUSED_WORK({n}, 0) + (FD + FC) * {n})")
+        for k in range(1, CACHED_DIRECTIONS + 1):
+            nk = n * k
+            parts.append(f"static const casadi_int sp_x{k}[3] = {{{D}, {nk}, 1}}, sp_h{k}[3] = {{{C}, {nk}, 1}};")
+            parts.append(f"static const casadi_int* spa{k}(casadi_int i) {{ return i == 0 ? sp_x : i == 1 ? sp_h : "
+                         f"i == 2 ? sp_aux : i == 3 ? sp_x{k} : i == 4 ? sp_h{k} : 0; }}")
+            parts.append(f"static const casadi_int* spo{k}(casadi_int i) {{ return i == 0 ? sp_x{k} : "
+                         f"i == 1 ? sp_h{k} : 0; }}")
+            parts.append(f"EXPORT int {self.name(k)}(const double** arg, double** res, casadi_int* iw, double* w, "
+                         f"int mem) {{ FUSED_ZEROS({n}, {nk}); fused_adjoint(x, h, arg[2], {n}, {nk}, arg[3], arg[4], "
+                         "res[0], res[1], w); return 0; }")
+            parts.append(f"FUSED_IO({self.name(k)}, 5, 2, spa{k}, spo{k}, FUSED_WORK({n}, {nk}) + (FD + FC) * {n})")
+        return "\n".join(parts) + "\n", blobs
+
+    def name(self, adjoint: int = 0) -> str:
+        return f"{self.tag}_fused_w{self.width}" + (f"_adj{adjoint}" if adjoint else "")
+
+    def _function(self) -> ca.Function:
+        w, n = self.weights, self.width
+        D, C = w.state_dim, w.carry_size
+        x, h = ca.MX.sym("x", D, n), ca.MX.sym("h", C, n)
+        name = f"{self.name()}_step"
+        cache = {}
+        for k in range(1, CACHED_DIRECTIONS + 1):
+            ext = ca.external(self.name(k), str(self._lib))
+            xi, hi = ca.MX.sym("x", D, n), ca.MX.sym("h", C, n)
+            ox, oh = ca.MX.sym("out_x_next", ca.Sparsity(D, n)), ca.MX.sym("out_h_next", ca.Sparsity(C, n))
+            oa = ca.MX.sym("out_aux", self.aux_size)  # the forward's intermediates, read instead of recomputed
+            ax, ah = ca.MX.sym("adj_x_next", D, n * k), ca.MX.sym("adj_h_next", C, n * k)
+            aa = ca.MX.sym("adj_aux", ca.Sparsity(self.aux_size, k))  # aux is an internal output: no seed
+            fn = f"adj{k}_{name}"
+            cache[fn] = ca.Function(fn, [xi, hi, ox, oh, oa, ax, ah, aa], ext(xi, hi, oa, ax, ah),
+                                    ["x", "h", "out_x_next", "out_h_next", "out_aux", "adj_x_next", "adj_h_next",
+                                     "adj_aux"], ["adj_x", "adj_h"])
+        fwd = ca.external(self.name(), str(self._lib))
+        return ca.Function(name, [x, h], fwd(x, h), ["x", "h"], ["x_next", "h_next", "aux"],
+                           {"cache": cache, "max_num_dir": CACHED_DIRECTIONS, "enable_forward": False,
+                            "enable_fd": False})
+
+
 # -- the exported decoder ------------------------------------------------------------------------
 class CasadiGRU:
     """The decoder as CasADi Functions (``step``, ``rollout(T)``) plus (de)normalisation."""
@@ -417,6 +703,7 @@ class CasadiGRU:
         self.variant = variant
         self.step = self._make_step()
         self._rollouts: dict[tuple[int, str], ca.Function] = {}
+        self._fused: _FusedStep | None = None
 
     # sizes
     @property
@@ -474,6 +761,36 @@ class CasadiGRU:
         f = ca.Function(f"gru_rollout{steps}", [h0, x0, dl], [S], ["h0", "x0_n", "delta_n"], ["S_n"])
         self._rollouts[(steps, unroll)] = f
         return f
+
+    def first_order_rollout(self, steps: int) -> ca.Function:
+        """:meth:`rollout` with the fused C step (:class:`_FusedStep`): the same values and exact reverse
+        derivatives (up to 8 directions at once), nothing else. For the Functions a first-order solver calls
+        per iterate (values, Jacobians, gradients); second derivatives need :meth:`rollout`. The same as
+        :meth:`rollout` for the "mx" and "blas" variants (no compiled kernel).
+        """
+        if self.variant != "kernel" or self._maps is None:
+            return self.rollout(steps)
+        if steps < 1:
+            raise ValueError("steps must be >= 1")
+        key = (steps, "fused")
+        if key not in self._rollouts:
+            if self._fused is None:
+                try:
+                    self._fused = _FusedStep(self.weights, self._maps, self._tag)
+                except RuntimeError as err:  # the linear maps compiled, so this is unlikely
+                    warnings.warn(f"fused step unavailable ({err}); using the rollout", RuntimeWarning, stacklevel=2)
+                    self._rollouts[key] = self.rollout(steps)
+                    return self._rollouts[key]
+            D, LH = self.state_dim, self.weights.carry_size
+            h0, x0, dl = ca.MX.sym("h0", LH), ca.MX.sym("x0_n", D), ca.MX.sym("delta_n", D, steps)
+            x, h, cols = x0, h0, []
+            for k in range(steps):
+                xn, h, _ = self._fused.step(x, h)
+                x = xn + dl[:, k]
+                cols.append(x)
+            self._rollouts[key] = ca.Function(f"gru_rollout{steps}_fused", [h0, x0, dl], [ca.horzcat(*cols)],
+                                              ["h0", "x0_n", "delta_n"], ["S_n"])
+        return self._rollouts[key]
 
     # normalisation: s = (s_n + offset) * std + mean, column-wise for [D x T]
     def normalize(self, s: Num, offset_n: np.ndarray | None = None) -> Num:

@@ -179,14 +179,14 @@ class DeltaMetric:
         if self.is_identity:
             return z
         steps = z.shape[1]
-        return ca.mtimes(ca.DM(self.factor), z) * ca.repmat(ca.DM(self.scales(steps)).T, self.dim, 1)
+        return ca.mtimes(ca.sparsify(ca.DM(self.factor)), z) * ca.repmat(ca.DM(self.scales(steps)).T, self.dim, 1)
 
     def whiten_sym(self, delta: ca.MX) -> ca.MX:
         """z [D x T] from δ [D x T], symbolic."""
         if self.is_identity:
             return delta
         steps = delta.shape[1]
-        return ca.mtimes(ca.DM(np.linalg.inv(self.factor)), delta) * ca.repmat(
+        return ca.mtimes(ca.sparsify(ca.DM(np.linalg.inv(self.factor))), delta) * ca.repmat(
             ca.DM(1.0 / self.scales(steps)).T, self.dim, 1)
 
     # -- constructors ------------------------------------------------------------------------------

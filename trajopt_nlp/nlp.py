@@ -178,7 +178,8 @@ class GoalNLP:
     """
 
     def __init__(self, step: ca.Function, kin: SymbolicKinematics, mean: np.ndarray, std: np.ndarray,
-                 spec: ProblemSpec, rollout: ca.Function | None = None, metric: DeltaMetric | None = None) -> None:
+                 spec: ProblemSpec, rollout: ca.Function | None = None, metric: DeltaMetric | None = None,
+                 first_order_rollout: ca.Function | None = None) -> None:
         self.spec = spec
         self.step = step
         self.kin = kin
@@ -253,10 +254,12 @@ class GoalNLP:
             s_n = xs
             cost_delta = ca.sumsqr(metric.whiten_sym(delta))
             dyn_blocks.append(ca.vec(hs - h_next))
-        s_raw = (s_n + ca.repmat(offset, 1, self.T)) * ca.repmat(self.std, 1, self.T) + ca.repmat(self.mean, 1,
-                                                                                                    self.T)
-        s_t = s_raw[:, -1]
-        residual = self.hand(s_t)[0] - goal
+
+        def raw(s: ca.MX) -> ca.MX:
+            return (s + ca.repmat(offset, 1, self.T)) * ca.repmat(self.std, 1, self.T) + ca.repmat(self.mean, 1, self.T)
+
+        s_raw = raw(s_n)
+        residual = self.hand(s_raw[:, -1])[0] - goal
         clearance = ca.MX(0, self.T)
         if self.clearance_stage is not None:
             clearance = self.clearance_stage.map(self.T)(s_raw, prm.obstacles, prm.margin, prm.limits_lower,
@@ -314,6 +317,17 @@ class GoalNLP:
                                              [ca.jtimes(ca.vec(clearance), w, seeds, True)],
                                              ["w", "p", "seeds"], ["JT_seeds"])
         self._hess_lag: ca.Function | None = None
+        # the Functions a first-order solver evaluates per iterate may take a faster rollout with first derivatives
+        # only (export.CasadiGRU.first_order_rollout); the goal term alone, so that no function mixes two rollouts
+        self.first_order_rollout = None
+        residual_2nd = residual  # of rollout, which has every derivative
+        if first_order_rollout is not None and spec.formulation == "single" and self.clearance_stage is None:
+            self.first_order_rollout = first_order_rollout
+            # inlined: the reverse sweep then reads the forward values of this graph (a call node's reverse
+            # would re-run the rollout)
+            s_raw = raw(first_order_rollout.call([h0, x0, delta], True, False)[0])
+            residual = self.hand(s_raw[:, -1])[0] - goal
+            f = cost_delta + (lam * ca.sumsqr(residual) if spec.constraint == "penalty" else 0)
         self.f_grad = ca.Function("V_grad", [w, p], [f, ca.gradient(f, w)], ["w", "p"], ["V", "grad"])
         self.f = ca.Function("V", [w, p], [f], ["w", "p"], ["V"])
         self.residual_value = ca.Function("residual_value", [w, p], [residual], ["w", "p"], ["r"])
@@ -322,7 +336,7 @@ class GoalNLP:
         # second-order part of the goal term: Σ_i y_i ∇²r_i v (exact, forward over reverse), for Newton methods
         y, v = ca.MX.sym("y", 3), ca.MX.sym("v", w.numel())
         self.residual_hess_vec = ca.Function(
-            "residual_hess_vec", [w, p, y, v], [ca.jtimes(ca.gradient(ca.dot(y, residual), w), w, v)],
+            "residual_hess_vec", [w, p, y, v], [ca.jtimes(ca.gradient(ca.dot(y, residual_2nd), w), w, v)],
             ["w", "p", "y", "v"], ["Hv"])
         # the key joints at every step (canonical frame), for stopping rules on what the user sees
         self.key_frames = tuple(kin.default_frames())

@@ -232,7 +232,9 @@ class Predictor:
             _, sym = self.kinematics(skeleton)
             self._nlp[key] = GoalNLP(self.decoder.step, sym, self.model.mean.numpy(), self.model.std.numpy(), spec,
                                      rollout=self.decoder.rollout(spec.horizon) if spec.formulation == "single"
-                                     else None, metric=self.metric(spec.metric, spec.ramp))
+                                     else None, metric=self.metric(spec.metric, spec.ramp),
+                                     first_order_rollout=self.decoder.first_order_rollout(spec.horizon)
+                                     if spec.formulation == "single" else None)
         return self._nlp[key]
 
     def solver(self, skeleton: Skeleton, spec: ProblemSpec, name: str, tol: float, stop: str = "strict"):

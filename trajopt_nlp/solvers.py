@@ -449,7 +449,7 @@ class GaussNewton:
         res = _finish(nlp, self.name, w, p, term, it, t0, msg, evaluated=(states, r))
         res.extra["history"] = history
         res.extra["evaluations"] = evaluations  # of nlp.iterate: the cost, machine-independent
-        res.extra["forward_evaluations"] = forward_only  # of nlp.value (no Jacobian, about a fifth of the cost)
+        res.extra["forward_evaluations"] = forward_only  # of nlp.value (no Jacobian: a fraction of an iterate)
         return res
 
     def _update(self, ss: list, ys: list, s: np.ndarray, y: np.ndarray) -> None:
