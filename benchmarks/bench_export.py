@@ -39,8 +39,10 @@ from trajopt_nlp.model import GRUConfig, MotionGRU  # noqa: E402
 STATE_DIM = 62
 LAM = 10.0
 RESULTS = Path(__file__).resolve().parent / "results"
-# (label, variant, unroll); "kernel/mapaccum" shows what the inline unrolling buys
-CASES = [(v, v, None) for v in VARIANTS] + [("kernel/mapaccum", "kernel", "mapaccum")]
+# (label, variant, unroll); "kernel/mapaccum" shows what the inline unrolling buys; "kernel/fused" is the first-order
+# rollout of the per-iterate Functions (the fused C step, inlined into the caller's graph; no Hessian-vector product)
+CASES = [(v, v, None) for v in VARIANTS] + [("kernel/mapaccum", "kernel", "mapaccum"),
+                                            ("kernel/fused (first order)", "kernel", "fused")]
 
 
 def median_ms(fn: Callable[[], object], repeats: int, budget_s: float) -> float:
@@ -111,25 +113,29 @@ def bench_casadi(model: MotionGRU, variant: str, unroll: str | None, h0, x0, A, 
     D = model.cfg.state_dim
     t0 = time.perf_counter()
     g = export_decoder(model, variant)
-    roll = g.rollout(T, unroll)
     De, Vd = ca.MX.sym("delta", D, T), ca.MX.sym("v", D, T)
-    S = roll(h0, x0, De)
+    first_order = unroll == "fused"
+    if first_order:
+        S = g.first_order_rollout(T).call([ca.DM(h0), ca.DM(x0), De], True, False)[0]
+    else:
+        S = g.rollout(T, unroll)(h0, x0, De)
     goal = ca.mtimes(ca.DM(A), S[:, -1])
     V = ca.sumsqr(De) + LAM * ca.sumsqr(goal - ca.DM(p))
     G = ca.gradient(V, De)
     fV = ca.Function("V", [De], [V])
     fVG = ca.Function("VG", [De], [V, G])
     fJ = ca.Function("J", [De], [ca.jacobian(goal, ca.vec(De))])
-    fHv = ca.Function("Hv", [De, Vd], [ca.jtimes(G, De, Vd)])
+    fHv = None if first_order else ca.Function("Hv", [De, Vd], [ca.jtimes(G, De, Vd)])
     for f, args in ((fV, (delta,)), (fVG, (delta,)), (fJ, (delta,)), (fHv, (delta, vdir))):
-        f(*args)  # includes jit compilation of derivatives
+        if f is not None:
+            f(*args)  # includes jit compilation of derivatives
     build_s = time.perf_counter() - t0
     val, grad = fVG(delta)
     return {"variant": g.variant, "build_s": build_s,
             "V_ms": median_ms(lambda: fV(delta), repeats, budget),
             "VG_ms": median_ms(lambda: fVG(delta), repeats, budget),
             "J_ms": median_ms(lambda: fJ(delta), repeats, budget),
-            "Hv_ms": median_ms(lambda: fHv(delta, vdir), repeats, budget),
+            "Hv_ms": None if fHv is None else median_ms(lambda: fHv(delta, vdir), repeats, budget),
             "V": float(val), "grad": np.array(grad)}
 
 
@@ -155,10 +161,10 @@ def run(hidden: list[int], steps: int, layers: int, repeats: int, budget: float,
                    "flops_fwd": flops, **{k: r[k] for k in ("V_ms", "VG_ms", "J_ms", "Hv_ms")},
                    "rel_err_V": err_v, "rel_err_grad": err_g}
             for k in ("VG_ms", "J_ms", "Hv_ms"):
-                row[f"{k[:-3]}_vs_torch"] = r[k] / ref[k]
+                row[f"{k[:-3]}_vs_torch"] = None if r[k] is None else r[k] / ref[k]
             rows.append(row)
             print(f"H={H} {label}: build {r['build_s']:.2f} s, V {r['V_ms']:.2f} ms, V+grad {r['VG_ms']:.2f} ms "
-                  f"({row['VG_vs_torch']:.2f}x torch), J {r['J_ms']:.2f} ms, Hv {r['Hv_ms']:.2f} ms, "
+                  f"({row['VG_vs_torch']:.2f}x torch), J {r['J_ms']:.2f} ms, Hv {r['Hv_ms'] or float('nan'):.2f} ms, "
                   f"err {err_g:.1e}", flush=True)
     return {"config": {"state_dim": STATE_DIM, "steps": steps, "num_layers": layers, "lambda": LAM,
                        "repeats": repeats, "budget_s_per_measure": budget, "dtype": "float64", "threads": 1},
@@ -187,12 +193,13 @@ def markdown(res: dict) -> str:
              "| Hv / torch | GFLOP/s (V) | ∇V err |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     def ratio(r: dict, k: str) -> str:
-        return f"{r[k]:.2f}" if k in r else "1"
+        return ("n/a" if r[k] is None else f"{r[k]:.2f}") if k in r else "1"
 
     for r in res["rows"]:
         err = f"{r['rel_err_grad']:.0e}" if "rel_err_grad" in r else "ref"
         lines.append(f"| {r['hidden']} | {r['label']} | {r['flops_fwd'] / 1e6:.1f} | {r['build_s']:.2f} | "
-                     f"{r['V_ms']:.2f} | {r['VG_ms']:.2f} | {r['J_ms']:.2f} | {r['Hv_ms']:.2f} | "
+                     f"{r['V_ms']:.2f} | {r['VG_ms']:.2f} | {r['J_ms']:.2f} | "
+                     f"{'n/a' if r['Hv_ms'] is None else format(r['Hv_ms'], '.2f')} | "
                      f"{ratio(r, 'VG_vs_torch')} | {ratio(r, 'J_vs_torch')} | {ratio(r, 'Hv_vs_torch')} | "
                      f"{r['flops_fwd'] / (r['V_ms'] * 1e6):.2f} | {err} |")
     return "\n".join(lines) + "\n"

@@ -191,6 +191,33 @@ def test_symbolic_fk_matches_pinocchio(name, models, mm_clip):
 
 
 @pytest.mark.parametrize("name", MODELS)
+def test_compiled_fk_matches_pinocchio_and_the_symbolic_reverse_sweeps(name, models, mm_clip, tmp_path, monkeypatch):
+    """The generated-C kinematics of the per-iterate Functions: positions against Pinocchio, reverse sweeps for
+    1-3 directions against CasADi's on the SX graph; without a compiler, the SX Function itself."""
+    monkeypatch.setenv("TRAJOPT_NLP_CACHE", str(tmp_path))
+    km, sym = models[name]
+    frames = km.key_frames()
+    fk, hand = sym.fk_function(frames), sym.frame_function(frames[0])
+    fast_fk, fast_hand = sym.compiled(fk), sym.compiled(hand, reverse=3)
+    assert fast_fk.class_name() == "External" and sym.compiled(fk) is fast_fk
+    rng = np.random.default_rng(4)
+    s_mx = ca.MX.sym("s", km.dim)
+    for s in _states(name, km, mm_clip, n_random=3):
+        np.testing.assert_allclose(np.asarray(fast_fk(s)).T, km.frame_positions(s, frames), atol=FK_TOL)
+        for k in (1, 3):
+            seeds = ca.DM(rng.standard_normal((3, k)))
+            got, want = (np.asarray(ca.Function("a", [s_mx], [ca.jtimes(f(s_mx)[0], s_mx, seeds, True)])(s))
+                         for f in (fast_hand, hand))
+            np.testing.assert_allclose(got, want, atol=1e-12 * max(1.0, np.abs(want).max()))
+    from trajopt_nlp.native import CBuild
+
+    monkeypatch.setattr(CBuild, "compiler", staticmethod(lambda: None))
+    fresh = SymbolicKinematics(km)
+    with pytest.warns(RuntimeWarning, match="compiled kinematics unavailable"):
+        assert fresh.compiled(fresh.fk_function(frames)) is fresh.fk_function(frames)
+
+
+@pytest.mark.parametrize("name", MODELS)
 def test_symbolic_rotation_matches_pinocchio(name, models, mm_clip):
     km, sym = models[name]
     for s in _states(name, km, mm_clip, n_random=3):

@@ -518,3 +518,21 @@ def test_predict_batch_equals_one_at_a_time(pred: Predictor, unconditioned, monk
             np.testing.assert_allclose(b.key_joints[k], one.key_joints[k], atol=1e-3)
     with pytest.raises(ValueError, match="goals must be"):
         pred.predict_batch(obs, goals[:-1], horizon_s=HORIZON_S)
+
+
+def test_predict_batch_with_the_kernel_solves_each_window_by_the_default(ckpt_path) -> None:
+    """With the compiled kernel (the default export) a batch is the batched encoder and decoder, then each
+    window by the default solver: the predictions of one call at a time, to rounding, and max_iter applies."""
+    fast = Predictor.load(ckpt_path)
+    assert fast.decoder.variant == "kernel"
+    obs = np.stack([window(s) for s in (START, START + 4, START + 8)])
+    goals = np.stack([fast.predict(o, horizon_s=HORIZON_S).key_joints["right_wrist"][-1] + SHIFT_W for o in obs])
+    batch = fast.predict_batch(obs, goals, horizon_s=HORIZON_S)
+    for o, g, b in zip(obs, goals, batch, strict=True):
+        one = fast.predict(o, goal=g, horizon_s=HORIZON_S)
+        assert b.status == one.status == "solved" and b.solver == one.solver == DEFAULT_SOLVER
+        assert b.iterations == one.iterations
+        np.testing.assert_allclose(b.states, one.states, atol=1e-9)
+    capped = fast.predict_batch(obs, goals, horizon_s=HORIZON_S, max_iter=1)
+    assert all(b.iterations <= 1 and b.status in ("max_iter", "goal_not_reached") for b in capped), \
+        [(b.iterations, b.status) for b in capped]

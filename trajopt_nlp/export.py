@@ -30,6 +30,15 @@ constant linear map; they differ only in how the dense mat-vecs and their deriva
   compiled once per model with gcc ``-O3 -march=native`` (cached on disk by content hash), loaded
   with ``ca.external``. Falls back to ``"blas"`` with a warning when no C compiler works.
 
+With "kernel", :meth:`CasadiGRU.first_order_rollout` also builds the *fused* step: the whole step
+(products, gates, output) as one C function, and its adjoint for 1..8 directions as another, which
+reads the gates the forward kept (its third output) and multiplies several seeds by a
+register-blocked kernel; tanh is a branch-free polynomial (within 4e-16 of libm's) so the gate loops
+vectorise. It has first derivatives only (reverse mode), so it serves the Functions a first-order
+solver evaluates per iterate (:class:`~trajopt_nlp.nlp.GoalNLP` inlines it there, so the reverse
+sweep reads the graph's own forward values); everything that needs second derivatives uses
+:meth:`CasadiGRU.rollout`. Its timing is the "kernel/fused" row of benchmarks/results/export.md.
+
 Measured (``python -m benchmarks.bench_export``, D=62, T=24, 1 layer, float64, one thread, medians
 on this noisy 2-core machine, where ratios move by up to 2x between runs; full table in
 benchmarks/results/export.md). V+∇V in ms, torch autograd in the same run in brackets:
@@ -66,11 +75,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import os
-import platform
-import shutil
-import subprocess
-import tempfile
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -82,11 +86,11 @@ import numpy as np
 import torch
 
 from trajopt_nlp.model import MotionGRU
+from trajopt_nlp.native import CBuild as _C
 
 VARIANTS = ("mx", "blas", "kernel")
 DEFAULT_VARIANT = "kernel"
 CACHED_DIRECTIONS = 8  # forward/reverse direction counts 1..8 get dedicated (mat-mat) derivatives
-KERNEL_FLAGS = ("-O3", "-march=native")
 
 Num = np.ndarray | ca.DM | ca.MX | ca.SX
 
@@ -190,64 +194,6 @@ def _gru_step_expr(w: GRUWeights, x: ca.MX | ca.SX, h: ca.MX | ca.SX,
 
 
 # -- linear maps with exact, cheap derivatives ------------------------------------------------
-class _C:
-    """Find a working C compiler and build shared libraries, cached on disk by content hash."""
-
-    @staticmethod
-    def compiler() -> str | None:
-        for cand in (os.environ.get("CC"), "gcc", "cc", "clang"):
-            if cand and shutil.which(cand):
-                return cand
-        return None
-
-    @staticmethod
-    def cache_dir() -> Path:
-        root = os.environ.get("TRAJOPT_NLP_CACHE") or os.path.join(
-            os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "trajopt_nlp")
-        path = Path(root) / "kernels"
-        try:
-            path.mkdir(parents=True, exist_ok=True)
-            return path
-        except OSError:
-            path = Path(tempfile.gettempdir()) / "trajopt_nlp_kernels"
-            path.mkdir(parents=True, exist_ok=True)
-            return path
-
-    @classmethod
-    def build(cls, source: str, blobs: dict[str, bytes] | None = None,
-              flags: tuple[str, ...] = KERNEL_FLAGS) -> Path:
-        """Compile ``source`` (``@DIR@`` = a folder holding ``blobs``) to a shared library, cached."""
-        cc = cls.compiler()
-        if cc is None:
-            raise RuntimeError("no C compiler found (set $CC)")
-        blobs = blobs or {}
-        h = hashlib.sha256("\0".join((source, cc, *flags, platform.node(), platform.machine(),
-                                       ca.__version__)).encode())
-        for name in sorted(blobs):
-            h.update(name.encode())
-            h.update(blobs[name])
-        lib = cls.cache_dir() / f"gru_{h.hexdigest()[:24]}.so"
-        if lib.is_file():
-            return lib
-        with tempfile.TemporaryDirectory() as tmp:
-            for name, data in blobs.items():
-                (Path(tmp) / name).write_bytes(data)
-            src = Path(tmp) / "k.c"
-            src.write_text(source.replace("@DIR@", tmp))
-            out = Path(tmp) / "k.so"
-            cmd = [cc, *flags, "-fPIC", "-shared", str(src), "-o", str(out)]
-            res = subprocess.run(cmd, capture_output=True, text=True)
-            if res.returncode != 0 and "-march=native" in flags:  # e.g. a compiler without it
-                cmd = [c for c in cmd if c != "-march=native"]
-                res = subprocess.run(cmd, capture_output=True, text=True)
-            if res.returncode != 0:
-                raise RuntimeError(f"C compilation failed: {' '.join(cmd)}\n{res.stderr[-2000:]}")
-            part = lib.with_suffix(f".{os.getpid()}.tmp")
-            shutil.copyfile(out, part)
-            os.replace(part, lib)  # atomic: concurrent builders never see half a file
-        return lib
-
-
 _C_HEADER = r"""
 #define casadi_int long long int
 #define EXPORT __attribute__((visibility("default")))
@@ -468,7 +414,32 @@ static void gemm_any(const double* W, casadi_int m, casadi_int n, const double* 
                      casadi_int w, double* Y, casadi_int ldy, int acc) {
   if (w >= 3) gemm_mk(W, m, n, X, ldx, w, Y, ldy, acc); else gemm_ld(W, m, n, X, ldx, w, Y, ldy, acc);
 }
-static double sig(double a) { return 0.5 * (1 + tanh(0.5 * a)); }
+/* exp(x) for |x| <= 80: x = n ln2 + r (Cody-Waite), exp(r) by its Taylor polynomial to degree 13 (|r| <= ln2/2,
+   truncation < 5e-18), times 2^n by adding n to the exponent bits; branch-free, so the gate loops vectorize
+   (libm's tanh is a scalar call, ~9 ns here, about a quarter of a step's forward time) */
+static inline double fexp(double x) {
+  const double shift = 0x1.8p52;
+  double t = x * 0x1.71547652b82fep0 + shift, n = t - shift;
+  double r = (x - n * 0x1.62e42fefa3800p-1) - n * 0x1.ef35793c76730p-45, p = 1.0 / 6227020800.0, y;
+  long long tb, pb;
+  p = p * r + 1.0 / 479001600.0; p = p * r + 1.0 / 39916800.0; p = p * r + 1.0 / 3628800.0;
+  p = p * r + 1.0 / 362880.0; p = p * r + 1.0 / 40320.0; p = p * r + 1.0 / 5040.0; p = p * r + 1.0 / 720.0;
+  p = p * r + 1.0 / 120.0; p = p * r + 1.0 / 24.0; p = p * r + 1.0 / 6.0; p = p * r + 0.5; p = p * r + 1.0;
+  p = p * r + 1.0;
+  __builtin_memcpy(&tb, &t, 8); __builtin_memcpy(&pb, &p, 8);
+  pb += (long long)((unsigned long long)tb << 52);
+  __builtin_memcpy(&y, &pb, 8);
+  return y;
+}
+/* tanh(a) = 1 - 2 / (exp(2a) + 1): within 4e-16 of libm's for every a (tested), ±1 beyond |a| = 20, NaN kept */
+static inline double ftanh(double a) {
+  double x = 2 * a, y;
+  x = x > 40 ? 40 : x;
+  x = x < -40 ? -40 : x;
+  y = 1 - 2 / (fexp(x) + 1);
+  return a == a ? y : a;
+}
+static inline double sig(double a) { return 0.5 * (1 + ftanh(0.5 * a)); }
 
 /* the forward's intermediates (aux), per ncol columns */
 #define FUSED_AUX(NCOL) (FL * 8 * FH * (NCOL) + FD * (NCOL))
@@ -490,7 +461,7 @@ static void fused_forward(const double* x, const double* h, casadi_int ncol, dou
       for (i = 0; i < 3 * FH; ++i) { g[i] += bi[i]; gh[i] += bh[i]; }
       for (i = 0; i < FH; ++i) {
         double r = sig(g[i] + gh[i]), z = sig(g[FH + i] + gh[FH + i]);
-        double n = tanh(g[2 * FH + i] + r * gh[2 * FH + i]);
+        double n = ftanh(g[2 * FH + i] + r * gh[2 * FH + i]);
         g[i] = r; g[FH + i] = z; g[2 * FH + i] = n;
         hnew[i] = (1 - z) * n + z * hp[i];
       }
@@ -703,7 +674,7 @@ class CasadiGRU:
         self.variant = variant
         self.step = self._make_step()
         self._rollouts: dict[tuple[int, str], ca.Function] = {}
-        self._fused: _FusedStep | None = None
+        self._fused: dict[int, _FusedStep | None] = {}
 
     # sizes
     @property
@@ -762,30 +733,41 @@ class CasadiGRU:
         self._rollouts[(steps, unroll)] = f
         return f
 
+    def _fused_step(self, width: int) -> _FusedStep | None:
+        """The fused step of ``width`` columns (cached), or None without the compiled kernel."""
+        if self.variant != "kernel" or self._maps is None:
+            return None
+        if width not in self._fused:
+            try:
+                self._fused[width] = _FusedStep(self.weights, self._maps, self._tag, width)
+            except RuntimeError as err:  # the linear maps compiled, so this is unlikely
+                warnings.warn(f"fused step unavailable ({err}); using the rollout", RuntimeWarning, stacklevel=3)
+                self._fused[width] = None
+        return self._fused[width]
+
+    @property
+    def fused(self) -> bool:
+        """Whether :meth:`first_order_rollout` has the fused C step (the "kernel" variant with a compiler)."""
+        return self._fused_step(1) is not None
+
     def first_order_rollout(self, steps: int) -> ca.Function:
         """:meth:`rollout` with the fused C step (:class:`_FusedStep`): the same values and exact reverse
         derivatives (up to 8 directions at once), nothing else. For the Functions a first-order solver calls
         per iterate (values, Jacobians, gradients); second derivatives need :meth:`rollout`. The same as
         :meth:`rollout` for the "mx" and "blas" variants (no compiled kernel).
         """
-        if self.variant != "kernel" or self._maps is None:
-            return self.rollout(steps)
         if steps < 1:
             raise ValueError("steps must be >= 1")
+        fused = self._fused_step(1)
+        if fused is None:
+            return self.rollout(steps)
         key = (steps, "fused")
         if key not in self._rollouts:
-            if self._fused is None:
-                try:
-                    self._fused = _FusedStep(self.weights, self._maps, self._tag)
-                except RuntimeError as err:  # the linear maps compiled, so this is unlikely
-                    warnings.warn(f"fused step unavailable ({err}); using the rollout", RuntimeWarning, stacklevel=2)
-                    self._rollouts[key] = self.rollout(steps)
-                    return self._rollouts[key]
             D, LH = self.state_dim, self.weights.carry_size
             h0, x0, dl = ca.MX.sym("h0", LH), ca.MX.sym("x0_n", D), ca.MX.sym("delta_n", D, steps)
             x, h, cols = x0, h0, []
             for k in range(steps):
-                xn, h, _ = self._fused.step(x, h)
+                xn, h, _ = fused.step(x, h)
                 x = xn + dl[:, k]
                 cols.append(x)
             self._rollouts[key] = ca.Function(f"gru_rollout{steps}_fused", [h0, x0, dl], [ca.horzcat(*cols)],

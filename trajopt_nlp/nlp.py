@@ -115,16 +115,22 @@ class GoalParameters:
                 "limits_upper": n_limits}
 
     @classmethod
+    def rows(cls, nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0, n_limits: int = 0) -> dict[str, slice]:
+        """Where each block sits in the packed vector (the rows of a matrix of such vectors, one per column)."""
+        out, start = {}, 0
+        for name, n in cls.sizes(nh, d, n_obstacles, n_clearances, n_limits).items():
+            out[name] = slice(start, start + n)
+            start += n
+        return out
+
+    @classmethod
     def from_vector(cls, p, nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0,
                     n_limits: int = 0) -> GoalParameters:
         """Split a packed vector (numpy or CasADi) into its named blocks."""
-        sizes = cls.sizes(nh, d, n_obstacles, n_clearances, n_limits)
-        if p.shape[0] != sum(sizes.values()):
-            raise ValueError(f"parameter vector has {p.shape[0]} entries, expected {sum(sizes.values())}")
-        out, start = {}, 0
-        for name, n in sizes.items():
-            out[name] = p[start] if name in cls.SCALARS else p[start:start + n]
-            start += n
+        rows = cls.rows(nh, d, n_obstacles, n_clearances, n_limits)
+        if p.shape[0] != rows[cls.FIELDS[-1]].stop:
+            raise ValueError(f"parameter vector has {p.shape[0]} entries, expected {rows[cls.FIELDS[-1]].stop}")
+        out = {name: p[sl.start] if name in cls.SCALARS else p[sl] for name, sl in rows.items()}
         if isinstance(p, np.ndarray):
             for name in cls.SCALARS:
                 out[name] = float(out[name])
@@ -326,7 +332,7 @@ class GoalNLP:
             # inlined: the reverse sweep then reads the forward values of this graph (a call node's reverse
             # would re-run the rollout)
             s_raw = raw(first_order_rollout.call([h0, x0, delta], True, False)[0])
-            residual = self.hand(s_raw[:, -1])[0] - goal
+            residual = kin.compiled(self.hand, reverse=3)(s_raw[:, -1])[0] - goal  # reverse: J's 3 rows at once
             f = cost_delta + (lam * ca.sumsqr(residual) if spec.constraint == "penalty" else 0)
         self.f_grad = ca.Function("V_grad", [w, p], [f, ca.gradient(f, w)], ["w", "p"], ["V", "grad"])
         self.f = ca.Function("V", [w, p], [f], ["w", "p"], ["V"])
@@ -340,7 +346,10 @@ class GoalNLP:
             ["w", "p", "y", "v"], ["Hv"])
         # the key joints at every step (canonical frame), for stopping rules on what the user sees
         self.key_frames = tuple(kin.default_frames())
-        key_points = ca.reshape(kin.fk_function(self.key_frames).map(self.T)(s_raw), 3, -1)
+        fk_keys = kin.fk_function(self.key_frames)
+        if self.first_order_rollout is not None:
+            fk_keys = kin.compiled(fk_keys)
+        key_points = ca.reshape(fk_keys.map(self.T)(s_raw), 3, -1)
         # one call per Gauss-Newton iterate (single shooting): residual, its Jacobian, the key joints and
         # the states
         self.iterate = ca.Function("iterate", [w, p], [residual, ca.jacobian(residual, w), key_points, s_raw],

@@ -22,7 +22,7 @@ from trajopt_nlp.data import Motion, Skeleton
 from trajopt_nlp.export import decoder_carry, export_decoder
 from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics, kinematic_model
 from trajopt_nlp.metric import DeltaMetric
-from trajopt_nlp.nlp import GoalNLP, GoalParameters, ProblemSpec
+from trajopt_nlp.nlp import BufferedFunction, GoalNLP, GoalParameters, ProblemSpec
 from trajopt_nlp.solvers import (
     ANDERSON_MEMORY,
     CLEARANCE_TOL,
@@ -53,9 +53,9 @@ DEFAULT_SOLVER = "gauss-newton-anderson"
 DEFAULT_OBSTACLE_SOLVER = "newton"
 HARD_INEQUALITY_SOLVERS = ("ipopt", "fatrop", "ipopt-lbfgs", "sqpmethod")
 DEFAULT_STOP = "practical"
-#: predict_batch hands the windows still iterating to the single-window solver below this many: a torch
-#: evaluation of n windows costs about 16 + 0.8 n ms (measured: 17 ms for 1, 29 for 16, 68 for 64), one
-#: CasADi iterate 2 ms, so below ~16 windows one at a time is cheaper
+#: predict_batch's torch solver (no compiled kernel) hands the windows still iterating to the single-window solver
+#: below this many: a torch evaluation of n windows costs about 16 + 0.8 n ms (measured: 17 ms for 1, 29 for 16,
+#: 68 for 64), one CasADi iterate 2 ms, so below ~16 windows one at a time is cheaper
 BATCH_MIN_ACTIVE = 16
 #: predict_batch's batched Gauss-Newton accelerates each window like the default solver does
 BATCH_ANDERSON = ANDERSON_MEMORY if DEFAULT_SOLVER == "gauss-newton-anderson" else 0
@@ -188,6 +188,7 @@ class Predictor:
         self._adopted: dict[int, tuple[Skeleton, Skeleton]] = {}  # id(skeleton) -> (it, it with the model's map)
         self._arms: dict[tuple, tuple[Skeleton, float | None]] = {}  # (id(skeleton), hand) -> (it, arm length)
         self._checked: dict[int, Skeleton] = {}  # id(skeleton) -> it, once it passed check_skeleton
+        self._gru: dict[int, BufferedFunction] = {}  # steps -> the decoder's rollout, numeric
 
     @classmethod
     def load(cls, path: str | Path | None = None, **kw) -> Predictor:
@@ -519,10 +520,12 @@ class Predictor:
         """Goal-conditioned predictions of B windows (or of one window for B goals) in one call.
 
         ``observed``: B windows ([B, t, D] states on ``skeleton``, or a list of states / Motions of one
-        skeleton); ``goals`` [B, 3] (world frame). The encoder, the unconditioned decoder and the
-        solver (Gauss–Newton in torch, :meth:`TorchGaussNewton.solve_batch`) run on the whole batch,
-        so the GRU's products are matrix–matrix ones; each window keeps its own iterations and
-        stopping test, and gets the same statuses and checks as :meth:`predict`. Penalty problem only.
+        skeleton); ``goals`` [B, 3] (world frame). The encoder and the unconditioned decoder run on the
+        whole batch (matrix–matrix products). The solves: with the compiled kernel, each window by the
+        default solver (measured faster than a batched iteration, see the comment below); without it, the
+        default solver's algorithm on the whole batch in torch (:meth:`TorchGaussNewton.solve_batch`).
+        Each window keeps its own iterations and stopping test, and gets the same statuses and checks as
+        :meth:`predict`. Penalty problem only.
         """
         from trajopt_nlp.torch_baseline import TorchGaussNewton
 
@@ -539,18 +542,26 @@ class Predictor:
         spec = ProblemSpec(wins[0].steps, frame, "single", "penalty", metric or self.default_metric,
                            DEFAULT_RAMP if ramp is None else float(ramp))
         key = ("batch", id(wins[0].skeleton), spec, tol, stop, max_iter)
+        nlp = self.problem(wins[0].skeleton, spec)
+        # with the compiled kernel, each window by the default solver: its iterate is cheap (the fused step), and a
+        # batched CasADi evaluation of 4-8 windows, measured, saved a quarter of an iterate but no solve time (it
+        # has no last-step trial); without it, the default solver's algorithm batched in torch (matrix-matrix)
+        sequential = self.decoder.fused
         if key not in self._solvers:
-            # the default solver's algorithm, batched (Anderson-accelerated like it)
-            self._solvers[key] = TorchGaussNewton(self.model, wins[0].skeleton, frame, spec.horizon, tol, max_iter,
-                                                  self.metric(spec.metric, spec.ramp), stop, BATCH_ANDERSON)
+            self._solvers[key] = (make_solver(nlp, DEFAULT_SOLVER, tol, stop=stop, max_iter=max_iter) if sequential
+                                  else TorchGaussNewton(self.model, wins[0].skeleton, frame, spec.horizon, tol,
+                                                        max_iter, self.metric(spec.metric, spec.ramp), stop,
+                                                        BATCH_ANDERSON))
         plaus = [self._plausible_goal(w, g, frame, horizon_s) for w, (g, _) in zip(wins, checked, strict=True)]
         goals_c = np.stack([w.base.point_to_canonical(t) for w, (t, _) in zip(wins, plaus, strict=True)])
         params = np.stack([GoalParameters(w.h0, w.x0, w.offset, g, lam).vector()
                            for w, g in zip(wins, goals_c, strict=True)])
-        results = self._solvers[key].solve_batch(params, None, BATCH_MIN_ACTIVE)
-        # the last few windows are cheaper one at a time: finish them with the single-window solver
+        if sequential:
+            results = [self._solvers[key].solve(q) for q in params]
+        else:
+            results = self._solvers[key].solve_batch(params, None, BATCH_MIN_ACTIVE)
+        # torch: the last few windows are cheaper one at a time: finish them with the single-window solver
         finish = self.solver(wins[0].skeleton, spec, DEFAULT_SOLVER, tol, stop)
-        nlp = self.problem(wins[0].skeleton, spec)
         for i, r in enumerate(results):
             if r.termination is Termination.UNFINISHED:
                 w = wins[i]
@@ -585,10 +596,15 @@ class Predictor:
         with torch.no_grad():
             h, x0_t, off_t, xp_t = self.model.prepare(torch.as_tensor(canon))
             h0 = decoder_carry(self.model, h, xp_t).numpy()
-            gru_c = self.model.denormalize(self.model.decode(h, x0_t, steps, None, xp_t) + off_t[:, None]).numpy()
+        # the GRU's own prediction (δ = 0) by the exported decoder: a fraction of torch's per-step cost for one window
+        if steps not in self._gru:
+            self._gru[steps] = BufferedFunction(self.decoder.first_order_rollout(steps))
+        zero = np.zeros((self.model.cfg.state_dim, steps))
         out = []
         for i, ((st, sk), base) in enumerate(zip(checked, bases, strict=True)):
-            gru_w = base.to_world(np.concatenate([canon[i, -1:], gru_c[i]]))[1:]
+            (s_n,) = self._gru[steps](h0[i], x0_t[i].numpy(), zero)
+            gru_c = self.decoder.denormalize(s_n, off_t[i].numpy()).T
+            gru_w = base.to_world(np.concatenate([canon[i, -1:], gru_c]))[1:]
             out.append(_Window(st, sk, steps, base, canon[i], h0[i], x0_t[i].numpy(), off_t[i].numpy(), gru_w,
                                self.key_joint_positions(sk, gru_w), {"warnings": warns} if warns else {}))
         return out

@@ -32,8 +32,9 @@ from __future__ import annotations
 
 import enum
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import casadi as ca
 import numpy as np
@@ -226,13 +227,12 @@ class AndersonMemory:
         self._df.clear()
 
 
-# The acceptance tests of the Gauss-Newton solvers, on floats or (batched) torch tensors alike. A change of V
+# The acceptance tests of the Gauss-Newton solvers, on floats or (batched) numpy arrays alike. A change of V
 # below its rounding error (V_ROUNDING relative) counts as no change: near the optimum the predicted decrease
 # g·Δ drops below it, and the Armijo test alone would refuse the (contracting) full step.
 def rounding_noise(v0):
-    """The rounding level of V at ``v0``."""
-    a = abs(v0)
-    return V_ROUNDING * (max(a, 1.0) if isinstance(a, float) else a.clamp(min=1.0))
+    """The rounding level of V at ``v0`` (a float or an array of them)."""
+    return V_ROUNDING * np.maximum(np.abs(v0), 1.0)
 
 
 def armijo_accepts(v, v0, alpha, slope):
@@ -251,10 +251,122 @@ def full_step(alpha, accelerated, length, step_length):
     """Whether an accepted trial may end the practical stop: a full step only (a backtracked step moves little
     far from the optimum too: a batch window once stopped 23 mm from it after a halved step), and an
     extrapolation only if it is at least as long as the Gauss-Newton step (with memory 1 after a full step
-    it is that step scaled by 1 − γ). ``accelerated``: a bool, or a bool tensor with the other arguments."""
+    it is that step scaled by 1 − γ). ``accelerated``: a bool, or a bool array with the other arguments."""
     if isinstance(accelerated, bool):
         return alpha == 1.0 and (not accelerated or length >= step_length)
     return (alpha == 1.0) & (~accelerated | (length >= step_length))
+
+class BatchEvaluation(NamedTuple):
+    """One batched evaluation of some windows: residuals [b, 3], Jacobians [b, 3, n], states [b, T, D], and
+    the key joints [b, ..., 3] where the evaluation has them anyway (else they are computed when needed)."""
+
+    r: np.ndarray
+    jac: np.ndarray
+    states: np.ndarray
+    key_points: np.ndarray | None = None
+
+
+def solve_batch_gauss_newton(evaluate: Callable[[np.ndarray, np.ndarray], BatchEvaluation],
+                             key_points: Callable[[np.ndarray], np.ndarray], z0: np.ndarray, lam: float,
+                             tol: float, max_iter: int, stop: str, anderson: int = 0,
+                             min_active: int = 0) -> tuple[np.ndarray, BatchEvaluation, np.ndarray, list, list]:
+    """The Gauss–Newton iteration of :class:`GaussNewton` on B windows at once, whatever evaluates them.
+
+    ``evaluate(z, idx)``: the windows ``idx`` at their variables ``z`` [len(idx), n]; ``key_points(states)``
+    [b, T, D] -> [b, ..., 3] (the key joints' positions, last axis x, y, z). Each round evaluates every
+    window still iterating once (their trial points):
+    a window whose trial fails Armijo keeps its iterate and halves its step for the next round (the same
+    accepted iterates as backtracking inside each iteration, but the trials of all windows share one
+    evaluation), each window has its own Anderson memory (the extrapolated point kept if it lowers V, else
+    the memory is cleared and the next trial is Gauss–Newton's), its own stopping test and iteration count;
+    a finished window is frozen while the others go on. With ``stop="strict"`` the iterates are those of
+    :class:`GaussNewton`; with ``"practical"`` the last step is not tried by a forward sweep first (every
+    round is one batched evaluation), so the predictions agree to the practical tolerance, not to rounding.
+    With ``min_active`` > 0 the rounds end once fewer windows than that still iterate; those come back
+    :attr:`Termination.UNFINISHED` with their last iterate. Returns (z, evaluation at z, iterations,
+    terminations, messages), one entry per window.
+    """
+    z = np.array(z0, dtype=float)
+    b = z.shape[0]
+    ev = evaluate(z, np.arange(b))
+    r, jac, states = ev.r.copy(), ev.jac.copy(), ev.states.copy()
+    kp = key_points(states) if ev.key_points is None else ev.key_points.copy()
+    kp_now = kp.copy() if ev.key_points is not None else None  # of the current iterates, where evaluated with them
+    done = np.zeros(b, dtype=bool)
+    iters = np.zeros(b, dtype=int)
+    msgs = ["max_iter reached"] * b
+    terms = [Termination.MAX_ITER] * b
+    eye = np.eye(3)
+    alpha = np.ones(b)
+    memories = [AndersonMemory(anderson) for _ in range(b)] if anderson else None
+    fresh = np.ones(b, dtype=bool)  # whether a window's iterate is new since it last proposed an extrapolation
+    while True:
+        g = z + lam * np.einsum("bin,bi->bn", jac, r)
+        strict = 2.0 * np.abs(g).max(axis=1) <= tol
+        for i in np.flatnonzero(strict & ~done):
+            msgs[i], terms[i] = "converged", Termination.CONVERGED
+        done |= strict | (iters >= max_iter)
+        if done.all():
+            break
+        idx = np.flatnonzero(~done)
+        jd, gd = jac[idx], g[idx]
+        small = eye / lam + jd @ jd.transpose(0, 2, 1)
+        jg = np.einsum("bin,bn->bi", jd, gd)
+        step = -(gd - np.einsum("bin,bi->bn", jd, np.linalg.solve(small, jg[..., None])[..., 0]))
+        slope = (gd * step).sum(1)
+        v0 = (z[idx] ** 2).sum(1) + lam * (r[idx] ** 2).sum(1)
+        z_try = z[idx] + alpha[idx, None] * step
+        accel = np.zeros(len(idx), dtype=bool)
+        if memories is not None:
+            for j, i in enumerate(idx):
+                if fresh[i]:  # a new iterate (a backtracking window keeps its Gauss-Newton trial)
+                    fresh[i] = False
+                    w_aa = memories[i].propose(z[i], step[j])
+                    if w_aa is not None:
+                        z_try[j] = w_aa
+                        accel[j] = True
+        ev_t = evaluate(z_try, idx)
+        v = (z_try ** 2).sum(1) + lam * (ev_t.r ** 2).sum(1)
+        ok = np.isfinite(v) & np.where(accel, extrapolation_accepts(v, v0, slope),
+                                       armijo_accepts(v, v0, alpha[idx], slope))
+        for i in idx[accel & ~ok]:  # the extrapolation overshot: its next trial is Gauss-Newton's
+            memories[i].reset()
+        sel, bad = idx[ok], idx[~ok & ~accel]
+        fresh[sel] = True
+        full = np.zeros(b, dtype=bool)  # what may end the practical stop, as in GaussNewton
+        full[sel] = full_step(alpha[idx], accel, np.linalg.norm(z_try - z[idx], axis=1),
+                              np.linalg.norm(step, axis=1))[ok]
+        z[sel], r[sel], jac[sel], states[sel] = z_try[ok], ev_t.r[ok], ev_t.jac[ok], ev_t.states[ok]
+        if kp_now is not None:
+            kp_now[sel] = ev_t.key_points[ok]
+        iters[sel] += 1
+        alpha[sel] = 1.0
+        alpha[bad] *= 0.5
+        for i in bad[alpha[bad] <= 1e-8]:
+            msgs[i], terms[i] = LINE_SEARCH_FAILED, Termination.FAILED
+            done[i] = True
+        if stop == "practical":
+            # only the windows that moved to the goal can stop, so only their key joints are needed; a window
+            # away from the goal keeps older key joints: when it gets near, its first comparison spans several
+            # iterates (moves more), so it can only stop later, never earlier
+            moved_now = np.zeros(b, dtype=bool)
+            moved_now[sel] = True
+            near = np.flatnonzero(~done & moved_now & full & (np.linalg.norm(r, axis=1) <= GOAL_TOL))
+            if len(near):
+                kp_near = key_points(states[near]) if kp_now is None else kp_now[near]
+                moved = np.linalg.norm(kp_near - kp[near], axis=-1).reshape(len(near), -1).max(axis=1)
+                kp[near] = kp_near
+                for i in near[moved < KEY_JOINT_TOL]:
+                    msgs[i], terms[i] = PRACTICAL_CONVERGED, Termination.CONVERGED
+                    done[i] = True
+        if done.all():
+            break
+        if int((~done).sum()) < min_active:
+            for i in np.flatnonzero(~done):
+                msgs[i], terms[i] = "unfinished: handed over below min_active", Termination.UNFINISHED
+            break
+    return z, BatchEvaluation(r, jac, states), iters, terms, msgs
+
 
 class GaussNewton:
     """Gauss–Newton (penalty) / Gauss–Newton SQP (hard constraint) on the single-shooting NLP.

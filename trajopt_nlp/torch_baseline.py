@@ -128,9 +128,10 @@ class TorchGaussNewton:
     residual from three backward passes. The step solves (I + λJᵀJ) Δ = −(z + λJᵀr) by Woodbury,
     the line search is Armijo's, and the stopping rules are the same (``stop``).
 
-    :meth:`solve_batch` solves B independent windows (or goals) at once: every tensor carries the
-    batch, so the GRU's products are matrix–matrix ones, and each window keeps its own step length,
-    stopping test and iteration count (a finished window is frozen while the others go on).
+    :meth:`solve_batch` solves B independent windows (or goals) at once: the batched iteration of
+    :func:`~trajopt_nlp.solvers.solve_batch_gauss_newton` with torch evaluations, where every tensor
+    carries the batch, so the GRU's products are matrix–matrix ones; each window keeps its own step
+    length, stopping test and iteration count (a finished window is frozen while the others go on).
 
     ``anderson > 0``: each window's iterates are Anderson-accelerated as in
     :class:`~trajopt_nlp.solvers.GaussNewton` (``gauss-newton-anderson``; the extrapolated point is kept
@@ -176,128 +177,39 @@ class TorchGaussNewton:
         batch of a few costs as much as a batch of many); those come back with ``termination``
         :attr:`Termination.UNFINISHED` and their last iterate, for a single-window solver to finish.
         """
-        from trajopt_nlp.solvers import (
-            GOAL_TOL,
-            KEY_JOINT_TOL,
-            PRACTICAL_CONVERGED,
-            AndersonMemory,
-            armijo_accepts,
-            extrapolation_accepts,
-            full_step,
-        )
+        from trajopt_nlp.solvers import BatchEvaluation, solve_batch_gauss_newton
 
         t0 = time.perf_counter()
         m, T = self.model, self.T
         h, x0, offset, x_prev, goal_t, lam = decoder_start(m, params)
         b, d = x0.shape[0], m.cfg.state_dim
 
-        def evaluate(z: torch.Tensor, idx: torch.Tensor):
-            """(r, J, states) of the windows ``idx`` at their variables ``z`` [len(idx), T·D]."""
-            z = z.detach().requires_grad_(True)
-            delta = torch.einsum("kij,bkj->bki", self.factors, z.view(len(idx), T, d))
-            xp = None if x_prev is None else x_prev[idx]
-            states = m.denormalize(m.decode(h[:, idx], x0[idx], T, delta, xp) + offset[idx, None])
-            r = self.fk.position(states[:, -1], self.frame) - goal_t[idx]
-            jac = torch.stack([torch.autograd.grad(r[:, i].sum(), z, retain_graph=i < 2)[0] for i in range(3)], 1)
-            return r.detach(), jac, states.detach()
+        def evaluate(z: np.ndarray, idx: np.ndarray) -> BatchEvaluation:
+            """(r, J, states) of the windows ``idx`` at their variables ``z`` [len(idx), T·D], by torch autograd."""
+            ix = torch.as_tensor(idx)
+            zt = torch.as_tensor(z).requires_grad_(True)
+            delta = torch.einsum("kij,bkj->bki", self.factors, zt.view(len(idx), T, d))
+            xp = None if x_prev is None else x_prev[ix]
+            states = m.denormalize(m.decode(h[:, ix], x0[ix], T, delta, xp) + offset[ix, None])
+            r = self.fk.position(states[:, -1], self.frame) - goal_t[ix]
+            jac = torch.stack([torch.autograd.grad(r[:, i].sum(), zt, retain_graph=i < 2)[0] for i in range(3)], 1)
+            return BatchEvaluation(r.detach().numpy(), jac.numpy(), states.detach().numpy())
 
-        def key_points(states: torch.Tensor) -> torch.Tensor:
+        def key_points(states: np.ndarray) -> np.ndarray:
             with torch.no_grad():
-                return self.fk.positions(states, self.key_frames)
+                return self.fk.positions(torch.as_tensor(states), self.key_frames).numpy()
 
-        z = torch.zeros(b, T * d, dtype=torch.float64) if w0 is None else torch.as_tensor(
-            np.asarray(w0, dtype=float).reshape(b, T * d)).clone()
-        r, jac, states = evaluate(z, torch.arange(b))
-        kp = key_points(states)
-        done = torch.zeros(b, dtype=torch.bool)
-        iters = torch.zeros(b, dtype=torch.long)
-        msgs = ["max_iter reached"] * b
-        terms = [Termination.MAX_ITER] * b
-        eye = torch.eye(3, dtype=torch.float64)
-        alpha = torch.ones(b, dtype=torch.float64)
-        # Anderson, per window (the numpy solver's memory), and whether its iterate is new since it last proposed
-        memories = [AndersonMemory(self.anderson) for _ in range(b)] if self.anderson else None
-        fresh = torch.ones(b, dtype=torch.bool)
-        # one batched evaluation per round: a window whose trial fails Armijo keeps its iterate and halves its
-        # step for the next round (the same accepted iterates as backtracking inside each iteration, but the
-        # trials of all windows share one evaluation)
-        while True:
-            g = z + lam * torch.einsum("bin,bi->bn", jac, r)
-            strict = 2.0 * g.abs().amax(dim=1) <= self.tol
-            for i in torch.nonzero(strict & ~done).ravel().tolist():
-                msgs[i], terms[i] = "converged", Termination.CONVERGED
-            done |= strict | (iters >= self.max_iter)
-            if bool(done.all()):
-                break
-            small = eye / lam + jac @ jac.transpose(1, 2)
-            jg = torch.einsum("bin,bn->bi", jac, g)
-            step = -(g - torch.einsum("bin,bi->bn", jac, torch.linalg.solve(small, jg)))
-            slope = (g * step).sum(1)
-            v0 = (z * z).sum(1) + lam * (r * r).sum(1)
-            idx = torch.nonzero(~done).ravel()
-            z_try = z[idx] + alpha[idx, None] * step[idx]
-            accel = torch.zeros(len(idx), dtype=torch.bool)
-            if memories is not None:
-                for j, i in enumerate(idx.tolist()):
-                    if fresh[i]:  # a new iterate (a backtracking window keeps its Gauss-Newton trial)
-                        fresh[i] = False
-                        w_aa = memories[i].propose(z[i].numpy(), step[i].numpy())
-                        if w_aa is not None:
-                            z_try[j] = torch.as_tensor(w_aa)
-                            accel[j] = True
-            r_t, jac_t, st_t = evaluate(z_try, idx)
-            v = (z_try * z_try).sum(1) + lam * (r_t * r_t).sum(1)
-            ok = torch.isfinite(v) & torch.where(accel, extrapolation_accepts(v, v0[idx], slope[idx]),
-                                                 armijo_accepts(v, v0[idx], alpha[idx], slope[idx]))
-            for i in idx[accel & ~ok].tolist():  # the extrapolation overshot: its next trial is Gauss-Newton's
-                memories[i].reset()
-            sel, bad = idx[ok], idx[~ok & ~accel]
-            fresh[sel] = True
-            z_new, r_new, jac_new, st_new = z.clone(), r.clone(), jac.clone(), states.clone()
-            z_new[sel], r_new[sel], jac_new[sel], st_new[sel] = z_try[ok], r_t[ok], jac_t[ok], st_t[ok]
-            iters[sel] += 1
-            full = torch.zeros(b, dtype=torch.bool)  # what may end the practical stop, as in GaussNewton
-            full[sel] = full_step(alpha[idx], accel, (z_try - z[idx]).norm(dim=1), step[idx].norm(dim=1))[ok]
-            alpha[sel] = 1.0
-            alpha[bad] *= 0.5
-            failed = torch.zeros(b, dtype=torch.bool)
-            failed[bad] = alpha[bad] <= 1e-8
-            for i in torch.nonzero(failed).ravel().tolist():
-                msgs[i], terms[i] = "line search failed", Termination.FAILED
-            done |= failed
-            moved_now = torch.zeros(b, dtype=torch.bool)
-            moved_now[sel] = True
-            z, r, jac, states = z_new, r_new, jac_new, st_new
-            if self.stop == "practical":
-                # only the windows that moved to the goal can stop, so only their FK is needed
-                near = ~done & moved_now & full & (r.norm(dim=1) <= GOAL_TOL)
-                kp_new = kp.clone()
-                if bool(near.any()):
-                    kp_new[near] = key_points(states[near])
-                    moved = (kp_new[near] - kp[near]).norm(dim=-1).amax(dim=(1, 2))
-                    stop_now = torch.zeros(b, dtype=torch.bool)
-                    stop_now[near] = moved < KEY_JOINT_TOL
-                    for i in torch.nonzero(stop_now).ravel().tolist():
-                        msgs[i] = PRACTICAL_CONVERGED
-                        terms[i] = Termination.CONVERGED
-                    done |= stop_now
-                # a window away from the goal keeps older key joints: when it gets near, its first comparison
-                # spans several iterates (moves more), so it can only stop later, never earlier
-                kp = kp_new
-            if bool(done.all()):
-                break
-            if int((~done).sum()) < min_active:
-                for i in torch.nonzero(~done).ravel().tolist():
-                    msgs[i], terms[i] = "unfinished: handed over below min_active", Termination.UNFINISHED
-                break
+        z0 = np.zeros((b, T * d)) if w0 is None else np.asarray(w0, dtype=float).reshape(b, T * d)
+        z, ev, iters, terms, msgs = solve_batch_gauss_newton(evaluate, key_points, z0, lam, self.tol, self.max_iter,
+                                                             self.stop, self.anderson, min_active)
+        r, states = ev.r, ev.states
         wall = (time.perf_counter() - t0) / b
         out = []
-        zz = z.view(b, T, d)
-        deltas = torch.einsum("kij,bkj->bki", self.factors, zz).numpy()
+        deltas = np.einsum("kij,bkj->bki", self.factors.numpy(), z.reshape(b, T, d))
         for i in range(b):
             v = float(z[i] @ z[i] + lam * r[i] @ r[i])
-            err = float(r[i].norm())
-            res = SolveResult(self.name, "", z[i].numpy().copy(), deltas[i], states[i].numpy(), v, err,
+            err = float(np.linalg.norm(r[i]))
+            res = SolveResult(self.name, "", z[i].copy(), deltas[i], states[i].copy(), v, err,
                               int(iters[i]), wall, msgs[i], termination=terms[i])
             res.status = res.status_at(err)
             out.append(res)

@@ -11,13 +11,17 @@ against ``pin.forwardKinematics`` on ``KinematicModel.state_to_q(s)``.
 from __future__ import annotations
 
 import re
+import tempfile
+import warnings
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 import casadi as ca
 import numpy as np
 
 from trajopt_nlp.kinematics.pinocchio_model import JointMap, KinematicModel
+from trajopt_nlp.native import CBuild
 
 #: Below this squared angle (rad^2) the exp-map uses Taylor series; above, the closed form.
 EXPMAP_SERIES_THRESHOLD = 1e-2
@@ -188,6 +192,28 @@ class SymbolicKinematics:
         if key not in self._functions:
             r, p = self.frame_placement(frame)
             self._functions[key] = ca.Function(f"frame_{_ident(frame)}", [self.s], [p, r], ["s"], ["p", "R"])
+        return self._functions[key]
+
+    def compiled(self, fn: ca.Function, reverse: int = 0) -> ca.Function:
+        """``fn`` (an SX Function of :meth:`fk_function` or :meth:`frame_function`) as generated C, compiled
+        once (:class:`~trajopt_nlp.native.CBuild`, cached on disk), with its reverse derivatives for 1 to
+        ``reverse`` directions and no others: for the per-iterate Functions of a first-order solver, where
+        CasADi's virtual machine would interpret each of its instructions. ``fn`` itself, with a warning,
+        where no C compiler works."""
+        key = ("compiled", id(fn), reverse)  # fn is one of the Functions cached here, so its id is stable
+        if key not in self._functions:
+            try:
+                with tempfile.TemporaryDirectory() as tmp:
+                    cg = ca.CodeGenerator("fk.c", {"with_header": False})
+                    cg.add(fn)
+                    for k in range(1, reverse + 1):
+                        cg.add(fn.reverse(k))
+                    cg.generate(tmp + "/")
+                    lib = CBuild.build((Path(tmp) / "fk.c").read_text())
+                self._functions[key] = ca.external(fn.name(), str(lib))
+            except RuntimeError as err:
+                warnings.warn(f"compiled kinematics unavailable ({err}); using CasADi's", RuntimeWarning, stacklevel=2)
+                self._functions[key] = fn
         return self._functions[key]
 
     def position(self, s: Any, frame: str) -> Any:
