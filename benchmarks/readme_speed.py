@@ -14,6 +14,23 @@ ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- speed:begin -->", "<!-- speed:end -->"
 
 
+def targets(out: dict) -> str:
+    """Which of the speed targets (one prediction, online, batch, the exact-Hessian rows) this run meets."""
+    pr, on, ba, sv = out["practical"], out["online"], out["batch"], out["solvers"]
+    n = out["n_windows"]
+    rows = [("one prediction ≤ 10 ms (0 failures, deviation ≤ 1 mm)", f"{pr['median_ms']:.1f} ms",
+             pr["median_ms"] <= 10 and pr["failures"] == 0 and pr["max_key_joint_dev_mm"] <= 1),
+            ("online ≤ 3 ms (deviation ≤ 1 mm)", f"{on['median_ms']:.1f} ms",
+             on["median_ms"] <= 3 and on["max_key_joint_dev_mm"] <= 1),
+            ("batch ≥ 3x", f"{ba['speedup']:.2f}x", ba["speedup"] >= 3)]
+    rows += [(f"{k} solved in ≥ 18 of 20", f"{sv[k]['solved']}/{n}", sv[k]["solved"] >= 0.9 * n)
+             for k in ("ipopt", "fatrop") if k in sv]
+    met = [f"{what}: {val}" for what, val, ok in rows if ok]
+    missed = [f"{what}: {val}" for what, val, ok in rows if not ok]
+    return "; ".join(part for part in ("Targets met: " + ", ".join(met) if met else "",
+                                         "missed: " + ", ".join(missed) if missed else "") if part)
+
+
 def speed_section(out: dict) -> str:
     rows = ["| solver, tol 1e-6 on the first-order condition | median ms | iterations | solved | key-joint dev. max "
             "(mm) | speed-up vs torch-gauss-newton |", "| --- | --- | --- | --- | --- | --- |"]
@@ -49,8 +66,7 @@ def speed_section(out: dict) -> str:
         f"- `predict_batch` of {ba['n']} windows: {ba['ms_per_prediction']:.1f} ms per prediction against "
         f"{ba['sequential_ms_per_prediction']:.1f} ms one at a time ({ba['speedup']:.2f}x), the same predictions to "
         f"{ba['max_key_joint_dev_mm_vs_sequential']:.2f} mm.",
-        "- The targets of 10 ms per prediction, 3 ms online and 3x batched are missed; where the time goes is in "
-        "`docs/experiments.md`.",
+        f"- {targets(out)}; where the time goes is in `docs/experiments.md`.",
         *[f"- Not in the table, `{k}`: {v}." for k, v in out.get("excluded", {}).items()],
     ]
     return "\n".join(lines)

@@ -688,3 +688,27 @@ def test_every_solver_implements_the_one_protocol_and_torch_reads_the_same_param
     torch.testing.assert_close(hh, h)
     with pytest.raises(ValueError, match="one goal weight"):
         decoder_start(model, np.stack([pr.p, pr.nlp.pack(pr.nlp.unpack(pr.p).replace(lam=2 * pr.lam))]))
+
+
+def test_batch_loop_stops_a_non_finite_window_at_once_and_solves_the_others() -> None:
+    """solve_batch_gauss_newton on a linear residual r = A z - b (one Gauss-Newton step solves it exactly), one
+    window returning NaN: that one fails at once (as GaussNewton), the others converge at the same optimum."""
+    rng = np.random.default_rng(0)
+    n, lam = 12, 50.0
+    A, b = rng.standard_normal((3, n)), rng.standard_normal((4, 3))
+    calls = []
+
+    def evaluate(z, idx):
+        calls.append(list(idx))
+        r = z @ A.T - b[idx]
+        r[idx == 2] = np.nan
+        return solvers.BatchEvaluation(r, np.repeat(A[None], len(idx), 0), np.zeros((len(idx), 2, 3)))
+
+    z, ev, iters, terms, msgs = solvers.solve_batch_gauss_newton(
+        evaluate, lambda s: s.reshape(len(s), -1, 3), np.zeros((4, n)), lam, 1e-9, 20, "strict")
+    assert terms[2] is solvers.Termination.FAILED and msgs[2] == "non-finite residual or Jacobian"
+    assert all(2 not in c for c in calls[1:])  # never evaluated again
+    z_star = np.linalg.solve(np.eye(n) + lam * A.T @ A, lam * A.T @ b.T).T  # min |z|^2 + lam |A z - b|^2
+    for i in (0, 1, 3):
+        assert terms[i] is solvers.Termination.CONVERGED and iters[i] <= 2
+        np.testing.assert_allclose(z[i], z_star[i], atol=1e-9)

@@ -37,6 +37,7 @@ from trajopt_nlp.data import Motion, load_motion
 from trajopt_nlp.data.skeleton import Bone, Skeleton
 from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, skeleton_fk
 from trajopt_nlp.model import GRUConfig, MotionGRU
+from trajopt_nlp.nlp import ProblemSpec
 from trajopt_nlp.predictor import (
     ALL_SOLVERS,
     DEFAULT_LAMBDA,
@@ -518,6 +519,15 @@ def test_predict_batch_equals_one_at_a_time(pred: Predictor, unconditioned, monk
             np.testing.assert_allclose(b.key_joints[k], one.key_joints[k], atol=1e-3)
     with pytest.raises(ValueError, match="goals must be"):
         pred.predict_batch(obs, goals[:-1], horizon_s=HORIZON_S)
+
+
+def test_only_the_kernel_variant_takes_the_fused_first_order_functions(pred: Predictor, ckpt_path) -> None:
+    """The "mx" reference keeps CasADi's own graph everywhere (no compiled rollout or kinematics)."""
+    spec = ProblemSpec(8, "right_wrist")
+    assert pred.decoder.variant == "mx" and not pred.decoder.fused
+    assert pred.problem(pred.skeleton, spec).first_order_rollout is None
+    fast = Predictor.load(ckpt_path)
+    assert fast.decoder.fused and fast.problem(fast.skeleton, spec).first_order_rollout is not None
 
 
 def test_predict_batch_with_the_kernel_solves_each_window_by_the_default(ckpt_path) -> None:

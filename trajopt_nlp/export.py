@@ -565,7 +565,8 @@ class _FusedStep:
     :class:`_LinearMaps` makes each product fast, but the rest of a step (gates, slices and their
     adjoints) stays ~30 CasADi nodes per step and direction; here the whole step and its reverse sweep
     are one call each (``fused_forward``, ``fused_adjoint``). The step's third output ``aux`` holds its
-    gates, which the adjoint reads instead of recomputing them, and the adjoint's products with several
+    gates, which the adjoint reads instead of recomputing them (``aux`` is internal: it has no derivatives, a
+    seed on it is ignored, and the rollout discards it), and the adjoint's products with several
     seeds use a register-blocked kernel (``gemm_mk``). ``width`` columns are independent windows. First
     order only: the Function has reverse derivatives for 1..8 directions (its ``cache``) and no forward
     or higher ones; see :meth:`CasadiGRU.first_order_rollout`.

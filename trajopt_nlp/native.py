@@ -15,6 +15,7 @@ import platform
 import shutil
 import subprocess
 import tempfile
+import threading
 from pathlib import Path
 
 import casadi as ca
@@ -74,7 +75,10 @@ class CBuild:
                 res = subprocess.run(cmd, capture_output=True, text=True)
             if res.returncode != 0:
                 raise RuntimeError(f"C compilation failed: {' '.join(cmd)}\n{res.stderr[-2000:]}")
-            part = lib.with_suffix(f".{os.getpid()}.tmp")
-            shutil.copyfile(out, part)
-            os.replace(part, lib)  # atomic: concurrent builders never see half a file
+            part = lib.with_suffix(f".{os.getpid()}.{threading.get_ident()}.tmp")
+            try:
+                shutil.copyfile(out, part)
+                os.replace(part, lib)  # atomic: concurrent builders never see half a file
+            except OSError as err:  # e.g. a read-only cache: the callers fall back as without a compiler
+                raise RuntimeError(f"cannot write {lib} ({err}); set $TRAJOPT_NLP_CACHE to a writable folder") from err
         return lib

@@ -235,7 +235,7 @@ class Predictor:
                                      rollout=self.decoder.rollout(spec.horizon) if spec.formulation == "single"
                                      else None, metric=self.metric(spec.metric, spec.ramp),
                                      first_order_rollout=self.decoder.first_order_rollout(spec.horizon)
-                                     if spec.formulation == "single" else None)
+                                     if spec.formulation == "single" and self.decoder.fused else None)
         return self._nlp[key]
 
     def solver(self, skeleton: Skeleton, spec: ProblemSpec, name: str, tol: float, stop: str = "strict"):

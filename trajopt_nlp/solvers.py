@@ -301,6 +301,10 @@ def solve_batch_gauss_newton(evaluate: Callable[[np.ndarray, np.ndarray], BatchE
     memories = [AndersonMemory(anderson) for _ in range(b)] if anderson else None
     fresh = np.ones(b, dtype=bool)  # whether a window's iterate is new since it last proposed an extrapolation
     while True:
+        finite = np.isfinite(r).all(axis=1) & np.isfinite(jac).all(axis=(1, 2))
+        for i in np.flatnonzero(~finite & ~done):  # as GaussNewton: no step from a non-finite point
+            msgs[i], terms[i] = "non-finite residual or Jacobian", Termination.FAILED
+        done |= ~finite
         g = z + lam * np.einsum("bin,bi->bn", jac, r)
         strict = 2.0 * np.abs(g).max(axis=1) <= tol
         for i in np.flatnonzero(strict & ~done):
