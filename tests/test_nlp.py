@@ -596,6 +596,7 @@ def test_anderson_acceleration_keeps_v_decreasing_and_reaches_the_optimum(monkey
     # a wild extrapolation is refused: the solve falls back to Gauss-Newton steps and still converges
     trace.clear()
     monkeypatch.setattr(np.linalg, "lstsq", lambda a, b, rcond=None: (np.full(a.shape[1], 1e3), None, None, None))
+    monkeypatch.setattr(solvers, "_small_lstsq", lambda cols, b: np.full(len(cols), 1e3))
     wild = solver.solve(pr.p)
     assert wild.status == "solved", wild.message
     assert not any(h["accelerated"] for h in wild.extra["history"])
@@ -712,3 +713,18 @@ def test_batch_loop_stops_a_non_finite_window_at_once_and_solves_the_others() ->
     for i in (0, 1, 3):
         assert terms[i] is solvers.Termination.CONVERGED and iters[i] <= 2
         np.testing.assert_allclose(z[i], z_star[i], atol=1e-9)
+
+
+@pytest.mark.parametrize("m", [1, 2])
+def test_anderson_small_least_squares_is_lapacks(m: int) -> None:
+    """The closed-form fit of one or two columns equals np.linalg.lstsq, and hands degenerate columns to it."""
+    rng = np.random.default_rng(m)
+    for scale in (1.0, 1e-6):
+        F = rng.standard_normal((500, m))
+        if m == 2:
+            F[:, 1] = F[:, 0] + scale * rng.standard_normal(500)
+        b = rng.standard_normal(500)
+        got, want = solvers._small_lstsq(list(F.T), b), np.linalg.lstsq(F, b, rcond=solvers.LSTSQ_RCOND)[0]
+        np.testing.assert_allclose(got, want, rtol=1e-12 if scale == 1.0 else 1e-8)  # near-parallel: cond ~1e6
+    assert solvers._small_lstsq([np.zeros(5)], np.ones(5)) is None
+    assert solvers._small_lstsq([np.ones(5), 2 * np.ones(5)], np.ones(5)) is None

@@ -369,50 +369,76 @@ static void gemm_ld(const double* W, casadi_int m, casadi_int n, const double* X
 }
 typedef double v8 __attribute__((vector_size(64)));
 typedef double v4 __attribute__((vector_size(32)));
-/* Y (+)= W X for w >= 2: 8 (then 4, then 1) rows of Y times up to 4 columns kept in registers over all of n */
+/* Y (+)= W X for cw <= 4 columns (a compile-time constant once inlined): rows in blocks of 16, 8, 4, 1, each
+   block's cw columns of Y kept in registers over all of n */
+static inline __attribute__((always_inline)) void mk_cols(const double* W, casadi_int m, casadi_int n,
+    const double* const* xs, const int cw, double* Y, casadi_int ldy, int acc) {
+  casadi_int i0 = 0, j, q;
+  int c;
+  for (; i0 + 16 <= m; i0 += 16) {
+    v8 a0[4] = {{0}}, a1[4] = {{0}}, w0, w1;
+    for (j = 0; j < n; ++j) {
+      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0);
+      __builtin_memcpy(&w1, W + j * m + i0 + 8, sizeof w1);
+      for (c = 0; c < cw; ++c) { const double x = xs[c][j]; a0[c] += w0 * x; a1[c] += w1 * x; }
+    }
+    for (c = 0; c < cw; ++c) {
+      double* y = Y + c * ldy + i0;
+      for (q = 0; q < 8; ++q) {
+        y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
+        y[q + 8] = acc ? y[q + 8] + a1[c][q] : a1[c][q];
+      }
+    }
+  }
+  for (; i0 + 8 <= m; i0 += 8) {
+    v8 a0[4] = {{0}}, w0;
+    for (j = 0; j < n; ++j) {
+      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0);
+      for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j];
+    }
+    for (c = 0; c < cw; ++c) {
+      double* y = Y + c * ldy + i0;
+      for (q = 0; q < 8; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
+    }
+  }
+  for (; i0 + 4 <= m; i0 += 4) {
+    v4 a0[4] = {{0}}, w0;
+    for (j = 0; j < n; ++j) {
+      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0);
+      for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j];
+    }
+    for (c = 0; c < cw; ++c) {
+      double* y = Y + c * ldy + i0;
+      for (q = 0; q < 4; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
+    }
+  }
+  for (; i0 < m; ++i0)
+    for (c = 0; c < cw; ++c) {
+      double s = 0;
+      for (j = 0; j < n; ++j) s += W[j * m + i0] * xs[c][j];
+      Y[c * ldy + i0] = acc ? Y[c * ldy + i0] + s : s;
+    }
+}
 static void gemm_mk(const double* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
                     casadi_int w, double* Y, casadi_int ldy, int acc) {
-  casadi_int i0, c0, j, c, cw;
+  casadi_int c0, c;
   for (c0 = 0; c0 < w; c0 += 4) {
-    cw = w - c0 < 4 ? w - c0 : 4;
+    const casadi_int cw = w - c0 < 4 ? w - c0 : 4;
     const double* xs[4];
     for (c = 0; c < 4; ++c) xs[c] = X + (c0 + (c < cw ? c : 0)) * ldx;
-    for (i0 = 0; i0 + 8 <= m; i0 += 8) {
-      v8 a0 = {0}, a1 = {0}, a2 = {0}, a3 = {0}, wv;
-      for (j = 0; j < n; ++j) {
-        __builtin_memcpy(&wv, W + j * m + i0, sizeof wv);
-        a0 += wv * xs[0][j]; a1 += wv * xs[1][j]; a2 += wv * xs[2][j]; a3 += wv * xs[3][j];
-      }
-      v8 as[4] = {a0, a1, a2, a3};
-      for (c = 0; c < cw; ++c) {
-        double* y = Y + (c0 + c) * ldy + i0; casadi_int q;
-        for (q = 0; q < 8; ++q) y[q] = acc ? y[q] + as[c][q] : as[c][q];
-      }
+    double* y = Y + c0 * ldy;
+    switch (cw) {
+      case 4: mk_cols(W, m, n, xs, 4, y, ldy, acc); break;
+      case 3: mk_cols(W, m, n, xs, 3, y, ldy, acc); break;
+      case 2: mk_cols(W, m, n, xs, 2, y, ldy, acc); break;
+      default: mk_cols(W, m, n, xs, 1, y, ldy, acc); break;
     }
-    for (; i0 + 4 <= m; i0 += 4) {
-      v4 a0 = {0}, a1 = {0}, a2 = {0}, a3 = {0}, wv;
-      for (j = 0; j < n; ++j) {
-        __builtin_memcpy(&wv, W + j * m + i0, sizeof wv);
-        a0 += wv * xs[0][j]; a1 += wv * xs[1][j]; a2 += wv * xs[2][j]; a3 += wv * xs[3][j];
-      }
-      v4 as[4] = {a0, a1, a2, a3};
-      for (c = 0; c < cw; ++c) {
-        double* y = Y + (c0 + c) * ldy + i0; casadi_int q;
-        for (q = 0; q < 4; ++q) y[q] = acc ? y[q] + as[c][q] : as[c][q];
-      }
-    }
-    for (; i0 < m; ++i0)
-      for (c = 0; c < cw; ++c) {
-        double s = 0; const double* xc = xs[c];
-        for (j = 0; j < n; ++j) s += W[j * m + i0] * xc[j];
-        Y[(c0 + c) * ldy + i0] = acc ? Y[(c0 + c) * ldy + i0] + s : s;
-      }
   }
 }
 /* one column: stream W once (bandwidth-bound); several: the register-blocked kernel */
 static void gemm_any(const double* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
                      casadi_int w, double* Y, casadi_int ldy, int acc) {
-  if (w >= 3) gemm_mk(W, m, n, X, ldx, w, Y, ldy, acc); else gemm_ld(W, m, n, X, ldx, w, Y, ldy, acc);
+  if (w >= 2) gemm_mk(W, m, n, X, ldx, w, Y, ldy, acc); else gemm_ld(W, m, n, X, ldx, w, Y, ldy, acc);
 }
 /* exp(x) for |x| <= 80: x = n ln2 + r (Cody-Waite), exp(r) by its Taylor polynomial to degree 13 (|r| <= ln2/2,
    truncation < 5e-18), times 2^n by adding n to the exponent bits; branch-free, so the gate loops vectorize

@@ -31,6 +31,7 @@ away from the goal, says so in ``status``; its last iterate is still returned (b
 from __future__ import annotations
 
 import enum
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -195,6 +196,35 @@ def expect_last(history: list[dict]) -> bool:
     return len(m) == 2 and 0 < m[1] < m[0] and m[1] ** 2 / m[0] < KEY_JOINT_TOL
 
 
+#: Anderson's least-squares fit drops directions below this fraction of the largest singular value
+LSTSQ_RCOND = 1e-10
+
+
+def _small_lstsq(cols: list[np.ndarray], b: np.ndarray) -> np.ndarray | None:
+    """argmin ‖[cols] γ − b‖ for one or two columns by Gram–Schmidt QR (the cost of a few dot products,
+    against ~25 µs for LAPACK's least squares); None where the columns are degenerate to
+    :data:`LSTSQ_RCOND`, for ``np.linalg.lstsq`` to truncate."""
+    r11 = math.sqrt(float(cols[0] @ cols[0]))
+    if not r11 > 0:
+        return None
+    q1 = cols[0] / r11
+    if len(cols) == 1:
+        return np.array([float(q1 @ b) / r11])
+    r12 = float(q1 @ cols[1])
+    v = cols[1] - r12 * q1
+    r22 = math.sqrt(float(v @ v))
+    if not r22 > LSTSQ_RCOND * max(r11, math.hypot(r12, r22)):
+        return None
+    g2 = float(v @ b) / (r22 * r22)
+    return np.array([(float(q1 @ b) - r12 * g2) / r11, g2])
+
+
+def largest_move(a: np.ndarray, b: np.ndarray) -> float:
+    """The largest distance between corresponding points of two [3, N] arrays (a key-joint move)."""
+    d = a - b
+    return math.sqrt(float(np.max(np.einsum("ij,ij->j", d, d))))
+
+
 class AndersonMemory:
     """Type-II Anderson acceleration (Walker & Ni 2011) of the fixed-point map w ↦ w + Δ(w), Δ the
     Gauss–Newton step: from the last ``size`` differences of iterates ΔW and of steps ΔF, the
@@ -217,9 +247,13 @@ class AndersonMemory:
         self._last = (np.array(w, dtype=float), np.array(step, dtype=float))
         if not self._dw:
             return None
-        fm, wm = np.stack(self._df, 1), np.stack(self._dw, 1)
-        gamma = np.linalg.lstsq(fm, step, rcond=1e-10)[0]
-        return w + step - (wm + fm) @ gamma
+        gamma = _small_lstsq(self._df, step) if len(self._df) <= 2 else None
+        if gamma is None:
+            gamma = np.linalg.lstsq(np.stack(self._df, 1), step, rcond=LSTSQ_RCOND)[0]
+        out = w + step
+        for g, dw, df in zip(gamma, self._dw, self._df, strict=True):
+            out -= g * (dw + df)
+        return out
 
     def reset(self) -> None:
         """Forget the differences (an extrapolation overshot); the last iterate stays the reference."""
@@ -492,7 +526,7 @@ class GaussNewton:
         use_secant = self.memory > 0 and not self.adaptive
         confirm = False  # the next trial is expected to end the practical stop
         for it in range(1, self.max_iter + 1):  # noqa: B007 (it is reported after the loop)
-            if not (np.all(np.isfinite(r)) and np.all(np.isfinite(jac))):
+            if not np.isfinite(r.sum() + jac.sum()):  # (a sum is finite only if every entry is)
                 term, msg = Termination.FAILED, "non-finite residual or Jacobian"
                 break
             g = w + lam * jac.T @ r  # ∇V / 2
@@ -522,7 +556,7 @@ class GaussNewton:
                 r_t, kp_t, states_t = value(w_try)
                 v = float(w_try @ w_try + lam * r_t @ r_t)
                 if np.isfinite(v) and armijo_accepts(v, v0, 1.0, slope):
-                    moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
+                    moved = largest_move(kp_t, kp)
                     if moved < KEY_JOINT_TOL and np.linalg.norm(r_t) <= GOAL_TOL:
                         record(g, 1.0, False, True, True, False, moved, r_t)
                         w, r, states = w_try, r_t, states_t
@@ -551,7 +585,7 @@ class GaussNewton:
                 break
             if self.memory:
                 self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t)
-            moved = float(np.max(np.linalg.norm(kp_t - kp, axis=0)))
+            moved = largest_move(kp_t, kp)
             full = full_step(alpha, accelerated, np.linalg.norm(w_try - w), np.linalg.norm(step))
             record(g, alpha, accelerated, bool(full), confirm, refused, moved, r_t)
             w, r, jac, kp, states = w_try, r_t, jac_t, kp_t, states_t
