@@ -197,29 +197,37 @@ def _gru_step_expr(w: GRUWeights, x: ca.MX | ca.SX, h: ca.MX | ca.SX,
 _C_HEADER = r"""
 #define casadi_int long long int
 #define EXPORT __attribute__((visibility("default")))
-/* Y[m x w] = W[m x n] X[n x w], all column-major; W's columns streamed 4 at a time. */
+/* Y[:, c] (+)= W X[:, c], c < w; W m x n column-major; X, Y with leading dimensions ldx, ldy */
 /* noinline: one compiled copy for all the wrappers below (inlining them multiplies gcc's time) */
-__attribute__((noinline)) static void gemm(const double* W, casadi_int m, casadi_int n,
-                                           const double* X, casadi_int w, double* Y) {
-  casadi_int i, j, c;
-  for (i = 0; i < m * w; ++i) Y[i] = 0;
-  for (j = 0; j + 4 <= n; j += 4) {
-    const double *w0 = W + j * m, *w1 = w0 + m, *w2 = w1 + m, *w3 = w2 + m;
-    for (c = 0; c < w; ++c) {
-      const double *xc = X + c * n + j;
-      const double x0 = xc[0], x1 = xc[1], x2 = xc[2], x3 = xc[3];
-      double* yc = Y + c * m;
-      for (i = 0; i < m; ++i) yc[i] += w0[i] * x0 + w1[i] * x1 + w2[i] * x2 + w3[i] * x3;
+__attribute__((noinline)) static void gemm_ld(const double* W, casadi_int m, casadi_int n, const double* X,
+                                              casadi_int ldx, casadi_int w, double* Y, casadi_int ldy, int acc) {
+  /* columns in chunks of 8 (a chunk of Y stays in L1), W's columns streamed 4 at a time once per chunk */
+  casadi_int i, j, c, c0, c1;
+  if (!acc) for (c = 0; c < w; ++c) for (i = 0; i < m; ++i) Y[c * ldy + i] = 0;
+  for (c0 = 0; c0 < w; c0 += 8) {
+    c1 = c0 + 8 < w ? c0 + 8 : w;
+    for (j = 0; j + 4 <= n; j += 4) {
+      const double *w0 = W + j * m, *w1 = w0 + m, *w2 = w1 + m, *w3 = w2 + m;
+      for (c = c0; c < c1; ++c) {
+        const double* xc = X + c * ldx + j;
+        const double x0 = xc[0], x1 = xc[1], x2 = xc[2], x3 = xc[3];
+        double* yc = Y + c * ldy;
+        for (i = 0; i < m; ++i) yc[i] += w0[i] * x0 + w1[i] * x1 + w2[i] * x2 + w3[i] * x3;
+      }
+    }
+    for (; j < n; ++j) {
+      const double* w0 = W + j * m;
+      for (c = c0; c < c1; ++c) {
+        const double x0 = X[c * ldx + j];
+        double* yc = Y + c * ldy;
+        for (i = 0; i < m; ++i) yc[i] += w0[i] * x0;
+      }
     }
   }
-  for (; j < n; ++j) {
-    const double* w0 = W + j * m;
-    for (c = 0; c < w; ++c) {
-      const double x0 = X[c * n + j];
-      double* yc = Y + c * m;
-      for (i = 0; i < m; ++i) yc[i] += w0[i] * x0;
-    }
-  }
+}
+/* Y[m x w] = W[m x n] X[n x w], all column-major (the LINMAP kernels) */
+static void gemm(const double* W, casadi_int m, casadi_int n, const double* X, casadi_int w, double* Y) {
+  gemm_ld(W, m, n, X, n, w, Y, m, 0);
 }
 #define LINMAP(NAME, WARR, M, N, WIDTH) \
 static const casadi_int NAME##_spi[3] = {N, WIDTH, 1}; \
@@ -340,33 +348,6 @@ class _LinearMaps:
 
 # -- the fused step: one C function per step and one per adjoint sweep -------------------------------
 _FUSED_C = r"""
-/* Y[:, c] (+)= W X[:, c], c < w; W m x n column-major; X, Y with leading dimensions ldx, ldy */
-static void gemm_ld(const double* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
-                    casadi_int w, double* Y, casadi_int ldy, int acc) {
-  /* columns in chunks of 8 (a chunk of Y stays in L1), W's columns streamed 4 at a time once per chunk */
-  casadi_int i, j, c, c0, c1;
-  if (!acc) for (c = 0; c < w; ++c) for (i = 0; i < m; ++i) Y[c * ldy + i] = 0;
-  for (c0 = 0; c0 < w; c0 += 8) {
-    c1 = c0 + 8 < w ? c0 + 8 : w;
-    for (j = 0; j + 4 <= n; j += 4) {
-      const double *w0 = W + j * m, *w1 = w0 + m, *w2 = w1 + m, *w3 = w2 + m;
-      for (c = c0; c < c1; ++c) {
-        const double* xc = X + c * ldx + j;
-        const double x0 = xc[0], x1 = xc[1], x2 = xc[2], x3 = xc[3];
-        double* yc = Y + c * ldy;
-        for (i = 0; i < m; ++i) yc[i] += w0[i] * x0 + w1[i] * x1 + w2[i] * x2 + w3[i] * x3;
-      }
-    }
-    for (; j < n; ++j) {
-      const double* w0 = W + j * m;
-      for (c = c0; c < c1; ++c) {
-        const double x0 = X[c * ldx + j];
-        double* yc = Y + c * ldy;
-        for (i = 0; i < m; ++i) yc[i] += w0[i] * x0;
-      }
-    }
-  }
-}
 typedef double v8 __attribute__((vector_size(64)));
 typedef double v4 __attribute__((vector_size(32)));
 /* Y (+)= W X for cw <= 4 columns (a compile-time constant once inlined): rows in blocks of 16, 8, 4, 1, each
@@ -390,28 +371,22 @@ static inline __attribute__((always_inline)) void mk_cols(const double* W, casad
       }
     }
   }
-  for (; i0 + 8 <= m; i0 += 8) {
-    v8 a0[4] = {{0}}, w0;
-    for (j = 0; j < n; ++j) {
-      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0);
-      for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j];
-    }
-    for (c = 0; c < cw; ++c) {
-      double* y = Y + c * ldy + i0;
-      for (q = 0; q < 8; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
-    }
+  /* the tail rows: a block of NR rows in one vector of type VT */
+#define MK_TAIL(VT, NR) \
+  for (; i0 + NR <= m; i0 += NR) { \
+    VT a0[4] = {{0}}, w0; \
+    for (j = 0; j < n; ++j) { \
+      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0); \
+      for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j]; \
+    } \
+    for (c = 0; c < cw; ++c) { \
+      double* y = Y + c * ldy + i0; \
+      for (q = 0; q < NR; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q]; \
+    } \
   }
-  for (; i0 + 4 <= m; i0 += 4) {
-    v4 a0[4] = {{0}}, w0;
-    for (j = 0; j < n; ++j) {
-      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0);
-      for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j];
-    }
-    for (c = 0; c < cw; ++c) {
-      double* y = Y + c * ldy + i0;
-      for (q = 0; q < 4; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
-    }
-  }
+  MK_TAIL(v8, 8)
+  MK_TAIL(v4, 4)
+#undef MK_TAIL
   for (; i0 < m; ++i0)
     for (c = 0; c < cw; ++c) {
       double s = 0;
