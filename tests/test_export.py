@@ -429,3 +429,17 @@ def test_first_order_rollout_falls_back_without_kernel() -> None:
     """Without the compiled kernel (variants "mx", "blas") the first-order rollout is the rollout itself."""
     g = exported("mx", 1)
     assert g.first_order_rollout(T) is g.rollout(T)
+
+
+def test_fused_rollout_keeps_non_finite_inputs_non_finite() -> None:
+    """NaN or inf in (its branch-free tanh must not clamp them away): non-finite out, so solvers report failure."""
+    m = make_model(1)
+    F = export_decoder(m, "kernel").first_order_rollout(T)
+    h0, x0, dl = point(1)
+    for bad in (np.nan, np.inf, -np.inf):
+        x = np.array(x0, dtype=float)
+        x[0] = bad
+        S = np.array(F(h0, x, dl))
+        assert not np.isfinite(S[:, -1]).all(), bad
+    big = np.array(F(h0 * 1e6, x0, dl))  # saturated gates stay finite, as with libm's tanh
+    assert np.isfinite(big).all()

@@ -209,7 +209,8 @@ class SymbolicKinematics:
                     for k in range(1, reverse + 1):
                         cg.add(fn.reverse(k))
                     cg.generate(tmp + "/")
-                    lib = CBuild.build((Path(tmp) / "fk.c").read_text())
+                    # -O1: the generated straight-line code runs as fast as with -O3 here, and compiles in 2/3 the time
+                    lib = CBuild.build((Path(tmp) / "fk.c").read_text(), flags=("-O1", "-march=native"))
                 self._functions[key] = ca.external(fn.name(), str(lib))
             except RuntimeError as err:
                 warnings.warn(f"compiled kinematics unavailable ({err}); using CasADi's", RuntimeWarning, stacklevel=2)
