@@ -22,6 +22,7 @@ from _goal_setup import (
     window,
 )
 
+from trajopt_nlp import solvers
 from trajopt_nlp.canonical import BaseFrame
 from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import GoalNLP, ProblemSpec
@@ -268,6 +269,20 @@ def test_a_sphere_on_the_free_path_is_avoided_and_the_goal_still_reached(solver:
         if a in frames and b in frames:
             d = sphere.segment_distance(pts[:, frames.index(a)], pts[:, frames.index(b)])
             assert d.min() >= margin - 0.005, (a, b, d.min())
+
+
+def test_multiplier_rounds_running_out_say_so(monkeypatch) -> None:
+    """When the augmented Lagrangian's rounds run out, the status is max_iter and the message says why (not the
+    last inner solve's "converged")."""
+    nlp, model, canon, goal, st = obstacle_problem("single", "penalty", kinds=("sphere",), horizon=6)
+    free = make_solver(nlp, "newton", 1e-6).solve(nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n,
+                                                                 Obstacle("sphere", (50, 50, 50, 0.1)).parameters()))
+    wrist = _world_body_points(nlp, free.states)[:, list(nlp.body_points.frames).index("right_wrist")]
+    p = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, Obstacle("sphere", (*wrist[2], 0.04)).parameters())
+    monkeypatch.setattr(solvers, "AL_ROUNDS", 1)
+    res = make_solver(nlp, "newton", 1e-6, stop="strict").solve(p)
+    assert res.status == "max_iter" and res.termination is solvers.Termination.MAX_ITER
+    assert res.message.startswith("max_iter: the multiplier rounds ran out"), res.message
 
 
 def test_gauss_newton_refuses_obstacles_with_a_clear_error() -> None:

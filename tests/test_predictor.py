@@ -543,6 +543,10 @@ def test_predict_batch_with_the_kernel_solves_each_window_by_the_default(ckpt_pa
         assert b.status == one.status == "solved" and b.solver == one.solver == DEFAULT_SOLVER
         assert b.iterations == one.iterations
         np.testing.assert_allclose(b.states, one.states, atol=1e-9)
+    one_window = fast.predict_batch(obs[0], goals, horizon_s=HORIZON_S)  # one window for B goals
+    for g, b in zip(goals, one_window, strict=True):
+        np.testing.assert_allclose(b.states, fast.predict(obs[0], goal=g, horizon_s=HORIZON_S).states, atol=1e-9)
+    assert fast.predict(obs[0], goal=goals[0], horizon_s=HORIZON_S, obstacles=None).status == "solved"
     capped = fast.predict_batch(obs, goals, horizon_s=HORIZON_S, max_iter=1)
     assert all(b.iterations <= 1 and b.status in ("max_iter", "goal_not_reached") for b in capped), \
         [(b.iterations, b.status) for b in capped]

@@ -412,7 +412,7 @@ class Predictor:
             return Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints, win.gru_key_joints,
                               extra=dict(win.extra))
         task = self._task(win, goal, hand, frame, solver, lam, horizon_s, constraint, formulation, tol, metric,
-                          ramp, stop, tuple(obstacles), margin, joint_limits)
+                          ramp, stop, tuple(obstacles or ()), margin, joint_limits)
         res = task.solver.solve(self._parameters(win, task), self._warm_start(task, warm_start))
         pred = self._prediction(win, res, task.goal, task.spec.frame, task.name, horizon_s, goal_tol,
                                 time.perf_counter() - t_start, task.check)  # world frame, the one status rule
@@ -520,7 +520,8 @@ class Predictor:
         """Goal-conditioned predictions of B windows (or of one window for B goals) in one call.
 
         ``observed``: B windows ([B, t, D] states on ``skeleton``, or a list of states / Motions of one
-        skeleton); ``goals`` [B, 3] (world frame). The encoder and the unconditioned decoder run on the
+        skeleton), or one window (a Motion or [t, D] states) for B goals; ``goals`` [B, 3] (world frame).
+        The encoder and the unconditioned decoder run on the
         whole batch (matrix–matrix products). The solves: with the compiled kernel, each window by the
         default solver (measured faster than a batched iteration, see the comment below); without it, the
         default solver's algorithm on the whole batch in torch (:meth:`TorchGaussNewton.solve_batch`).
@@ -530,10 +531,15 @@ class Predictor:
         from trajopt_nlp.torch_baseline import TorchGaussNewton
 
         t_start = time.perf_counter()
+        if isinstance(observed, Motion) or (isinstance(observed, np.ndarray) and observed.ndim == 2):
+            observed = [observed]  # one window
         wins = self._windows(list(observed), skeleton, horizon_s)
         goals = np.asarray(goals, dtype=float)
+        if len(wins) == 1 and goals.ndim == 2 and goals.shape[1:] == (3,):
+            wins = wins * len(goals)  # one window for B goals
         if goals.shape != (len(wins), 3):
-            raise ValueError(f"goals must be [{len(wins)}, 3] (one per window), got {goals.shape}")
+            raise ValueError(f"goals must be [{len(wins)}, 3] (one per window), or [B, 3] for one window, "
+                             f"got {goals.shape}")
         if len({id(w.skeleton) for w in wins}) != 1:
             raise ValueError("a batch shares one skeleton")
         checked = [self._goal_and_frame(g, hand, frame, wins[0].skeleton, lam, "torch-gauss-newton", stop)

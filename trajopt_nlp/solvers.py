@@ -807,6 +807,9 @@ class NewtonKrylov:
                     weight = min(10.0 * weight, MAX_PENALTY_WEIGHT)
                 worst_prev = worst
                 omega *= 0.1
+        else:  # the rounds ran out: the message says so, not the last inner solve's "converged"
+            msg = (f"max_iter: the multiplier rounds ran out with the largest inequality violation {worst:.2g} "
+                   f"(tolerance {INEQUALITY_TOL:g}); the last inner solve: {msg}")
         res = _finish(nlp, "newton", w, p, term, total, t0, msg + f" ({rounds} multiplier rounds)")
         res.extra.update(multipliers=y, penalty_weight=weight)
         return res
