@@ -399,32 +399,6 @@ def test_fused_rollout_values_and_reverse_derivatives(residual: str, num_layers:
     assert abs(fd - grad @ v) <= 1e-6 * max(1.0, abs(fd))
 
 
-def test_fused_step_columns_are_independent_windows() -> None:
-    """A fused step of width 2 is two width-1 steps side by side, forward and adjoint (the batch layout)."""
-    m = make_model(2)
-    g = export_decoder(m, "kernel")
-    wide = export._FusedStep(g.weights, g._maps, g._tag, width=2)
-    one = export._FusedStep(g.weights, g._maps, g._tag, width=1)
-    C = g.weights.carry_size
-    rng = np.random.default_rng(3)
-    x, h = rng.standard_normal((D, 2)), rng.standard_normal((C, 2))
-    xw, hw, _ = (np.array(o) for o in wide.step(x, h))
-    for c in range(2):
-        x1, h1, _ = (np.array(o) for o in one.step(x[:, c], h[:, c]))
-        assert np.abs(xw[:, c:c + 1] - x1).max() <= 1e-13 and np.abs(hw[:, c:c + 1] - h1).max() <= 1e-13
-    X, Hs = ca.MX.sym("x", D, 2), ca.MX.sym("h", C, 2)
-    seeds = rng.standard_normal((D * 2 + C * 2, 3))
-    gw = ca.Function("gw", [X, Hs], [ca.jtimes(ca.vertcat(*[ca.vec(o) for o in wide.step(X, Hs)[:2]]),
-                                               ca.vertcat(ca.vec(X), ca.vec(Hs)), ca.DM(seeds), True)])
-    Jw = np.array(gw(x, h))
-    x1s, h1s = ca.MX.sym("x", D), ca.MX.sym("h", C)
-    for c in range(2):
-        rows = np.r_[c * D:(c + 1) * D, 2 * D + c * C:2 * D + (c + 1) * C]
-        g1 = ca.Function("g1", [x1s, h1s], [ca.jtimes(ca.vertcat(*one.step(x1s, h1s)[:2]), ca.vertcat(x1s, h1s),
-                                                      ca.DM(seeds[rows]), True)])
-        assert np.abs(np.array(g1(x[:, c], h[:, c])) - Jw[rows]).max() <= 1e-12
-
-
 def test_first_order_rollout_falls_back_without_kernel() -> None:
     """Without the compiled kernel (variants "mx", "blas") the first-order rollout is the rollout itself."""
     g = exported("mx", 1)

@@ -209,6 +209,11 @@ def test_compiled_fk_matches_pinocchio_and_the_symbolic_reverse_sweeps(name, mod
             got, want = (np.asarray(ca.Function("a", [s_mx], [ca.jtimes(f(s_mx)[0], s_mx, seeds, True)])(s))
                          for f in (fast_hand, hand))
             np.testing.assert_allclose(got, want, atol=1e-12 * max(1.0, np.abs(want).max()))
+        # and the independent oracle: the reverse sweep's J v against central differences of Pinocchio's FK
+        jt = np.asarray(ca.Function("jt", [s_mx], [ca.jtimes(fast_hand(s_mx)[0], s_mx, ca.DM.eye(3), True)])(s))
+        v, h = rng.standard_normal(km.dim), 1e-6
+        fd = (km.frame_positions(s + h * v, frames[:1]) - km.frame_positions(s - h * v, frames[:1]))[0] / (2 * h)
+        np.testing.assert_allclose(jt.T @ v, fd, atol=1e-6 * max(1.0, np.abs(fd).max()))
     from trajopt_nlp.native import CBuild
 
     monkeypatch.setattr(CBuild, "compiler", staticmethod(lambda: None))

@@ -246,6 +246,15 @@ EXPORT int NAME##_work(casadi_int* a, casadi_int* r, casadi_int* iw, casadi_int*
 """
 
 
+def _build_with_weights(source: Callable[[bool], tuple[str, dict[str, bytes]]]) -> Path:
+    """Compile ``source(binary)`` with the weights embedded as binary (.incbin: gcc parses nothing), else as C
+    literals (a toolchain without .incbin)."""
+    try:
+        return _C.build(*source(True))
+    except RuntimeError:
+        return _C.build(*source(False))
+
+
 class _LinearMaps:
     """``X -> W X`` for the step's constant matrices, as CasADi Functions with fast exact derivatives.
 
@@ -268,10 +277,7 @@ class _LinearMaps:
         self._nodes: dict[tuple, ca.Function] = {}
         self._lib: Path | None = None
         if backend == "kernel":
-            try:  # weights embedded as binary (.incbin: gcc parses nothing), else as C literals
-                self._lib = _C.build(*self._c_source(mats, binary=True))
-            except RuntimeError:
-                self._lib = _C.build(*self._c_source(mats, binary=False))
+            self._lib = _build_with_weights(lambda binary: self._c_source(mats, binary))
 
     def _c_source(self, mats: dict[str, np.ndarray], binary: bool) -> tuple[str, dict[str, bytes]]:
         parts, blobs = [_C_HEADER], {}
@@ -568,26 +574,20 @@ class _FusedStep:
     are one call each (``fused_forward``, ``fused_adjoint``). The step's third output ``aux`` holds its
     gates, which the adjoint reads instead of recomputing them (``aux`` is internal: it has no derivatives, a
     seed on it is ignored, and the rollout discards it), and the adjoint's products with several
-    seeds use a register-blocked kernel (``gemm_mk``). ``width`` columns are independent windows. First
+    seeds use a register-blocked kernel (``gemm_mk``). First
     order only: the Function has reverse derivatives for 1..8 directions (its ``cache``) and no forward
     or higher ones; see :meth:`CasadiGRU.first_order_rollout`.
     """
 
-    def __init__(self, weights: GRUWeights, maps: _LinearMaps, tag: str, width: int = 1) -> None:
-        self.weights, self.width, self.tag = weights, width, tag
-        # the forward's intermediates per column: per layer [r; z; n], W_hh h + b_hh, h, h' (8 H), and W_out h'
-        self.aux_size = (8 * weights.hidden_size * weights.num_layers + weights.state_dim) * width
-        for binary in (True, False):  # the weights by .incbin, else as C literals (as _LinearMaps)
-            try:
-                self._lib = _C.build(*self._source(maps, binary))
-                break
-            except RuntimeError:
-                if not binary:
-                    raise
+    def __init__(self, weights: GRUWeights, maps: _LinearMaps, tag: str) -> None:
+        self.weights, self.tag = weights, tag
+        # the forward's intermediates: per layer [r; z; n], W_hh h + b_hh, h, h' (8 H), and W_out h'
+        self.aux_size = 8 * weights.hidden_size * weights.num_layers + weights.state_dim
+        self._lib = _build_with_weights(lambda binary: self._source(maps, binary))
         self.step = self._function()
 
     def _source(self, maps: _LinearMaps, binary: bool) -> tuple[str, dict[str, bytes]]:
-        w, n = self.weights, self.width
+        w, n = self.weights, 1  # one window (the C functions take any number of columns)
         D, H, L, C = w.state_dim, w.hidden_size, w.num_layers, w.carry_size
         src, blobs = maps._c_source(w.matrices(), binary=binary)
         parts = [src, "#include <math.h>", f"#define FD {D}", f"#define FH {H}", f"#define FL {L}", f"#define FC {C}",
@@ -626,10 +626,10 @@ class _FusedStep:
         return "\n".join(parts) + "\n", blobs
 
     def name(self, adjoint: int = 0) -> str:
-        return f"{self.tag}_fused_w{self.width}" + (f"_adj{adjoint}" if adjoint else "")
+        return f"{self.tag}_fused" + (f"_adj{adjoint}" if adjoint else "")
 
     def _function(self) -> ca.Function:
-        w, n = self.weights, self.width
+        w, n = self.weights, 1
         D, C = w.state_dim, w.carry_size
         x, h = ca.MX.sym("x", D, n), ca.MX.sym("h", C, n)
         name = f"{self.name()}_step"
@@ -676,7 +676,8 @@ class CasadiGRU:
         self.variant = variant
         self.step = self._make_step()
         self._rollouts: dict[tuple[int, str], ca.Function] = {}
-        self._fused: dict[int, _FusedStep | None] = {}
+        self._fused: _FusedStep | None = None
+        self._fused_failed = False
 
     # sizes
     @property
@@ -735,22 +736,22 @@ class CasadiGRU:
         self._rollouts[(steps, unroll)] = f
         return f
 
-    def _fused_step(self, width: int) -> _FusedStep | None:
-        """The fused step of ``width`` columns (cached), or None without the compiled kernel."""
-        if self.variant != "kernel" or self._maps is None:
+    def _fused_step(self) -> _FusedStep | None:
+        """The fused step (built once), or None without the compiled kernel."""
+        if self.variant != "kernel" or self._maps is None or self._fused_failed:
             return None
-        if width not in self._fused:
+        if self._fused is None:
             try:
-                self._fused[width] = _FusedStep(self.weights, self._maps, self._tag, width)
+                self._fused = _FusedStep(self.weights, self._maps, self._tag)
             except RuntimeError as err:  # the linear maps compiled, so this is unlikely
                 warnings.warn(f"fused step unavailable ({err}); using the rollout", RuntimeWarning, stacklevel=3)
-                self._fused[width] = None
-        return self._fused[width]
+                self._fused_failed = True
+        return self._fused
 
     @property
     def fused(self) -> bool:
         """Whether :meth:`first_order_rollout` has the fused C step (the "kernel" variant with a compiler)."""
-        return self._fused_step(1) is not None
+        return self._fused_step() is not None
 
     def first_order_rollout(self, steps: int) -> ca.Function:
         """:meth:`rollout` with the fused C step (:class:`_FusedStep`): the same values and exact reverse
@@ -760,7 +761,7 @@ class CasadiGRU:
         """
         if steps < 1:
             raise ValueError("steps must be >= 1")
-        fused = self._fused_step(1)
+        fused = self._fused_step()
         if fused is None:
             return self.rollout(steps)
         key = (steps, "fused")

@@ -115,22 +115,16 @@ class GoalParameters:
                 "limits_upper": n_limits}
 
     @classmethod
-    def rows(cls, nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0, n_limits: int = 0) -> dict[str, slice]:
-        """Where each block sits in the packed vector (the rows of a matrix of such vectors, one per column)."""
-        out, start = {}, 0
-        for name, n in cls.sizes(nh, d, n_obstacles, n_clearances, n_limits).items():
-            out[name] = slice(start, start + n)
-            start += n
-        return out
-
-    @classmethod
     def from_vector(cls, p, nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0,
                     n_limits: int = 0) -> GoalParameters:
         """Split a packed vector (numpy or CasADi) into its named blocks."""
-        rows = cls.rows(nh, d, n_obstacles, n_clearances, n_limits)
-        if p.shape[0] != rows[cls.FIELDS[-1]].stop:
-            raise ValueError(f"parameter vector has {p.shape[0]} entries, expected {rows[cls.FIELDS[-1]].stop}")
-        out = {name: p[sl.start] if name in cls.SCALARS else p[sl] for name, sl in rows.items()}
+        sizes = cls.sizes(nh, d, n_obstacles, n_clearances, n_limits)
+        if p.shape[0] != sum(sizes.values()):
+            raise ValueError(f"parameter vector has {p.shape[0]} entries, expected {sum(sizes.values())}")
+        out, start = {}, 0
+        for name, n in sizes.items():
+            out[name] = p[start] if name in cls.SCALARS else p[start:start + n]
+            start += n
         if isinstance(p, np.ndarray):
             for name in cls.SCALARS:
                 out[name] = float(out[name])
@@ -264,14 +258,18 @@ class GoalNLP:
         def raw(s: ca.MX) -> ca.MX:
             return (s + ca.repmat(offset, 1, self.T)) * ca.repmat(self.std, 1, self.T) + ca.repmat(self.mean, 1, self.T)
 
+        def goal_terms(s_raw: ca.MX, hand: ca.Function) -> tuple[ca.MX, ca.MX]:
+            """The hand's residual at the last step, and the cost: ‖z‖² plus the goal penalty (if any)."""
+            r = hand(s_raw[:, -1])[0] - goal
+            return r, cost_delta + (lam * ca.sumsqr(r) if spec.constraint == "penalty" else 0)
+
         s_raw = raw(s_n)
-        residual = self.hand(s_raw[:, -1])[0] - goal
+        residual, f = goal_terms(s_raw, self.hand)
         clearance = ca.MX(0, self.T)
         if self.clearance_stage is not None:
             clearance = self.clearance_stage.map(self.T)(s_raw, prm.obstacles, prm.margin, prm.limits_lower,
                                                          prm.limits_upper)
         hard_ineq = self.clearance_stage is not None and spec.inequality == "constraint"
-        f = cost_delta + (lam * ca.sumsqr(residual) if spec.constraint == "penalty" else 0)
         self.extra_cost: ca.Function | None = None  # the penalty terms beyond the goal, for the Newton solvers
         if self.clearance_stage is not None and not hard_ineq:
             extra = penalty(ca.vec(clearance), prm.penalty_weight, prm.multipliers)
@@ -332,8 +330,7 @@ class GoalNLP:
             # inlined: the reverse sweep then reads the forward values of this graph (a call node's reverse
             # would re-run the rollout)
             s_raw = raw(first_order_rollout.call([h0, x0, delta], True, False)[0])
-            residual = kin.compiled(self.hand, reverse=3)(s_raw[:, -1])[0] - goal  # reverse: J's 3 rows at once
-            f = cost_delta + (lam * ca.sumsqr(residual) if spec.constraint == "penalty" else 0)
+            residual, f = goal_terms(s_raw, kin.compiled(self.hand, reverse=3))  # reverse: J's 3 rows at once
         self.f_grad = ca.Function("V_grad", [w, p], [f, ca.gradient(f, w)], ["w", "p"], ["V", "grad"])
         self.f = ca.Function("V", [w, p], [f], ["w", "p"], ["V"])
         self.residual_value = ca.Function("residual_value", [w, p], [residual], ["w", "p"], ["r"])

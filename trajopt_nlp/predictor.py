@@ -581,8 +581,8 @@ class Predictor:
 
     # -- the stages of a prediction ------------------------------------------------------------
     def _windows(self, observed: list, skeleton: Skeleton | None, horizon_s: float) -> list[_Window]:
-        """Validate each observed window, map it to its canonical frame, and run the encoder and the
-        unconditioned decoder on all of them at once."""
+        """Validate each observed window, map it to its canonical frame, run the encoder on all of them at
+        once, and the GRU's own prediction (the exported decoder at δ = 0) of each."""
         steps = int(round(horizon_s * self.fps))
         if steps < 1:
             raise ValueError(f"horizon_s={horizon_s} is shorter than one frame at {self.fps} Hz")

@@ -290,14 +290,13 @@ def full_step(alpha, accelerated, length, step_length):
         return alpha == 1.0 and (not accelerated or length >= step_length)
     return (alpha == 1.0) & (~accelerated | (length >= step_length))
 
+
 class BatchEvaluation(NamedTuple):
-    """One batched evaluation of some windows: residuals [b, 3], Jacobians [b, 3, n], states [b, T, D], and
-    the key joints [b, ..., 3] where the evaluation has them anyway (else they are computed when needed)."""
+    """One batched evaluation of some windows: residuals [b, 3], Jacobians [b, 3, n] and states [b, T, D]."""
 
     r: np.ndarray
     jac: np.ndarray
     states: np.ndarray
-    key_points: np.ndarray | None = None
 
 
 def solve_batch_gauss_newton(evaluate: Callable[[np.ndarray, np.ndarray], BatchEvaluation],
@@ -324,8 +323,7 @@ def solve_batch_gauss_newton(evaluate: Callable[[np.ndarray, np.ndarray], BatchE
     b = z.shape[0]
     ev = evaluate(z, np.arange(b))
     r, jac, states = ev.r.copy(), ev.jac.copy(), ev.states.copy()
-    kp = key_points(states) if ev.key_points is None else ev.key_points.copy()
-    kp_now = kp.copy() if ev.key_points is not None else None  # of the current iterates, where evaluated with them
+    kp = key_points(states)
     done = np.zeros(b, dtype=bool)
     iters = np.zeros(b, dtype=int)
     msgs = ["max_iter reached"] * b
@@ -375,8 +373,6 @@ def solve_batch_gauss_newton(evaluate: Callable[[np.ndarray, np.ndarray], BatchE
         full[sel] = full_step(alpha[idx], accel, np.linalg.norm(z_try - z[idx], axis=1),
                               np.linalg.norm(step, axis=1))[ok]
         z[sel], r[sel], jac[sel], states[sel] = z_try[ok], ev_t.r[ok], ev_t.jac[ok], ev_t.states[ok]
-        if kp_now is not None:
-            kp_now[sel] = ev_t.key_points[ok]
         iters[sel] += 1
         alpha[sel] = 1.0
         alpha[bad] *= 0.5
@@ -391,7 +387,7 @@ def solve_batch_gauss_newton(evaluate: Callable[[np.ndarray, np.ndarray], BatchE
             moved_now[sel] = True
             near = np.flatnonzero(~done & moved_now & full & (np.linalg.norm(r, axis=1) <= GOAL_TOL))
             if len(near):
-                kp_near = key_points(states[near]) if kp_now is None else kp_now[near]
+                kp_near = key_points(states[near])
                 moved = np.linalg.norm(kp_near - kp[near], axis=-1).reshape(len(near), -1).max(axis=1)
                 kp[near] = kp_near
                 for i in near[moved < KEY_JOINT_TOL]:
