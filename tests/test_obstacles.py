@@ -28,10 +28,14 @@ from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import GoalNLP, ProblemSpec
 from trajopt_nlp.solvers import make_solver
 from trajopt_nlp.terms import (
+    DEFAULT_MARGIN,
     OBSTACLE_KINDS,
     OBSTACLE_PARAMS,
     SHAPES,
+    BodyPoints,
+    LimitTerm,
     Obstacle,
+    ObstacleTerm,
     obstacle_help,
     penalty,
     signed_distance_sym,
@@ -166,7 +170,8 @@ def obstacle_problem(formulation: str, inequality: str, constraint: str = "penal
     canon = BaseFrame.of_state(window(START)[-1], "yaw_translation").to_canonical(window(START))
     dec = exported(model)
     metric = DeltaMetric.identity(model.cfg.state_dim)
-    spec = ProblemSpec(horizon, "right_wrist", formulation, constraint, metric.name, metric.ramp, kinds, inequality)
+    spec = ProblemSpec(horizon, "right_wrist", formulation, constraint, metric.name, metric.ramp,
+                       (ObstacleTerm(kinds),), inequality)
     nlp = GoalNLP(dec.step, kinematics()[1], model.mean.numpy(), model.std.numpy(), spec,
                   rollout=dec.rollout(horizon) if formulation == "single" else None, metric=metric)
     goal = gru_end(model, canon, horizon, "right_wrist") + SHIFT
@@ -174,12 +179,25 @@ def obstacle_problem(formulation: str, inequality: str, constraint: str = "penal
     return nlp, model, canon, goal, st
 
 
+def _theta(obstacles: np.ndarray, margin: float = DEFAULT_MARGIN) -> dict[str, np.ndarray]:
+    """The obstacle term's numbers: each obstacle's parameters, then the margin."""
+    return {"obstacles": np.concatenate([np.ravel(obstacles), [margin]])}
+
+
+def _body(nlp: GoalNLP) -> BodyPoints:
+    return BodyPoints.of(nlp.kin.kin)
+
+
+def _with_obstacles(nlp: GoalNLP, p: np.ndarray, obstacles: np.ndarray, **kw) -> np.ndarray:
+    return nlp.pack(nlp.with_term(nlp.unpack(p), "obstacles", _theta(obstacles)["obstacles"]).replace(**kw))
+
+
 def _obstacles_near_the_arm(nlp: GoalNLP, p0: np.ndarray, w0: np.ndarray) -> np.ndarray:
     """Obstacle parameters that overlap the GRU's own arm (so clearances are violated and curved)."""
     states = np.asarray(nlp.report(w0, p0)[1]).T  # [T, D] canonical
-    fk = nlp.kin.fk_function(nlp.body_points.frames)
+    fk = nlp.kin.fk_function(_body(nlp).frames)
     pts = np.asarray(fk(states[-1])).T
-    elbow = pts[list(nlp.body_points.frames).index("right_elbow")]
+    elbow = pts[list(_body(nlp).frames).index("right_elbow")]
     sphere = np.concatenate([elbow + [0.05, 0.0, 0.0], [0.1, 0, 0, 0]])
     box = np.concatenate([elbow + [0.0, 0.1, -0.1], [0.1, 0.08, 0.12, 0.3]])
     return np.concatenate([sphere, box])
@@ -191,11 +209,10 @@ def _obstacles_near_the_arm(nlp: GoalNLP, p0: np.ndarray, w0: np.ndarray) -> np.
 def test_stagewise_hessian_with_obstacles_equals_casadi_hessian(formulation, inequality, constraint) -> None:
     nlp, *_, goal, st = obstacle_problem(formulation, inequality, constraint)
     rng = np.random.default_rng(2)
-    p0 = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, np.zeros(2 * OBSTACLE_PARAMS))
+    p0 = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, _theta(np.zeros(2 * OBSTACLE_PARAMS)))
     x = nlp.initial_guess(p0) + 0.02 * rng.standard_normal(nlp.w.numel())
     obst = _obstacles_near_the_arm(nlp, p0, x)
-    prm = nlp.unpack(p0).replace(obstacles=obst, multipliers=rng.uniform(0, 2, nlp.n_clearances))
-    p = nlp.pack(prm)
+    p = _with_obstacles(nlp, p0, obst, multipliers=rng.uniform(0, 2, nlp.n_clearances))
     c = np.asarray(nlp.clearance(x, p))
     assert (c < 0).any() and (c > 0).any()  # active and inactive clearances
     lam_g = rng.standard_normal(nlp.ng)
@@ -208,10 +225,9 @@ def test_stagewise_hessian_with_obstacles_equals_casadi_hessian(formulation, ine
 def test_clearance_and_penalty_gradients_match_central_differences() -> None:
     nlp, *_, goal, st = obstacle_problem("single", "penalty")
     rng = np.random.default_rng(3)
-    p0 = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, np.zeros(2 * OBSTACLE_PARAMS))
+    p0 = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, _theta(np.zeros(2 * OBSTACLE_PARAMS)))
     w = 0.05 * rng.standard_normal(nlp.w.numel())
-    p = nlp.pack(nlp.unpack(p0).replace(obstacles=_obstacles_near_the_arm(nlp, p0, w),
-                                        multipliers=rng.uniform(0, 1, nlp.n_clearances)))
+    p = _with_obstacles(nlp, p0, _obstacles_near_the_arm(nlp, p0, w), multipliers=rng.uniform(0, 1, nlp.n_clearances))
     val, grad = (np.asarray(a).ravel() for a in nlp.extra_cost(w, p))
     assert val[0] != 0
     h = 1e-6
@@ -230,8 +246,8 @@ def _world_body_points(nlp: GoalNLP, states: np.ndarray) -> np.ndarray:
     """[T, n, 3] body points of canonical states [T, D] by the numpy skeleton FK (not the CasADi FK)."""
     from _goal_setup import frame_position
 
-    fp = np.stack([frame_position(states, f) for f in nlp.body_points.frames], axis=1)  # [T, F, 3]
-    return nlp.body_points.points(fp)
+    fp = np.stack([frame_position(states, f) for f in _body(nlp).frames], axis=1)  # [T, F, 3]
+    return _body(nlp).points(fp)
 
 
 @pytest.mark.parametrize(("solver", "kind"), [("newton", "sphere"), ("ipopt", "sphere"), ("newton", "capsule")])
@@ -241,28 +257,29 @@ def test_a_sphere_on_the_free_path_is_avoided_and_the_goal_still_reached(solver:
     nlp, model, canon, goal, st = obstacle_problem(formulation, inequality, kinds=(kind,), horizon=6)
     far = {"sphere": Obstacle("sphere", (50, 50, 50, 0.1)),
            "capsule": Obstacle("capsule", (50, 50, 50, 51, 50, 50, 0.1))}
-    p_free = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, far[kind].parameters())
+    p_free = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, _theta(far[kind].parameters()))
     slv = make_solver(nlp, solver, 1e-6)
     free = slv.solve(p_free)
     assert free.status == "solved" and free.goal_error < 0.01
     # a sphere through the free solution's wrist path, half-way
-    wrist = _world_body_points(nlp, free.states)[:, list(nlp.body_points.frames).index("right_wrist")]
+    wrist = _world_body_points(nlp, free.states)[:, list(_body(nlp).frames).index("right_wrist")]
     sphere = Obstacle("sphere", (*wrist[2], 0.04))
     if kind == "capsule":  # a bar across the path (horizontal, perpendicular to it), through the same point
         across = np.cross(wrist[3] - wrist[1], [0.0, 0.0, 1.0])
         across = 0.1 * across / np.linalg.norm(across)
         sphere = Obstacle("capsule", (*(wrist[2] - across), *(wrist[2] + across), 0.04))
-    p = nlp.pack(nlp.unpack(p_free).replace(obstacles=sphere.parameters()))
+    p = _with_obstacles(nlp, p_free, sphere.parameters())
     assert float(np.min(np.asarray(nlp.clearance(free.w, p)))) < -0.04  # the free path goes through it
     res = slv.solve(p)
     assert res.status == "solved", res.message
     assert res.goal_error < 0.01
     assert res.min_clearance >= -1e-4  # every body point keeps the 5 cm margin (CasADi FK) ...
     pts = _world_body_points(nlp, res.states)
-    margin = nlp.unpack(p).margin
+    margin = nlp.term_values(nlp.unpack(p), "obstacles")[-1]
+    assert margin == DEFAULT_MARGIN
     assert sphere.signed_distance(pts.reshape(-1, 3)).min() >= margin - 2e-4  # ... and by the numpy FK
     # the bone segments between the points: the exact segment distance keeps the margin up to the sag bound
-    frames = list(nlp.body_points.frames)
+    frames = list(_body(nlp).frames)
     from trajopt_nlp.terms import SEGMENTS
 
     for a, b in SEGMENTS if kind == "sphere" else ():
@@ -275,10 +292,11 @@ def test_multiplier_rounds_running_out_say_so(monkeypatch) -> None:
     """When the augmented Lagrangian's rounds run out, the status is max_iter and the message says why (not the
     last inner solve's "converged")."""
     nlp, model, canon, goal, st = obstacle_problem("single", "penalty", kinds=("sphere",), horizon=6)
-    free = make_solver(nlp, "newton", 1e-6).solve(nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n,
-                                                                 Obstacle("sphere", (50, 50, 50, 0.1)).parameters()))
-    wrist = _world_body_points(nlp, free.states)[:, list(nlp.body_points.frames).index("right_wrist")]
-    p = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, Obstacle("sphere", (*wrist[2], 0.04)).parameters())
+    free = make_solver(nlp, "newton", 1e-6).solve(nlp.parameters(
+        st.h0, st.x0_n, goal, 1000.0, st.offset_n, _theta(Obstacle("sphere", (50, 50, 50, 0.1)).parameters())))
+    wrist = _world_body_points(nlp, free.states)[:, list(_body(nlp).frames).index("right_wrist")]
+    p = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n,
+                       _theta(Obstacle("sphere", (*wrist[2], 0.04)).parameters()))
     monkeypatch.setattr(solvers, "AL_ROUNDS", 1)
     res = make_solver(nlp, "newton", 1e-6, stop="strict").solve(p)
     assert res.status == "max_iter" and res.termination is solvers.Termination.MAX_ITER
@@ -339,20 +357,20 @@ def test_stagewise_hessian_with_obstacles_and_limits_equals_casadi_hessian(formu
     dec = exported(model)
     metric = DeltaMetric.identity(model.cfg.state_dim)
     dofs = (8, 9, 20, 33, 40)
-    spec = ProblemSpec(HORIZON, "right_wrist", formulation, "penalty", metric.name, metric.ramp, ("sphere",),
-                       inequality, dofs)
+    spec = ProblemSpec(HORIZON, "right_wrist", formulation, "penalty", metric.name, metric.ramp,
+                       (ObstacleTerm(("sphere",)), LimitTerm(dofs)), inequality)
     nlp = GoalNLP(dec.step, kinematics()[1], model.mean.numpy(), model.std.numpy(), spec, metric=metric)
     st = initial_state(model, canon)
     rng = np.random.default_rng(5)
     p0 = nlp.parameters(st.h0, st.x0_n, gru_end(model, canon, HORIZON, "right_wrist") + SHIFT, 1000.0, st.offset_n,
-                        np.array([0.0, 0.0, 1.0, 0.1, 0, 0, 0]), limits=(np.zeros(5), np.zeros(5)))
+                        {**_theta(np.array([0.0, 0.0, 1.0, 0.1, 0, 0, 0])), "joint_limits": np.zeros(10)})
     x = nlp.initial_guess(p0) + 0.02 * rng.standard_normal(nlp.w.numel())
     states = np.asarray(nlp.report(x, p0)[1]).T
     v = states[:, list(dofs)]
     lower, upper = v.mean(0) - 0.3 * v.std(0), v.mean(0) + 0.3 * v.std(0)  # some steps outside, some inside
-    p = nlp.pack(nlp.unpack(p0).replace(limits_lower=lower, limits_upper=upper,
-                                        multipliers=rng.uniform(0, 2, nlp.n_clearances)))
-    c = np.asarray(nlp.clearance(x, p))[nlp.n_obstacle_rows:]
+    p = nlp.pack(nlp.with_term(nlp.unpack(p0), "joint_limits", np.concatenate([lower, upper])).replace(
+        multipliers=rng.uniform(0, 2, nlp.n_clearances)))
+    c = np.asarray(nlp.clearance(x, p))[nlp.term_rows["joint_limits"]]
     assert c.shape == (2 * len(dofs), HORIZON) and (c < 0).any() and (c > 0).any()
     np.testing.assert_allclose(c[:len(dofs)], (v - lower).T, atol=1e-12)  # the slacks are s − lower, upper − s
     np.testing.assert_allclose(c[len(dofs):], (upper - v).T, atol=1e-12)
@@ -391,10 +409,10 @@ def test_active_row_preconditioner_reaches_the_same_optimum() -> None:
     """The Newton solver's preconditioner with the active inequalities' rows changes the path, not the answer."""
     nlp, model, canon, goal, st = obstacle_problem("single", "penalty", kinds=("sphere",), horizon=6)
     far = np.array([50.0, 50.0, 50.0, 0.1, 0, 0, 0])
-    p_free = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, far)
+    p_free = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n, _theta(far))
     free = make_solver(nlp, "newton", 1e-6).solve(p_free)
-    wrist = _world_body_points(nlp, free.states)[:, list(nlp.body_points.frames).index("right_wrist")]
-    p = nlp.pack(nlp.unpack(p_free).replace(obstacles=Obstacle("sphere", (*wrist[2], 0.04)).parameters()))
+    wrist = _world_body_points(nlp, free.states)[:, list(_body(nlp).frames).index("right_wrist")]
+    p = _with_obstacles(nlp, p_free, Obstacle("sphere", (*wrist[2], 0.04)).parameters())
     out = {}
     for active in (True, False):
         slv = make_solver(nlp, "newton", 1e-6)

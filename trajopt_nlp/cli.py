@@ -202,6 +202,9 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--joint-limits", action="store_true",
                    help="keep every joint within its limits: the skeleton's ASF limits (1-/2-DOF bones), else the "
                         "training range stored in the model, widened to contain the observed pose")
+    p.add_argument("--upright", type=float, default=None, metavar="DEG",
+                   help="keep what the reaching hand holds upright: its direction that points up at the last "
+                        "observed frame stays within DEG degrees of the vertical")
     p.add_argument("--hand", choices=("right", "left"), default="right", help="whose wrist reaches (default: right)")
     p.add_argument("--solver", default=None,
                    help="default: gauss-newton-anderson; with obstacles newton (penalty, augmented Lagrangian); "
@@ -323,10 +326,12 @@ def _run_predict(args: argparse.Namespace) -> int:
     rates = (f"{k - first} frames at the model's {fps:g} Hz" if abs(raw.fps - fps) < 1e-9 else
              f"{k - first} frames at the model's {fps:g} Hz, resampled from the file's {raw.fps:g} Hz")
     source = f"{name}, {first / fps:.2f}-{(k - 1) / fps:.2f} s ({rates})"
-    from trajopt_nlp.terms import DEFAULT_MARGIN, Obstacle
+    from trajopt_nlp.kinematics import HAND_FRAMES
+    from trajopt_nlp.terms import DEFAULT_MARGIN, Obstacle, Upright, term_summaries
 
     obstacles = [Obstacle.parse(tokens) for tokens in (args.obstacle or [])]
     margin = DEFAULT_MARGIN if args.margin is None else args.margin
+    terms = [] if args.upright is None else [Upright(HAND_FRAMES[args.hand], args.upright)]
     goals = None
     if args.goals is not None:
         if args.goal is not None or args.no_goal:
@@ -346,7 +351,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     kw = dict(hand=args.hand, solver=args.solver, skeleton=skeleton,
               lam=DEFAULT_LAMBDA if args.lam is None else args.lam, constraint=args.constraint,
               horizon_s=args.horizon, metric=args.metric, ramp=args.ramp, obstacles=obstacles, margin=margin,
-              joint_limits=args.joint_limits)
+              joint_limits=args.joint_limits, terms=terms)
     goal_set = None
     if goals is not None:
         from trajopt_nlp.goal_inference import DEFAULT_TAU, predict_goal_set
@@ -360,15 +365,8 @@ def _run_predict(args: argparse.Namespace) -> int:
         print(goal_set.summary())
         print("most probable goal:")
     print(result.summary())
-    if "obstacles" in result.extra:
-        ob = result.extra["obstacles"]
-        print(f"smallest obstacle distance: {ob['min_distance_m']:.4f} m (margin {ob['margin_m']:g} m; the "
-              f"unconditioned GRU's: {ob['gru_min_distance_m']:.4f} m)")
-    if "joint_limits" in result.extra:
-        jl = result.extra["joint_limits"]
-        print(f"joint limits ({jl['dofs']} DOF: {jl['from_asf']} with ASF limits, {jl['from_training']} with a "
-              f"training range, their union where both): largest violation {jl['max_violation']:.2e} rad (the "
-              f"unconditioned GRU's: {jl['gru_max_violation']:.3f} rad)")
+    for line in term_summaries(result.extra):
+        print(line)
     from trajopt_nlp.plotting import plot_prediction, write_prediction_gif
 
     if args.out is not None:

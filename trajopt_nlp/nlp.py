@@ -35,18 +35,7 @@ import numpy as np
 
 from trajopt_nlp.kinematics import SymbolicKinematics
 from trajopt_nlp.metric import METRICS, DeltaMetric
-from trajopt_nlp.terms import (
-    ACTIVE_ROWS,
-    DEFAULT_MARGIN,
-    DEFAULT_PENALTY_WEIGHT,
-    INEQUALITY_FORMS,
-    OBSTACLE_KINDS,
-    OBSTACLE_PARAMS,
-    BodyPoints,
-    clearance_function,
-    limits_function,
-    penalty,
-)
+from trajopt_nlp.terms import ACTIVE_ROWS, DEFAULT_PENALTY_WEIGHT, INEQUALITY_FORMS, StageTerm, penalty
 
 FORMULATIONS = ("single", "multiple", "ocp")
 CONSTRAINTS = ("penalty", "hard")
@@ -60,14 +49,18 @@ class ProblemSpec:
     constraint: str = "penalty"
     metric: str = "identity"  # the name of the DeltaMetric the problem is built with
     ramp: float = 0.0  # and its time profile γ
-    obstacles: tuple[str, ...] = ()  # the kinds of the obstacles (their places are parameters)
-    inequality: str = "penalty"  # how stage inequalities (obstacles, limits) enter: "penalty" or "constraint"
-    limits: tuple[int, ...] = ()  # state entries with joint limits (their bounds are parameters)
+    #: the stage inequalities beyond the goal (trajopt_nlp.terms: obstacles, joint limits, ...), their structure
+    #: only: their numbers are parameters
+    terms: tuple[StageTerm, ...] = ()
+    inequality: str = "penalty"  # how the stage terms enter: "penalty" or "constraint"
 
     def __post_init__(self) -> None:
-        bad = [k for k in self.obstacles if k not in OBSTACLE_KINDS]
-        if bad:
-            raise ValueError(f"obstacle kinds must be in {sorted(OBSTACLE_KINDS)}, got {bad}")
+        object.__setattr__(self, "terms", tuple(self.terms))
+        if any(not isinstance(t, StageTerm) for t in self.terms):
+            raise ValueError(f"terms must be trajopt_nlp.terms.StageTerm objects, got {self.terms}")
+        names = [t.name for t in self.terms]
+        if len(set(names)) != len(names):
+            raise ValueError(f"each kind of term at most once (merge its requests), got {names}")
         if self.inequality not in INEQUALITY_FORMS:
             raise ValueError(f"inequality must be one of {INEQUALITY_FORMS}, got {self.inequality!r}")
         if self.metric not in METRICS:
@@ -86,8 +79,10 @@ class GoalParameters:
 
     ``h0``: the decoder carry (:func:`trajopt_nlp.export.decoder_carry`); ``x0``: the last observed
     state in network units; ``offset``: network state = normalised state + offset; ``goal``: the hand
-    goal (canonical frame, m); ``lam``: the goal weight λ (m⁻², penalty problems). The fields are
-    numpy arrays for a numeric problem, or slices of the symbolic parameter vector inside the NLP.
+    goal (canonical frame, m); ``lam``: the goal weight λ (m⁻², penalty problems); ``stage``: the numbers
+    θ of the spec's stage terms, in their order (:meth:`GoalNLP.term_values` and :meth:`GoalNLP.with_term`
+    read and set one term's). The fields are numpy arrays for a numeric problem, or slices of the
+    symbolic parameter vector inside the NLP.
     """
 
     h0: np.ndarray
@@ -95,30 +90,24 @@ class GoalParameters:
     offset: np.ndarray
     goal: np.ndarray
     lam: float
-    obstacles: np.ndarray = field(default_factory=lambda: np.zeros(0))  # OBSTACLE_PARAMS per obstacle
-    margin: float = DEFAULT_MARGIN  # m, the clearance every body point keeps from every obstacle
+    stage: np.ndarray = field(default_factory=lambda: np.zeros(0))
     penalty_weight: float = DEFAULT_PENALTY_WEIGHT  # μ of the inequality penalty (ProblemSpec.inequality)
-    #: augmented-Lagrangian multipliers of the clearances (vec of the [points x obstacles, T] clearance matrix);
-    #: empty means zero (the plain penalty)
+    #: augmented-Lagrangian multipliers of the stage inequalities (vec of their [rows, T] matrix); empty means
+    #: zero (the plain penalty)
     multipliers: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    limits_lower: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per ProblemSpec.limits entry, raw units
-    limits_upper: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
-    FIELDS = ("h0", "x0", "offset", "goal", "lam", "obstacles", "margin", "penalty_weight", "multipliers",
-              "limits_lower", "limits_upper")
-    SCALARS = ("lam", "margin", "penalty_weight")
+    FIELDS = ("h0", "x0", "offset", "goal", "lam", "stage", "penalty_weight", "multipliers")
+    SCALARS = ("lam", "penalty_weight")
 
     @staticmethod
-    def sizes(nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0, n_limits: int = 0) -> dict[str, int]:
-        return {"h0": nh, "x0": d, "offset": d, "goal": 3, "lam": 1, "obstacles": OBSTACLE_PARAMS * n_obstacles,
-                "margin": 1, "penalty_weight": 1, "multipliers": n_clearances, "limits_lower": n_limits,
-                "limits_upper": n_limits}
+    def sizes(nh: int, d: int, n_stage: int = 0, n_clearances: int = 0) -> dict[str, int]:
+        return {"h0": nh, "x0": d, "offset": d, "goal": 3, "lam": 1, "stage": n_stage, "penalty_weight": 1,
+                "multipliers": n_clearances}
 
     @classmethod
-    def from_vector(cls, p, nh: int, d: int, n_obstacles: int = 0, n_clearances: int = 0,
-                    n_limits: int = 0) -> GoalParameters:
+    def from_vector(cls, p, nh: int, d: int, n_stage: int = 0, n_clearances: int = 0) -> GoalParameters:
         """Split a packed vector (numpy or CasADi) into its named blocks."""
-        sizes = cls.sizes(nh, d, n_obstacles, n_clearances, n_limits)
+        sizes = cls.sizes(nh, d, n_stage, n_clearances)
         if p.shape[0] != sum(sizes.values()):
             raise ValueError(f"parameter vector has {p.shape[0]} entries, expected {sum(sizes.values())}")
         out, start = {}, 0
@@ -195,30 +184,26 @@ class GoalNLP:
         self.metric = metric
         self.mean, self.std = ca.DM(np.asarray(mean, float)), ca.DM(np.asarray(std, float))
         self.hand = kin.frame_function(spec.frame)
-        self.n_obstacles = len(spec.obstacles)
-        self.n_limits = len(spec.limits)
-        if any(not 0 <= j < d for j in spec.limits) or len(set(spec.limits)) != self.n_limits:
-            raise ValueError(f"limits must be distinct state indices in [0, {d}), got {spec.limits}")
-        # stage inequalities: c_k = [obstacle clearances (K n, m); joint-limit slacks (2 n_limits)] >= 0 per step;
-        # "clearance" below is their matrix [rows, T], the slack of every stage inequality
-        self.body_points: BodyPoints | None = None
+        # stage inequalities: c_k = [each term's rows] >= 0 per step (trajopt_nlp.terms); "clearance" below is
+        # their matrix [rows, T], the slack of every stage inequality
+        self.term_parameters: dict[str, slice] = {}  # a term's θ in GoalParameters.stage
+        self.term_rows: dict[str, slice] = {}  # a term's rows of c_k
         self.clearance_stage: ca.Function | None = None
-        self.n_obstacle_rows = 0
-        if self.n_obstacles or self.n_limits:
-            s_k, th = ca.MX.sym("s", d), ca.MX.sym("theta", OBSTACLE_PARAMS * self.n_obstacles)
-            mg, lo, hi = ca.MX.sym("margin"), ca.MX.sym("lower", self.n_limits), ca.MX.sym("upper", self.n_limits)
-            rows = []
-            if self.n_obstacles:
-                self.body_points = BodyPoints.of(kin.kin)
-                rows.append(clearance_function(spec.obstacles, self.body_points,
-                                               kin.fk_function(self.body_points.frames))(s_k, th, mg))
-                self.n_obstacle_rows = int(rows[0].numel())
-            if self.n_limits:
-                rows.append(limits_function(spec.limits, d)(s_k, lo, hi))
-            self.clearance_stage = ca.Function("stage_inequalities", [s_k, th, mg, lo, hi], [ca.vertcat(*rows)],
-                                               ["s", "theta", "margin", "lower", "upper"], ["c"])
+        if spec.terms:
+            fns = [t.function(kin) for t in spec.terms]
+            n_stage = sum(t.parameter_size() for t in spec.terms)
+            s_k, th = ca.MX.sym("s", d), ca.MX.sym("theta", n_stage)
+            rows, a, r = [], 0, 0
+            for t, fn in zip(spec.terms, fns, strict=True):
+                self.term_parameters[t.name] = slice(a, a + t.parameter_size())
+                rows.append(fn(s_k, th[a:a + t.parameter_size()]))
+                self.term_rows[t.name] = slice(r, r + int(rows[-1].numel()))
+                a, r = a + t.parameter_size(), r + int(rows[-1].numel())
+            self.clearance_stage = ca.Function("stage_inequalities", [s_k, th], [ca.vertcat(*rows)], ["s", "theta"],
+                                               ["c"])
+        self.n_stage = sum(t.parameter_size() for t in spec.terms)
         self.n_clearances = 0 if self.clearance_stage is None else self.clearance_stage.size1_out(0) * self.T
-        self.np = sum(GoalParameters.sizes(nh, d, self.n_obstacles, self.n_clearances, self.n_limits).values())
+        self.np = sum(GoalParameters.sizes(nh, d, self.n_stage, self.n_clearances).values())
         p = ca.MX.sym("p", self.np)
         self.p = p
         prm = self.unpack(p)
@@ -267,8 +252,7 @@ class GoalNLP:
         residual, f = goal_terms(s_raw, self.hand)
         clearance = ca.MX(0, self.T)
         if self.clearance_stage is not None:
-            clearance = self.clearance_stage.map(self.T)(s_raw, prm.obstacles, prm.margin, prm.limits_lower,
-                                                         prm.limits_upper)
+            clearance = self.clearance_stage.map(self.T)(s_raw, prm.stage)
         hard_ineq = self.clearance_stage is not None and spec.inequality == "constraint"
         self.extra_cost: ca.Function | None = None  # the penalty terms beyond the goal, for the Newton solvers
         if self.clearance_stage is not None and not hard_ineq:
@@ -446,7 +430,7 @@ class GoalNLP:
         # the stage inequalities on every x̃_k: lam_f μ Σ min(c, 0)² (penalty) or μ_kᵀ c (constraints)
         if self.clearance_stage is not None:
             m = self.clearance_stage.size1_out(0)
-            c_k = self.clearance_stage(s_raw_t, prm.obstacles, prm.margin, prm.limits_lower, prm.limits_upper)
+            c_k = self.clearance_stage(s_raw_t, prm.stage)
             mu_k = ca.MX.sym("mu_k", m)
             if self.spec.inequality == "constraint":
                 ell_c = ca.dot(mu_k, c_k)
@@ -475,11 +459,30 @@ class GoalNLP:
     # -- parameters and initial guesses ----------------------------------------------------
     def unpack(self, p) -> GoalParameters:
         """The named blocks of a parameter vector of this problem (numpy or symbolic)."""
-        return GoalParameters.from_vector(p, self.nh, self.d, self.n_obstacles, self.n_clearances, self.n_limits)
+        return GoalParameters.from_vector(p, self.nh, self.d, self.n_stage, self.n_clearances)
+
+    def term_values(self, prm: GoalParameters, name: str) -> np.ndarray:
+        """The numbers θ of the stage term ``name`` in ``prm``."""
+        return prm.stage[self._term_slice(name)]
+
+    def with_term(self, prm: GoalParameters, name: str, theta: np.ndarray) -> GoalParameters:
+        """``prm`` with the stage term ``name``'s numbers replaced by ``theta`` (checked by :meth:`pack`)."""
+        sl = self._term_slice(name)
+        theta = np.ravel(np.asarray(theta, dtype=float))
+        if theta.size != sl.stop - sl.start:
+            raise ValueError(f"term {name!r} takes {sl.stop - sl.start} numbers, got {theta.size}")
+        stage = np.array(prm.stage, dtype=float)
+        stage[sl] = theta
+        return prm.replace(stage=stage)
+
+    def _term_slice(self, name: str) -> slice:
+        if name not in self.term_parameters:
+            raise ValueError(f"the problem has no term {name!r}; it has {list(self.term_parameters)}")
+        return self.term_parameters[name]
 
     def pack(self, prm: GoalParameters) -> np.ndarray:
         """The parameter vector of this problem, checked block by block."""
-        sizes = GoalParameters.sizes(self.nh, self.d, self.n_obstacles, self.n_clearances, self.n_limits)
+        sizes = GoalParameters.sizes(self.nh, self.d, self.n_stage, self.n_clearances)
         for name in GoalParameters.FIELDS:
             n = np.size(getattr(prm, name))
             if n != sizes[name]:
@@ -490,18 +493,22 @@ class GoalNLP:
         return p
 
     def parameters(self, h0: np.ndarray, x0_n: np.ndarray, goal: np.ndarray, lam: float,
-                   offset: np.ndarray | None = None, obstacles: np.ndarray | None = None,
-                   margin: float = DEFAULT_MARGIN, penalty_weight: float = DEFAULT_PENALTY_WEIGHT,
-                   limits: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
-        """:meth:`pack` of the given blocks (offset zero, no obstacles when not given; ``limits``: the
-        (lower, upper) bounds of the spec's limited entries)."""
+                   offset: np.ndarray | None = None, terms: dict[str, np.ndarray] | None = None,
+                   penalty_weight: float = DEFAULT_PENALTY_WEIGHT) -> np.ndarray:
+        """:meth:`pack` of the given blocks (offset zero when not given); ``terms``: θ of each of the spec's
+        stage terms, by name (every one of them)."""
         offset = np.zeros(self.d) if offset is None else offset
-        obstacles = np.zeros(0) if obstacles is None else obstacles
-        lower, upper = (np.zeros(0), np.zeros(0)) if limits is None else limits
-        return self.pack(GoalParameters(np.asarray(h0, float), np.asarray(x0_n, float), np.asarray(offset, float),
-                                        np.asarray(goal, float), float(lam), np.ravel(np.asarray(obstacles, float)),
-                                        float(margin), float(penalty_weight), np.zeros(self.n_clearances),
-                                        np.asarray(lower, float), np.asarray(upper, float)))
+        terms = dict(terms or {})
+        missing, extra = set(self.term_parameters) - set(terms), set(terms) - set(self.term_parameters)
+        if missing or extra:
+            raise ValueError(f"the problem's terms are {list(self.term_parameters)}; numbers given for {list(terms)}")
+        stage = np.concatenate([np.zeros(0)] + [np.ravel(np.asarray(terms[t.name], float)) for t in self.spec.terms])
+        prm = GoalParameters(np.asarray(h0, float), np.asarray(x0_n, float), np.asarray(offset, float),
+                             np.asarray(goal, float), float(lam), stage, float(penalty_weight),
+                             np.zeros(self.n_clearances))
+        for t in self.spec.terms:  # each term's size, by name
+            self.with_term(prm, t.name, terms[t.name])
+        return self.pack(prm)
 
     def initial_guess(self, p: np.ndarray) -> np.ndarray:
         """δ = 0, i.e. the unconditioned GRU prediction (feasible for the dynamics)."""

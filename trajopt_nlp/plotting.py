@@ -347,16 +347,10 @@ def _status_line(prediction) -> str:
         return "Predicted motion (no goal)"
     line = (f"Predicted motion  —  {prediction.solver}: {prediction.status}, goal error "
             f"{100 * prediction.goal_error:.1f} cm, {1e3 * prediction.wall_time_s:.0f} ms")
-    extra = []
-    if "obstacles" in prediction.extra:
-        ob = prediction.extra["obstacles"]
-        extra.append(f"obstacle distance ≥ {100 * ob['min_distance_m']:.1f} cm (margin {100 * ob['margin_m']:g} cm; "
-                     f"GRU {100 * ob['gru_min_distance_m']:.1f} cm)")
-    if "joint_limits" in prediction.extra:
-        jl = prediction.extra["joint_limits"]
-        extra.append(f"joint limits: worst {np.degrees(jl['max_violation']):.1f}° beyond (GRU "
-                     f"{np.degrees(jl['gru_max_violation']):.1f}°)")
-    return line + ("\n" + ";  ".join(extra) if extra else "")
+    from trajopt_nlp.terms import term_summaries
+
+    extra = term_summaries(prediction.extra)
+    return line + ("\n" + ";\n".join(extra) if extra else "")
 
 
 def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, truth: np.ndarray | None = None,

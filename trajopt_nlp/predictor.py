@@ -36,7 +36,7 @@ from trajopt_nlp.solvers import (
     formulation_for,
     make_solver,
 )
-from trajopt_nlp.terms import DEFAULT_MARGIN, BodyPoints, JointLimits, Obstacle
+from trajopt_nlp.terms import DEFAULT_MARGIN, JointLimits, Obstacle, Obstacles, TermRequest, WindowContext
 
 log = logging.getLogger(__name__)
 
@@ -158,9 +158,7 @@ class _Task:
     goal_canonical: np.ndarray  # the goal the solver gets (made plausible), canonical frame
     check: dict  # the plausibility check of the goal (Predictor._plausible_goal)
     lam: float
-    obstacles: tuple[Obstacle, ...] = ()
-    margin: float = DEFAULT_MARGIN
-    limits: JointLimits | None = None
+    terms: tuple[TermRequest, ...] = ()  # the stage terms beyond the goal, in the spec's order
 
 
 class PreparedSolve(NamedTuple):
@@ -389,8 +387,8 @@ class Predictor:
                 formulation: str | None = None, skeleton: Skeleton | None = None, tol: float = DEFAULT_TOL,
                 goal_tol: float = GOAL_TOL, metric: str | None = None, ramp: float | None = None,
                 stop: str = DEFAULT_STOP, warm_start: np.ndarray | None = None,
-                obstacles: list[Obstacle] | tuple[Obstacle, ...] = (), margin: float = DEFAULT_MARGIN,
-                joint_limits: bool = False) -> Prediction:
+                obstacles: list[Obstacle] | tuple[Obstacle, ...] | None = (), margin: float = DEFAULT_MARGIN,
+                joint_limits: bool = False, terms: list[TermRequest] | tuple[TermRequest, ...] = ()) -> Prediction:
         """Predict ``horizon_s`` seconds after ``observed``; with a ``goal``, reach it with the hand.
 
         ``observed`` is a :class:`Motion` (resampled to the model's fps if needed) or a state array
@@ -404,7 +402,9 @@ class Predictor:
         ``obstacles`` (:class:`~trajopt_nlp.terms.Obstacle`, world frame): every body point keeps
         ``margin`` from each at every step, as hard constraints with ipopt/fatrop and as a penalty with
         the others (default solver then: :data:`DEFAULT_OBSTACLE_SOLVER`). ``joint_limits``: keep every
-        joint within :meth:`joint_limits` (the same way).
+        joint within :meth:`joint_limits` (the same way). ``terms``: any further stage terms
+        (:class:`~trajopt_nlp.terms.TermRequest`, e.g. :class:`~trajopt_nlp.terms.Upright`), the same way;
+        each reports under its name in :attr:`Prediction.extra`.
         """
         t_start = time.perf_counter()
         (win,) = self._windows([observed], skeleton, horizon_s)  # canonical frame, encoder, the GRU's own
@@ -412,7 +412,7 @@ class Predictor:
             return Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints, win.gru_key_joints,
                               extra=dict(win.extra))
         task = self._task(win, goal, hand, frame, solver, lam, horizon_s, constraint, formulation, tol, metric,
-                          ramp, stop, tuple(obstacles or ()), margin, joint_limits)
+                          ramp, stop, self._requests(win, obstacles, margin, joint_limits, terms))
         res = task.solver.solve(self._parameters(win, task), self._warm_start(task, warm_start))
         pred = self._prediction(win, res, task.goal, task.spec.frame, task.name, horizon_s, goal_tol,
                                 time.perf_counter() - t_start, task.check)  # world frame, the one status rule
@@ -427,43 +427,55 @@ class Predictor:
         window, the checked task with its (cached) solver, and the packed parameters. For selections and
         benchmarks that run a solver themselves (``task.solver.solve(parameters)``)."""
         (win,) = self._windows([observed], skeleton, horizon_s)
-        task = self._task(win, goal, hand, None, solver, lam, horizon_s, "penalty", None, tol, None, None, stop, (),
-                          DEFAULT_MARGIN, False)
+        task = self._task(win, goal, hand, None, solver, lam, horizon_s, "penalty", None, tol, None, None, stop, ())
         return PreparedSolve(win, task, self._parameters(win, task))
 
     # -- the stages of a goal-conditioned prediction ---------------------------------------------
+    def _requests(self, win: _Window, obstacles, margin: float, joint_limits: bool,
+                  terms) -> tuple[TermRequest, ...]:
+        """The stage terms asked for: ``obstacles`` with ``margin``, the skeleton's joint limits, then ``terms``."""
+        out: list[TermRequest] = []
+        obstacles = tuple(obstacles or ())
+        if obstacles:
+            out.append(Obstacles(obstacles, margin))
+        elif not (np.isfinite(margin) and margin >= 0):
+            raise ValueError(f"margin must be a non-negative number of metres, got {margin}")
+        if joint_limits:
+            out.append(self.joint_limits(win.skeleton))
+        for t in terms or ():
+            if not isinstance(t, TermRequest):
+                raise ValueError(f"terms must be trajopt_nlp.terms.TermRequest objects, got {t!r}")
+            out.append(t)
+        return tuple(out)
+
     def _task(self, win: _Window, goal, hand: str, frame: str | None, solver: str | None, lam: float,
               horizon_s: float, constraint: str, formulation: str | None, tol: float, metric: str | None,
-              ramp: float | None, stop: str, obstacles: tuple[Obstacle, ...], margin: float,
-              joint_limits: bool) -> _Task:
+              ramp: float | None, stop: str, terms: tuple[TermRequest, ...]) -> _Task:
         """The checked request: the problem's spec, its (cached) solver, and the goal it is given."""
-        if any(not isinstance(o, Obstacle) for o in obstacles):
-            raise ValueError("obstacles must be trajopt_nlp.terms.Obstacle objects")
-        if not (np.isfinite(margin) and margin >= 0):
-            raise ValueError(f"margin must be a non-negative number of metres, got {margin}")
         if solver is None:
-            solver = DEFAULT_OBSTACLE_SOLVER if obstacles or joint_limits else DEFAULT_SOLVER
+            solver = DEFAULT_OBSTACLE_SOLVER if terms else DEFAULT_SOLVER
         goal, frame = self._goal_and_frame(goal, hand, frame, win.skeleton, lam, solver, stop)
-        if solver in TORCH_SOLVERS and (constraint != "penalty" or obstacles or joint_limits):
-            raise ValueError(f"{solver} solves the penalty problem only, without obstacles or joint limits")
-        limits = self.joint_limits(win.skeleton) if joint_limits else None
+        if solver in TORCH_SOLVERS and (constraint != "penalty" or terms):
+            raise ValueError(f"{solver} solves the penalty problem only, without obstacles, joint limits or other "
+                             "stage terms")
         spec = ProblemSpec(win.steps, frame, formulation or formulation_for(solver), constraint,
                            metric or self.default_metric, DEFAULT_RAMP if ramp is None else float(ramp),
-                           tuple(o.kind for o in obstacles),
-                           "constraint" if solver in HARD_INEQUALITY_SOLVERS else "penalty",
-                           limits.dofs if limits is not None else ())
+                           tuple(t.term for t in terms),
+                           "constraint" if solver in HARD_INEQUALITY_SOLVERS else "penalty")
         target, check = self._plausible_goal(win, goal, frame, horizon_s)
         return _Task(goal, solver, spec, self.solver(win.skeleton, spec, solver, tol, stop),
-                     win.base.point_to_canonical(target), check, lam, obstacles, margin, limits)
+                     win.base.point_to_canonical(target), check, lam, terms)
+
+    def _context(self, win: _Window) -> WindowContext:
+        return WindowContext(win.base, win.states[-1], self.kinematics(win.skeleton)[0])
 
     def _parameters(self, win: _Window, task: _Task) -> np.ndarray:
-        """The packed :class:`GoalParameters` of this window and task (world obstacles in its canonical frame)."""
+        """The packed :class:`GoalParameters` of this window and task (each term's numbers in its canonical frame)."""
         if task.name in TORCH_SOLVERS:  # the goal term only; the parameters without building the CasADi NLP
             return GoalParameters(win.h0, win.x0, win.offset, task.goal_canonical, task.lam).vector()
-        obstacles = np.concatenate([o.parameters(win.base) for o in task.obstacles]) if task.obstacles else None
-        bounds = task.limits.around(win.states[-1]) if task.limits is not None else None
-        return self.problem(win.skeleton, task.spec).parameters(win.h0, win.x0, task.goal_canonical, task.lam,
-                                                                 win.offset, obstacles, task.margin, limits=bounds)
+        ctx = self._context(win) if task.terms else None
+        return self.problem(win.skeleton, task.spec).parameters(
+            win.h0, win.x0, task.goal_canonical, task.lam, win.offset, {t.name: t.values(ctx) for t in task.terms})
 
     def _warm_start(self, task: _Task, warm_start: np.ndarray | None) -> np.ndarray | None:
         """The solver's start from a δ [T, D] (normalised units), whitened in the task's metric."""
@@ -477,20 +489,9 @@ class Predictor:
         return self.metric(task.spec.metric, task.spec.ramp).whiten(warm_start).ravel()
 
     def _term_reports(self, win: _Window, task: _Task, pred: Prediction) -> dict:
-        """What the JSON says of the terms beyond the goal: joint-limit violations, obstacle clearances."""
-        out: dict = {}
-        if task.limits is not None:
-            lo, hi = task.limits.around(win.states[-1])
-            out["joint_limits"] = {
-                "max_violation": task.limits.violation(pred.states, lo, hi),
-                "gru_max_violation": task.limits.violation(pred.gru_states, lo, hi), "dofs": len(task.limits.dofs),
-                "from_asf": sum("asf" in s for s in task.limits.source),
-                "from_training": sum("training" in s for s in task.limits.source)}
-        if task.obstacles:
-            out["obstacles"] = self.obstacle_report(win.skeleton, pred.states, task.obstacles, task.margin)
-            out["obstacles"]["gru_min_distance_m"] = self.obstacle_report(
-                win.skeleton, pred.gru_states, task.obstacles, task.margin)["min_distance_m"]
-        return out
+        """What the JSON says of each term beyond the goal, under its name (e.g. obstacle clearances)."""
+        ctx = self._context(win) if task.terms else None
+        return {t.name: t.report(ctx, pred.states, pred.gru_states) for t in task.terms}
 
     def joint_limits(self, skeleton: Skeleton) -> JointLimits:
         """The joint limits of ``skeleton``: its ASF limits lines (1-/2-DOF bones), else the checkpoint's
@@ -499,18 +500,6 @@ class Predictor:
         if key not in self._limits:  # the skeleton is kept with its limits, so its id stays its own
             self._limits[key] = (skeleton, JointLimits.of(skeleton, self.ck.stats))
         return self._limits[key][1]
-
-    def obstacle_report(self, skeleton: Skeleton, states: np.ndarray, obstacles: tuple[Obstacle, ...],
-                        margin: float) -> dict:
-        """The smallest exact distance (m, not the solvers' smoothed one; body points by the Pinocchio FK,
-        world frame) of ``states`` [T, D] to each obstacle, and overall."""
-        km, _ = self.kinematics(skeleton)
-        body = BodyPoints.of(km)
-        pts = body.points(km.frame_positions(states, list(body.frames))).reshape(-1, 3)
-        per = [float(o.signed_distance(pts).min()) for o in obstacles]
-        return {"min_distance_m": min(per), "per_obstacle_min_distance_m": per, "margin_m": float(margin),
-                "obstacles": [{"kind": o.kind, "values": list(o.values)} for o in obstacles],
-                "body_points": len(body.frames) + len(body.segments)}
 
     def predict_batch(self, observed: list[Motion | np.ndarray] | np.ndarray, goals: np.ndarray, hand: str = "right",
                       frame: str | None = None, lam: float = DEFAULT_LAMBDA, horizon_s: float = 1.0,
@@ -648,7 +637,8 @@ class Predictor:
         if status == "goal_not_reached":
             msg = f"best effort: the hand ends {err:.3f} m from the goal (tolerance {goal_tol} m); " + msg
         if res.min_clearance is not None and res.min_clearance < -CLEARANCE_TOL:
-            msg = (f"an obstacle margin or joint limit is violated by {-res.min_clearance:.3g} (m or rad); "
+            msg = (f"a stage term (an obstacle margin, a joint limit, ...) is violated by {-res.min_clearance:.3g} "
+                   "(m, rad or its own unit); "
                    + msg)
         if "solved_goal" in check:
             # reaching it needs an implausible motion even if the optimiser "solves" it (hard constraint)

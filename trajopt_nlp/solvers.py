@@ -41,7 +41,7 @@ import casadi as ca
 import numpy as np
 
 from trajopt_nlp.nlp import GoalNLP
-from trajopt_nlp.terms import ACTIVE_ROWS, AL_ROUNDS, SHAPES
+from trajopt_nlp.terms import ACTIVE_ROWS, AL_ROUNDS
 
 SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "gauss-newton-anderson", "ipopt",
            "fatrop", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod")
@@ -639,7 +639,7 @@ class NewtonKrylov:
         # precondition with the most active inequalities' rows (_active_rows): measured on the demo, a sphere
         # solved in 57 iterations and 3.6 s against 381 and 23 s; with a box and a cylinder, whose distances
         # have edges where the active rows keep changing, it was 2x slower, so not there
-        self.active_rows = all(SHAPES[k].smooth for k in nlp.spec.obstacles)
+        self.active_rows = all(t.smooth for t in nlp.spec.terms)
         self.hard = nlp.spec.constraint == "hard"
 
     def _inner(self, w: np.ndarray, p: np.ndarray, nu: np.ndarray, mu: float, tol: float,

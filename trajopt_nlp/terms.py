@@ -1,13 +1,22 @@
-"""Stage terms of the goal-conditioned problem beyond the goal: obstacles and joint limits, one module.
+"""Stage terms of the goal-conditioned problem beyond the goal: obstacles, joint limits, an upright hand.
 
-A stage term is an inequality ``c(s_k; θ) ≥ 0`` on the predicted state of every step k, with
-typed parameters θ (:class:`~trajopt_nlp.nlp.GoalParameters`). :class:`~trajopt_nlp.nlp.GoalNLP`
-turns it into
+A stage term is an inequality ``c(s_k; θ) ≥ 0`` on the predicted state of every step k. It comes in two
+parts, both in this module:
+
+* its **structure**, a :class:`StageTerm` (frozen, part of the :class:`~trajopt_nlp.nlp.ProblemSpec`,
+  so one built problem serves every prediction): how many numbers θ it takes and the CasADi function
+  ``(s[D], θ) -> c``;
+* the **request**, a :class:`TermRequest`, what the user asks for in the world frame: its structure,
+  its numbers θ for one observed window (in that window's canonical frame), and what the JSON reports.
+
+:class:`~trajopt_nlp.nlp.GoalNLP` stacks the terms of its spec into one stage function and turns it into
 
 * hard constraints ``c ≥ 0`` (``ProblemSpec.inequality = "constraint"``: IPOPT, fatrop), or
 * a penalty ``μ Σ min(c, 0)²`` in the cost (``"penalty"``: the Newton and gradient solvers),
 
-and checks both against finite differences in the tests.
+and the predictor takes any list of requests (``Predictor.predict(terms=...)``). So a new kind of
+term is a :class:`StageTerm` and a :class:`TermRequest` here, with its tests; the problem, the
+solvers and the predictor read it through these two classes (:class:`Upright` was added that way).
 
 Obstacles
 ---------
@@ -42,18 +51,30 @@ else the training range of the DOF stored in the checkpoint (:mod:`trajopt_nlp.p
 an exp-map, so its ASF Euler limits do not apply to it; a box on its rotation vector from the
 training range does. Each prediction widens the box to contain the last observed state, so the start
 is always feasible (another person's observed pose may lie outside the training actors' range).
+
+An upright hand
+---------------
+The paper's "orientation of a held object": the direction of the hand's frame that points up at the
+last observed frame (a cup held upright, a tray) stays within ``max_tilt_deg`` of the vertical at every
+step, ``(R_k a) · e_z ≥ cos(max_tilt)`` with ``a = R_obsᵀ e_z`` (:class:`Upright`). It holds at the
+start, and it is invariant to the canonical frame's yaw, so θ = (a, cos max_tilt).
 """
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import casadi as ca
 import numpy as np
 
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
+
+if TYPE_CHECKING:
+    from trajopt_nlp.canonical import BaseFrame
+    from trajopt_nlp.kinematics import KinematicModel, SymbolicKinematics
 
 #: Numbers per obstacle in the problem's parameters (canonical frame); each shape's own layout
 #: (:meth:`Shape.parameters`), zero-padded.
@@ -80,6 +101,67 @@ ACTIVE_ROWS = 16
 INEQUALITY_FORMS = ("penalty", "constraint")
 #: Training-range limits are widened by this fraction of the range on each side.
 LIMIT_SLACK = 0.1
+DEFAULT_MAX_TILT_DEG = 20.0
+
+
+# -- the two halves of a term ------------------------------------------------------------------------
+class StageTerm(ABC):
+    """The structure of one kind of stage inequality ``c(s_k; θ) ≥ 0``: a frozen dataclass (hashable,
+    part of the :class:`~trajopt_nlp.nlp.ProblemSpec`) that knows how many numbers θ it takes and builds
+    ``(s[D], θ) -> c[m]``. Its subclasses below; see the module docstring."""
+
+    name: ClassVar[str]  # the key of its parameters, rows and JSON report
+
+    @property
+    def smooth(self) -> bool:
+        """c has no edges: the Newton solver's active-row preconditioner helps (see :attr:`Shape.smooth`)."""
+        return True
+
+    @abstractmethod
+    def parameter_size(self) -> int:
+        """How many numbers θ the term takes."""
+
+    @abstractmethod
+    def function(self, kin: SymbolicKinematics) -> ca.Function:
+        """``c(s[D], theta) -> c[m]`` (≥ 0 where the term holds), s in raw units, canonical frame."""
+
+
+@dataclass(frozen=True)
+class WindowContext:
+    """What a request needs of one observed window to give its numbers: the window's canonical frame, its
+    last observed state (world frame) and the skeleton's kinematics (Pinocchio)."""
+
+    base: BaseFrame | None  # None: the world frame is the problem's frame
+    last_state: np.ndarray
+    kinematics: KinematicModel
+
+
+class TermRequest(ABC):
+    """A stage term as the user asks for it (world frame): its :class:`StageTerm`, its numbers θ for one
+    window, and what the prediction's JSON says of it (under the term's name)."""
+
+    @property
+    @abstractmethod
+    def term(self) -> StageTerm:
+        """The structure (the same for every window)."""
+
+    @abstractmethod
+    def values(self, ctx: WindowContext) -> np.ndarray:
+        """θ [term.parameter_size()] for this window, in its canonical frame."""
+
+    @abstractmethod
+    def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
+        """The JSON's entry: how the prediction and the unconditioned GRU (world-frame states [T, D]) meet
+        the term, measured independently of the solver's smoothed function (numpy / Pinocchio)."""
+
+    @staticmethod
+    @abstractmethod
+    def summary(report: dict) -> str:
+        """One line of a :meth:`report` for the CLI and the plot's title."""
+
+    @property
+    def name(self) -> str:
+        return self.term.name
 
 
 def _norm(v: ca.MX) -> ca.MX:
@@ -427,8 +509,9 @@ def penalty(c: ca.MX, weight: ca.MX, multipliers: ca.MX | None = None) -> ca.MX:
 
 
 @dataclass(frozen=True)
-class JointLimits:
-    """Bounds ``lower ≤ s[dofs] ≤ upper`` on joint state entries (rad; the base is never limited)."""
+class JointLimits(TermRequest):
+    """Bounds ``lower ≤ s[dofs] ≤ upper`` on joint state entries (rad; the base is never limited); as a
+    request, widened per window to contain its last observed state (:meth:`around`)."""
 
     dofs: tuple[int, ...]
     lower: np.ndarray
@@ -486,6 +569,26 @@ class JointLimits:
         v = np.asarray(states, dtype=float)[:, list(self.dofs)]
         return float(max(0.0, np.max(lo - v), np.max(v - hi)))
 
+    @property
+    def term(self) -> LimitTerm:
+        return LimitTerm(self.dofs)
+
+    def values(self, ctx: WindowContext) -> np.ndarray:
+        return np.concatenate(self.around(ctx.last_state))
+
+    @staticmethod
+    def summary(report: dict) -> str:
+        return (f"joint limits ({report['dofs']} DOF: {report['from_asf']} with ASF limits, {report['from_training']} "
+                f"with a training range): worst {np.degrees(report['max_violation']):.2f}° beyond (the GRU's "
+                f"{np.degrees(report['gru_max_violation']):.1f}°)")
+
+    def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
+        lo, hi = self.around(ctx.last_state)
+        return {"max_violation": self.violation(states, lo, hi),
+                "gru_max_violation": self.violation(gru_states, lo, hi), "dofs": len(self.dofs),
+                "from_asf": sum("asf" in s for s in self.source),
+                "from_training": sum("training" in s for s in self.source)}
+
 
 def limits_function(dofs: tuple[int, ...], dim: int) -> ca.Function:
     """``limits(s[D], lower[n], upper[n]) -> [s[dofs] − lower; upper − s[dofs]]`` (≥ 0 inside)."""
@@ -493,3 +596,169 @@ def limits_function(dofs: tuple[int, ...], dim: int) -> ca.Function:
     lo, hi = ca.MX.sym("lower", len(dofs)), ca.MX.sym("upper", len(dofs))
     v = s[list(dofs)]
     return ca.Function("limits", [s, lo, hi], [ca.vertcat(v - lo, hi - v)], ["s", "lower", "upper"], ["c"])
+
+
+@dataclass(frozen=True)
+class LimitTerm(StageTerm):
+    """Joint limits on the state entries ``dofs``: θ = (lower, upper), c = [s[dofs] − lower; upper − s[dofs]]."""
+
+    name: ClassVar[str] = "joint_limits"
+    dofs: tuple[int, ...]
+
+    def __post_init__(self) -> None:
+        if not self.dofs or len(set(self.dofs)) != len(self.dofs) or min(self.dofs) < 0:
+            raise ValueError(f"joint limits need distinct non-negative state indices, got {self.dofs}")
+
+    def parameter_size(self) -> int:
+        return 2 * len(self.dofs)
+
+    def function(self, kin: SymbolicKinematics) -> ca.Function:
+        if max(self.dofs) >= kin.dim:
+            raise ValueError(f"limits must be state indices in [0, {kin.dim}), got {self.dofs}")
+        s, theta = ca.MX.sym("s", kin.dim), ca.MX.sym("theta", self.parameter_size())
+        n = len(self.dofs)
+        c = limits_function(self.dofs, kin.dim)(s, theta[:n], theta[n:])
+        return ca.Function("joint_limits", [s, theta], [c], ["s", "theta"], ["c"])
+
+
+# -- obstacles -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ObstacleTerm(StageTerm):
+    """Every body point (:class:`BodyPoints`) keeps the margin from each obstacle of these kinds:
+    θ = (:data:`OBSTACLE_PARAMS` numbers per obstacle, the margin)."""
+
+    name: ClassVar[str] = "obstacles"
+    kinds: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        bad = [k for k in self.kinds if k not in SHAPES]
+        if not self.kinds or bad:
+            raise ValueError(f"obstacle kinds must be in {sorted(SHAPES)} (at least one), got {list(self.kinds)}")
+
+    @property
+    def smooth(self) -> bool:
+        return all(SHAPES[k].smooth for k in self.kinds)
+
+    def parameter_size(self) -> int:
+        return OBSTACLE_PARAMS * len(self.kinds) + 1
+
+    def function(self, kin: SymbolicKinematics) -> ca.Function:
+        body = BodyPoints.of(kin.kin)
+        s, theta = ca.MX.sym("s", kin.dim), ca.MX.sym("theta", self.parameter_size())
+        c = clearance_function(self.kinds, body, kin.fk_function(body.frames))(s, theta[:-1], theta[-1])
+        return ca.Function("obstacles", [s, theta], [c], ["s", "theta"], ["c"])
+
+
+@dataclass(frozen=True)
+class Obstacles(TermRequest):
+    """Obstacles (world frame) that every body point keeps ``margin`` (m) from at every step."""
+
+    obstacles: tuple[Obstacle, ...]
+    margin: float = DEFAULT_MARGIN
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "obstacles", tuple(self.obstacles))
+        if not self.obstacles or any(not isinstance(o, Obstacle) for o in self.obstacles):
+            raise ValueError("obstacles must be one or more trajopt_nlp.terms.Obstacle objects")
+        if not (np.isfinite(self.margin) and self.margin >= 0):
+            raise ValueError(f"margin must be a non-negative number of metres, got {self.margin}")
+
+    @property
+    def term(self) -> ObstacleTerm:
+        return ObstacleTerm(tuple(o.kind for o in self.obstacles))
+
+    def parameters(self, base: BaseFrame | None = None) -> np.ndarray:
+        """θ in the canonical frame of ``base`` (None: the world frame)."""
+        return np.concatenate([*(o.parameters(base) for o in self.obstacles), [float(self.margin)]])
+
+    def values(self, ctx: WindowContext) -> np.ndarray:
+        return self.parameters(ctx.base)
+
+    def distances(self, km: KinematicModel, states: np.ndarray) -> list[float]:
+        """The smallest exact distance (m, not the solvers' smoothed one) of the body points of ``states``
+        [T, D] (Pinocchio FK, world frame) to each obstacle."""
+        body = BodyPoints.of(km)
+        pts = body.points(km.frame_positions(states, list(body.frames))).reshape(-1, 3)
+        return [float(o.signed_distance(pts).min()) for o in self.obstacles]
+
+    def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
+        per = self.distances(ctx.kinematics, states)
+        body = BodyPoints.of(ctx.kinematics)
+        return {"min_distance_m": min(per), "per_obstacle_min_distance_m": per, "margin_m": float(self.margin),
+                "obstacles": [{"kind": o.kind, "values": list(o.values)} for o in self.obstacles],
+                "body_points": body.size, "gru_min_distance_m": min(self.distances(ctx.kinematics, gru_states))}
+
+    @staticmethod
+    def summary(report: dict) -> str:
+        return (f"smallest obstacle distance {100 * report['min_distance_m']:.1f} cm (margin "
+                f"{100 * report['margin_m']:g} cm; the GRU's {100 * report['gru_min_distance_m']:.1f} cm)")
+
+
+# -- an upright hand -----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class UprightTerm(StageTerm):
+    """The direction a (frame ``frame``'s coordinates) stays within an angle of the vertical:
+    θ = (a, cos max_tilt), c = (R_frame(s) a)_z − cos max_tilt."""
+
+    name: ClassVar[str] = "upright"
+    frame: str
+
+    def parameter_size(self) -> int:
+        return 4
+
+    def function(self, kin: SymbolicKinematics) -> ca.Function:
+        if not kin.kin.has_frame(self.frame):
+            raise ValueError(f"frame {self.frame!r} does not exist on skeleton {kin.kin.name!r}")
+        s, theta = ca.MX.sym("s", kin.dim), ca.MX.sym("theta", 4)
+        rot = kin.frame_function(self.frame)(s)[1]
+        c = ca.mtimes(rot[2, :], theta[:3]) - theta[3]
+        return ca.Function("upright", [s, theta], [c], ["s", "theta"], ["c"])
+
+
+@dataclass(frozen=True)
+class Upright(TermRequest):
+    """Keep what ``frame`` (default the right wrist) holds upright: its direction that points up at the
+    last observed frame stays within ``max_tilt_deg`` of the vertical at every step (module docstring)."""
+
+    frame: str = "right_wrist"
+    max_tilt_deg: float = DEFAULT_MAX_TILT_DEG
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.max_tilt_deg) and 0 < self.max_tilt_deg < 180):
+            raise ValueError(f"max_tilt_deg must be in (0, 180) degrees, got {self.max_tilt_deg}")
+
+    @property
+    def term(self) -> UprightTerm:
+        return UprightTerm(self.frame)
+
+    def axis(self, km: KinematicModel, state: np.ndarray) -> np.ndarray:
+        """a: the world vertical in ``frame``'s coordinates at ``state`` [D]."""
+        return km.frame_placements(state, [self.frame])[0].rotation[2, :].copy()
+
+    def values(self, ctx: WindowContext) -> np.ndarray:
+        return np.concatenate([self.axis(ctx.kinematics, ctx.last_state), [np.cos(np.radians(self.max_tilt_deg))]])
+
+    def tilts_deg(self, km: KinematicModel, states: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """The angle (degrees) between R_k a and the vertical at each state [T, D] (Pinocchio FK)."""
+        z = np.array([km.frame_placements(s, [self.frame])[0].rotation[2, :] @ a for s in np.atleast_2d(states)])
+        return np.degrees(np.arccos(np.clip(z, -1.0, 1.0)))
+
+    def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
+        a = self.axis(ctx.kinematics, ctx.last_state)
+        return {"frame": self.frame, "max_tilt_deg": float(self.tilts_deg(ctx.kinematics, states, a).max()),
+                "gru_max_tilt_deg": float(self.tilts_deg(ctx.kinematics, gru_states, a).max()),
+                "limit_deg": float(self.max_tilt_deg)}
+
+    @staticmethod
+    def summary(report: dict) -> str:
+        return (f"{report['frame'].replace('_', ' ')} upright: tilts at most {report['max_tilt_deg']:.1f}° (limit "
+                f"{report['limit_deg']:g}°; the GRU's {report['gru_max_tilt_deg']:.1f}°)")
+
+
+#: Every kind of term's request, by the name it reports under (the CLI and the plots read its summaries here).
+REQUESTS: dict[str, type[TermRequest]] = {"obstacles": Obstacles, "joint_limits": JointLimits, "upright": Upright}
+
+
+def term_summaries(extra: dict) -> list[str]:
+    """The one-line summaries of the term reports in a prediction's ``extra`` (its JSON), in its order."""
+    return [REQUESTS[k].summary(v) for k, v in extra.items() if k in REQUESTS and isinstance(v, dict)]
