@@ -131,7 +131,7 @@ def test_residual_jacobian_and_hessian_vector_product(residual: str, first_order
 
     rng = np.random.default_rng(3)
     y, v = rng.standard_normal(3), rng.standard_normal(nlp.w.numel())
-    hv = np.asarray(nlp.residual_hess_vec(w, p, y, v)).ravel()
+    hv = np.asarray(nlp.curvature_hess_vec(w, p, y, v)).ravel()  # no terms beyond the goal
     h = 1e-5  # d/dε Jᵀy at w + ε v, central
     jp = np.asarray(nlp.residual(w + h * v, p)[1])
     jm = np.asarray(nlp.residual(w - h * v, p)[1])

@@ -237,8 +237,13 @@ def test_clearance_and_penalty_gradients_match_central_differences() -> None:
         fd = (float(nlp.extra_cost(w + e, p)[0]) - float(nlp.extra_cost(w - e, p)[0])) / (2 * h)
         assert grad[i] == pytest.approx(fd, rel=1e-4, abs=1e-6)
     v = rng.standard_normal(w.size)
-    hv = np.asarray(nlp.extra_hess_vec(w, p, v)).ravel()
-    fd = (np.asarray(nlp.extra_cost(w + h * v, p)[1]).ravel() - np.asarray(nlp.extra_cost(w - h * v, p)[1]).ravel())
+    y = rng.standard_normal(3)  # the curvature of yᵀr (the goal's) plus the penalty's, in one Function
+    hv = np.asarray(nlp.curvature_hess_vec(w, p, y, v)).ravel()
+
+    def grad_of(x: np.ndarray) -> np.ndarray:
+        return np.asarray(nlp.extra_cost(x, p)[1]).ravel() + np.asarray(nlp.residual(x, p)[1]).T @ y
+
+    fd = grad_of(w + h * v) - grad_of(w - h * v)
     np.testing.assert_allclose(hv, fd / (2 * h), rtol=1e-4, atol=1e-4 * np.abs(hv).max())
 
 
@@ -422,3 +427,14 @@ def test_active_row_preconditioner_reaches_the_same_optimum() -> None:
         assert out[active].status == "solved" and out[active].min_clearance >= -1e-4, out[active].message
     assert out[True].cost == pytest.approx(out[False].cost, rel=1e-3)
     np.testing.assert_allclose(out[True].states, out[False].states, atol=2e-3)
+
+
+def test_multiplier_rounds_tighten_the_inner_tolerance_to_exactly_tol() -> None:
+    """With every inequality holding, the rounds only tighten the inner tolerance tenfold from 1e-2: to 1e-6
+    that is 5 rounds (in floating point 1e-2 * 0.1**4 > 1e-6, which once cost a sixth)."""
+    nlp, model, canon, goal, st = obstacle_problem("single", "penalty", kinds=("sphere",), horizon=6)
+    p = nlp.parameters(st.h0, st.x0_n, goal, 1000.0, st.offset_n,
+                       _theta(Obstacle("sphere", (50, 50, 50, 0.1)).parameters()))
+    res = make_solver(nlp, "newton", 1e-6, stop="strict").solve(p)
+    assert res.status == "solved" and res.min_clearance > 1.0
+    assert res.message.endswith("(5 multiplier rounds)"), res.message

@@ -199,8 +199,10 @@ class GoalNLP:
                 rows.append(fn(s_k, th[a:a + t.parameter_size()]))
                 self.term_rows[t.name] = slice(r, r + int(rows[-1].numel()))
                 a, r = a + t.parameter_size(), r + int(rows[-1].numel())
+            # expanded to SX: the kinematics and distances are scalar expressions, cheaper in CasADi's SX virtual
+            # machine than as MX calls (and so are their derivatives)
             self.clearance_stage = ca.Function("stage_inequalities", [s_k, th], [ca.vertcat(*rows)], ["s", "theta"],
-                                               ["c"])
+                                               ["c"]).expand()
         self.n_stage = sum(t.parameter_size() for t in spec.terms)
         self.n_clearances = 0 if self.clearance_stage is None else self.clearance_stage.size1_out(0) * self.T
         self.np = sum(GoalParameters.sizes(nh, d, self.n_stage, self.n_clearances).values())
@@ -255,14 +257,12 @@ class GoalNLP:
             clearance = self.clearance_stage.map(self.T)(s_raw, prm.stage)
         hard_ineq = self.clearance_stage is not None and spec.inequality == "constraint"
         self.extra_cost: ca.Function | None = None  # the penalty terms beyond the goal, for the Newton solvers
+        extra = 0
         if self.clearance_stage is not None and not hard_ineq:
             extra = penalty(ca.vec(clearance), prm.penalty_weight, prm.multipliers)
             f = f + extra
             self.extra_cost = ca.Function("extra_cost", [w, p], [extra, ca.gradient(extra, w)], ["w", "p"],
                                           ["P", "grad"])
-            v_dir = ca.MX.sym("v", w.numel())
-            self.extra_hess_vec = ca.Function("extra_hess_vec", [w, p, v_dir],
-                                              [ca.jtimes(ca.gradient(extra, w), w, v_dir)], ["w", "p", "v"], ["Hv"])
         # the constraints, in stage order: fatrop's structure detection reads ocp's as dyn_k, then stage k's path
         # constraints (X_0's initial value, then the clearances of X_k), then X_T's (clearances, a hard goal)
         g, lbg, ubg = [], [], []
@@ -320,10 +320,11 @@ class GoalNLP:
         self.residual_value = ca.Function("residual_value", [w, p], [residual], ["w", "p"], ["r"])
         self.residual = ca.Function("residual", [w, p], [residual, ca.jacobian(residual, w)], ["w", "p"],
                                     ["r", "J"])
-        # second-order part of the goal term: Σ_i y_i ∇²r_i v (exact, forward over reverse), for Newton methods
+        # the curvature beyond the goal's Gauss-Newton term, (Σ_i y_i ∇²r_i + ∇²P) v, with P the penalty terms
+        # (extra_cost; none: 0): exact, forward over reverse, one rollout for both, for Newton methods
         y, v = ca.MX.sym("y", 3), ca.MX.sym("v", w.numel())
-        self.residual_hess_vec = ca.Function(
-            "residual_hess_vec", [w, p, y, v], [ca.jtimes(ca.gradient(ca.dot(y, residual_2nd), w), w, v)],
+        self.curvature_hess_vec = ca.Function(
+            "curvature_hess_vec", [w, p, y, v], [ca.jtimes(ca.gradient(ca.dot(y, residual_2nd) + extra, w), w, v)],
             ["w", "p", "y", "v"], ["Hv"])
         # the key joints at every step (canonical frame), for stopping rules on what the user sees
         self.key_frames = tuple(kin.default_frames())

@@ -680,8 +680,7 @@ class NewtonKrylov:
                 return 0.5 * (v - u.T @ (small @ (u @ v)))
 
             def hess(v: np.ndarray, jac: np.ndarray = jac, w: np.ndarray = w, y: np.ndarray = y) -> np.ndarray:
-                hv = 2.0 * v + mu * jac.T @ (jac @ v) + np.asarray(nlp.residual_hess_vec(w, p, y, v)).ravel()
-                return hv if extra is None else hv + np.asarray(nlp.extra_hess_vec(w, p, v)).ravel()
+                return 2.0 * v + mu * jac.T @ (jac @ v) + np.asarray(nlp.curvature_hess_vec(w, p, y, v)).ravel()
 
             step = np.zeros_like(w)
             res = -grad
@@ -726,7 +725,9 @@ class NewtonKrylov:
 
     def _active_rows(self, w: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """The Jacobian rows [k, n] of the (at most :data:`ACTIVE_ROWS`) most active stage inequalities
-        (largest y − ρ c > 0) and their curvature weights ρ, or ``None`` when none is active."""
+        (largest y − ρ c > 0) and their curvature weights ρ, or ``None`` when none is active. Computed at
+        every iterate: rows reused from an earlier iterate of the same active set (measured) stalled a
+        capsule's first rounds."""
         nlp = self.nlp
         prm = nlp.unpack(p)
         rho = 2.0 * prm.penalty_weight
@@ -744,31 +745,31 @@ class NewtonKrylov:
 
     def _solve_inequalities(self, p: np.ndarray, w: np.ndarray, t0: float) -> SolveResult:
         """Stage inequalities (obstacles, joint limits) by an augmented Lagrangian around the inner Newton
-        solver (:func:`trajopt_nlp.terms.penalty`). After an inner solve that converged, y ← max(0, y − ρ c),
-        and ρ grows tenfold (up to :data:`MAX_PENALTY_WEIGHT`) while the largest violation is above
-        :data:`INEQUALITY_TOL` and did not shrink fourfold; an inner solve that did not converge is
-        continued with the same y and ρ. The inner tolerance starts loose (‖∇‖∞ ≤ 1e-2) and tightens
-        tenfold per round down to ``tol``. Converged: every inequality holds to :data:`INEQUALITY_TOL`
-        and the last inner solve reached ``tol``; with ``stop="practical"`` also once they hold, the hand
-        is at the goal and V changed by less than :data:`ROUND_COST_RTOL` (relative) or no key joint
-        moved more than :data:`KEY_JOINT_TOL` over a round. Each round has ``max_iter`` iterations."""
+        solver (:func:`trajopt_nlp.terms.penalty`). After each inner solve, y ← max(0, y − ρ c), and ρ grows
+        tenfold (up to :data:`MAX_PENALTY_WEIGHT`) while the largest violation is above
+        :data:`INEQUALITY_TOL` and did not shrink fourfold. The inner tolerance starts loose (‖∇‖∞ ≤ 1e-2)
+        and tightens tenfold after each inner solve that reached it, down to ``tol``. Converged: every
+        inequality holds to :data:`INEQUALITY_TOL` and the last inner solve reached ``tol``; with
+        ``stop="practical"`` also once they hold, the hand is at the goal and V changed by less than
+        :data:`ROUND_COST_RTOL` (relative) or no key joint moved more than :data:`KEY_JOINT_TOL` over a round.
+        Each round has ``max_iter`` iterations."""
         nlp = self.nlp
         prm = nlp.unpack(p)
         weight = prm.penalty_weight
         y = np.zeros(nlp.n_clearances)
         total, term, msg, rounds, worst_prev = 0, Termination.MAX_ITER, "max_iter reached", 0, np.inf
-        key_prev, cost_prev, omega, use_active = None, np.inf, 1e-2, self.active_rows
+        key_prev, cost_prev, omega, use_active = None, np.inf, max(self.tol, 1e-2), self.active_rows
         for rounds in range(1, AL_ROUNDS + 1):  # noqa: B007 (reported after the loop)
             p_y = nlp.pack(prm.replace(multipliers=y, penalty_weight=weight))
             w_start = w
-            w, inner, it, msg = self._inner(w, p_y, np.zeros(3), 2.0 * prm.lam, max(self.tol, omega), self.max_iter,
+            w, inner, it, msg = self._inner(w, p_y, np.zeros(3), 2.0 * prm.lam, omega, self.max_iter,
                                             active=use_active)
             total += it
             if inner is Termination.FAILED and msg == LINE_SEARCH_FAILED and use_active:
                 # the active-row preconditioner can give poor directions where the active set keeps changing
                 # (box and cylinder edges): redo the round, and the rest, with the goal-only preconditioner
                 use_active = False
-                w, inner, it, msg = self._inner(w_start, p_y, np.zeros(3), 2.0 * prm.lam, max(self.tol, omega),
+                w, inner, it, msg = self._inner(w_start, p_y, np.zeros(3), 2.0 * prm.lam, omega,
                                                 self.max_iter, active=False)
                 total += it
             c = np.asarray(nlp.clearance(w, p)).ravel(order="F")
@@ -797,12 +798,16 @@ class NewtonKrylov:
                     msg = (f"converged: inequalities hold to {INEQUALITY_TOL:g}, goal reached, V and the key "
                            f"joints settled over a round")
                     break
+            # the multipliers move after every round, also one whose inner solve ran out of iterations: near
+            # an approximate minimiser y - ρc is still the better estimate, and without it a stalled inner
+            # solve repeats itself round after round (measured: 5 identical rounds at the largest ρ)
+            y = np.maximum(0.0, y - 2.0 * weight * c)
+            if worst > INEQUALITY_TOL and worst > 0.25 * worst_prev:
+                weight = min(10.0 * weight, MAX_PENALTY_WEIGHT)
+            worst_prev = worst
             if inner is Termination.CONVERGED:
-                y = np.maximum(0.0, y - 2.0 * weight * c)
-                if worst > INEQUALITY_TOL and worst > 0.25 * worst_prev:
-                    weight = min(10.0 * weight, MAX_PENALTY_WEIGHT)
-                worst_prev = worst
-                omega *= 0.1
+                # tenfold, and exactly tol at the end: in floating point 1e-2 * 0.1**4 > 1e-6, which had cost a round
+                omega = self.tol if 0.1 * omega <= 1.01 * self.tol else 0.1 * omega
         else:  # the rounds ran out: the message says so, not the last inner solve's "converged"
             msg = (f"max_iter: the multiplier rounds ran out with the largest inequality violation {worst:.2g} "
                    f"(tolerance {INEQUALITY_TOL:g}); the last inner solve: {msg}")
