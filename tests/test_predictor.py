@@ -9,6 +9,7 @@ CasADi kinematics the predictor uses) and a rigid transform written out in ``_go
 from __future__ import annotations
 
 import json
+import logging
 import math
 from dataclasses import replace
 
@@ -465,7 +466,7 @@ def test_warm_start_reaches_the_same_prediction(pred: Predictor, unconditioned, 
         pred.predict(obs, goal=goal, horizon_s=HORIZON_S, solver="ipopt", warm_start=cold.delta)
 
 
-def test_online_predictor_replays_a_clip_frame_by_frame(pred: Predictor, unconditioned) -> None:
+def test_online_predictor_replays_a_clip_frame_by_frame(pred: Predictor, unconditioned, caplog) -> None:
     from trajopt_nlp.online import OnlinePredictor, shift_delta
 
     d = np.arange(12.0).reshape(4, 3)
@@ -476,11 +477,17 @@ def test_online_predictor_replays_a_clip_frame_by_frame(pred: Predictor, uncondi
     cold = OnlinePredictor(pred, goal=goal, horizon_s=HORIZON_S, warm=False)
     assert online.update(frames[0]) is None  # one frame is not enough to predict
     cold.update(frames[0])
-    for f in frames[1:]:
-        a, b = online.update(f), cold.update(f)
-        assert a.status == b.status == "solved", (a.message, b.message)
-        # each update is the prediction of the window of the last frames, warm or cold
-        np.testing.assert_allclose(a.key_joints["right_wrist"], b.key_joints["right_wrist"], atol=1e-3)
+    with caplog.at_level(logging.WARNING, logger="trajopt_nlp.predictor"):
+        for f in frames[1:]:
+            a, b = online.update(f), cold.update(f)
+            assert a.status == b.status == "solved", (a.message, b.message)
+            if len(online.frames) < N_OBS:
+                assert any("observed frames" in w for w in a.extra["warnings"])  # every short window says so
+            # each update is the prediction of the window of the last frames, warm or cold
+            np.testing.assert_allclose(a.key_joints["right_wrist"], b.key_joints["right_wrist"], atol=1e-3)
+    # ... but the log says it once per stream (each of the two streams)
+    assert sum("observed frames" in r.getMessage() for r in caplog.records) == 2
+    assert not logging.getLogger("trajopt_nlp.predictor").filters
     direct = pred.predict(frames[-N_OBS:], goal=goal, horizon_s=HORIZON_S)
     np.testing.assert_allclose(online.last.key_joints["right_wrist"], direct.key_joints["right_wrist"], atol=1e-3)
     with pytest.raises(ValueError, match="one state"):

@@ -9,6 +9,7 @@ so the warm start is a guess, and the solver still stops by its own rule.
 
 from __future__ import annotations
 
+import logging
 from collections import deque
 
 import numpy as np
@@ -23,11 +24,28 @@ def shift_delta(delta: np.ndarray) -> np.ndarray:
     return np.concatenate([delta[1:], delta[-1:]])
 
 
+class _Once(logging.Filter):
+    """Drops the predictor's "only N observed frames" warning after the first one of a stream (the
+    stream's first frames all have fewer than the model's; each prediction still has it in ``warnings``)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        short = record.getMessage().startswith("only ")
+        if short and self.seen:
+            return False
+        self.seen = self.seen or short
+        return True
+
+
 class OnlinePredictor:
     """Re-predict on every new frame (model fps), with warm starts; see the module docstring.
 
     ``goal``, ``hand``, ``horizon_s`` and every other keyword of :meth:`Predictor.predict` apply to
-    each update; :meth:`set_goal` changes the goal (the next update starts cold).
+    each update; :meth:`set_goal` changes the goal (the next update starts cold). Until the window is
+    full, the predictor's warning about too few observed frames is logged once per stream.
     """
 
     def __init__(self, predictor: Predictor, goal: np.ndarray | tuple[float, float, float] | None = None,
@@ -39,6 +57,7 @@ class OnlinePredictor:
         self.frames: deque[np.ndarray] = deque(maxlen=predictor.model.cfg.observed_frames)
         self.goal = None if goal is None else np.asarray(goal, dtype=float)
         self.last: Prediction | None = None
+        self._once = _Once()
 
     def set_goal(self, goal: np.ndarray | tuple[float, float, float] | None) -> None:
         self.goal = None if goal is None else np.asarray(goal, dtype=float)
@@ -55,6 +74,11 @@ class OnlinePredictor:
         warm = None
         if self.warm and self.goal is not None and self.last is not None and self.last.delta is not None:
             warm = shift_delta(self.last.delta)
-        self.last = self.pred.predict(np.stack(self.frames), goal=self.goal, skeleton=self.skeleton,
-                                      warm_start=warm, **self.predict_kw)
+        log = logging.getLogger("trajopt_nlp.predictor")
+        log.addFilter(self._once)
+        try:
+            self.last = self.pred.predict(np.stack(self.frames), goal=self.goal, skeleton=self.skeleton,
+                                          warm_start=warm, **self.predict_kw)
+        finally:
+            log.removeFilter(self._once)
         return self.last
