@@ -485,9 +485,13 @@ def test_online_predictor_replays_a_clip_frame_by_frame(pred: Predictor, uncondi
                 assert any("observed frames" in w for w in a.extra["warnings"])  # every short window says so
             # each update is the prediction of the window of the last frames, warm or cold
             np.testing.assert_allclose(a.key_joints["right_wrist"], b.key_joints["right_wrist"], atol=1e-3)
-    # ... but the log says it once per stream (each of the two streams)
+    # ... but the log says it once per stream (each of the two streams), and a plain prediction still says it
     assert sum("observed frames" in r.getMessage() for r in caplog.records) == 2
-    assert not logging.getLogger("trajopt_nlp.predictor").filters
+    with caplog.at_level(logging.WARNING, logger="trajopt_nlp.predictor"):
+        caplog.clear()
+        pred.predict(frames[:3], goal=goal, horizon_s=HORIZON_S)
+        pred.predict(frames[:3], goal=goal, horizon_s=HORIZON_S)
+    assert sum("observed frames" in r.getMessage() for r in caplog.records) == 2
     direct = pred.predict(frames[-N_OBS:], goal=goal, horizon_s=HORIZON_S)
     np.testing.assert_allclose(online.last.key_joints["right_wrist"], direct.key_joints["right_wrist"], atol=1e-3)
     with pytest.raises(ValueError, match="one state"):
@@ -557,3 +561,35 @@ def test_predict_batch_with_the_kernel_solves_each_window_by_the_default(ckpt_pa
     capped = fast.predict_batch(obs, goals, horizon_s=HORIZON_S, max_iter=1)
     assert all(b.iterations <= 1 and b.status in ("max_iter", "goal_not_reached") for b in capped), \
         [(b.iterations, b.status) for b in capped]
+
+
+def test_the_online_warning_filter_only_touches_its_own_stream() -> None:
+    """A stream that already warned, running in another thread, never hides this thread's warning."""
+    import threading
+    from types import SimpleNamespace
+
+    from trajopt_nlp import online
+
+    filt = online._OncePerStream()
+    rec = logging.LogRecord("trajopt_nlp.predictor", logging.WARNING, "", 0, "only 3 observed frames", None, None)
+    warned = SimpleNamespace(_warned=True)
+    ready, done = threading.Event(), threading.Event()
+
+    def other() -> None:
+        online._STREAM.set(warned)
+        ready.set()
+        done.wait()
+
+    t = threading.Thread(target=other)
+    t.start()
+    ready.wait()
+    try:
+        assert filt.filter(rec)  # no stream runs in this thread
+    finally:
+        done.set()
+        t.join()
+    token = online._STREAM.set(warned)
+    try:
+        assert not filt.filter(rec)  # the stream's second short window
+    finally:
+        online._STREAM.reset(token)

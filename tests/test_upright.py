@@ -43,15 +43,20 @@ def test_the_term_is_the_tilt_of_the_observed_up_direction_by_pinocchio() -> Non
     fn = UprightTerm("right_wrist").function(sym)
     rng = np.random.default_rng(0)
     obs = window(START)[-1]
-    req = Upright(max_tilt_deg=25.0)
+    phi = np.radians(25.0)
+    req = Upright("right_wrist", 25.0)
     theta = req.values(WindowContext(None, obs, km))
-    assert theta[3] == pytest.approx(np.cos(np.radians(25.0)))
-    assert float(fn(obs, theta)) == pytest.approx(1.0 - theta[3], abs=1e-12)  # no tilt at the observed frame
-    a = theta[:3]
+    assert theta[3] == pytest.approx(np.cos(phi) / np.sin(phi))
+    # no tilt at the observed frame: c = (1 - cos φ) / sin φ
+    assert float(fn(obs, theta)) == pytest.approx((1.0 - np.cos(phi)) / np.sin(phi), abs=1e-12)
+    a = req.axis(km, obs)
     for _ in range(5):
         s = obs + 0.3 * rng.standard_normal(obs.size)
-        tilt = req.tilts_deg(km, s[None], a)[0]  # Pinocchio's rotation, numpy
-        assert float(fn(s, theta)) == pytest.approx(np.cos(np.radians(tilt)) - theta[3], abs=1e-10)
+        tilt = np.radians(req.tilts_deg(km, s[None], a)[0])  # Pinocchio's rotation, numpy
+        assert float(fn(s, theta)) == pytest.approx((np.cos(tilt) - np.cos(phi)) / np.sin(phi), abs=1e-10)
+        # near the boundary c reads as an angle, φ − tilt (rad), so tolerances mean the same at any φ
+        near = Upright("right_wrist", np.degrees(tilt) + 0.5).values(WindowContext(None, obs, km))
+        assert float(fn(s, near)) == pytest.approx(np.radians(0.5), rel=0.02)
         # the derivative of c(s) against central differences
         jac = ca.Function("j", [sym.s], [ca.jacobian(fn(sym.s, theta), sym.s)])(s).full().ravel()
         h = 1e-6
@@ -63,7 +68,7 @@ def test_the_upright_axis_is_the_same_in_the_world_and_the_canonical_frame() -> 
     km, _ = kinematics()
     obs = window(START)[-1]
     base = BaseFrame.of_state(obs, "yaw_translation")
-    req = Upright()
+    req = Upright("right_wrist")
     world = req.values(WindowContext(None, obs, km))
     canon = req.values(WindowContext(base, base.to_canonical(obs[None])[0], km))
     np.testing.assert_allclose(world, canon, atol=1e-12)  # a yaw keeps the vertical
@@ -76,7 +81,7 @@ def test_stagewise_hessian_with_the_upright_term_equals_casadi_hessian(formulati
     nlp, model, canon, st = _problem(formulation, inequality, terms)
     km, _ = kinematics()
     rng = np.random.default_rng(4)
-    theta = Upright(max_tilt_deg=5.0).values(WindowContext(None, canon[-1], km))
+    theta = Upright("right_wrist", 5.0).values(WindowContext(None, canon[-1], km))
     p0 = nlp.parameters(st.h0, st.x0_n, gru_end(model, canon, HORIZON, "right_wrist"), 1000.0, st.offset_n,
                         {"obstacles": [0, 0, 1.0, 0.1, 0, 0, 0, 0.05], "upright": theta,
                          "joint_limits": [-1, -1, 1, 1]})
@@ -133,10 +138,16 @@ def test_terms_combine_with_obstacles_and_limits_in_one_prediction(predictor) ->
     assert res.status == "solved", res.message
     assert {"obstacles", "joint_limits", "upright"} <= set(res.extra)
     assert res.extra["upright"]["max_tilt_deg"] <= 60.05
+    assert res.to_dict()["upright"] == res.extra["upright"]  # every term's report is in the JSON
+    with pytest.raises(ValueError, match="give a goal"):  # terms are never silently dropped
+        predictor.predict(obs, horizon_s=HORIZON / FPS, terms=[Upright()])
+    left = predictor.predict(obs, goal=goal - np.array([0.4, 0.0, 0.0]), hand="left", horizon_s=HORIZON / FPS,
+                             terms=[Upright(max_tilt_deg=60)])
+    assert left.extra["upright"]["frame"] == "left_wrist"
 
 
 def test_the_problem_layer_checks_its_terms() -> None:
-    with pytest.raises(ValueError, match="at most once"):
+    with pytest.raises(ValueError, match="one term of each kind"):
         ProblemSpec(4, "right_wrist", terms=(UprightTerm("right_wrist"), UprightTerm("left_wrist")))
     with pytest.raises(ValueError, match="StageTerm"):
         ProblemSpec(4, "right_wrist", terms=("sphere",))
@@ -144,6 +155,10 @@ def test_the_problem_layer_checks_its_terms() -> None:
         ObstacleTerm(("cone",))
     with pytest.raises(ValueError, match="max_tilt_deg"):
         Upright(max_tilt_deg=0.0)
+    assert Upright().for_hand("left_wrist") == Upright("left_wrist")  # the reaching hand's, unless given
+    assert Upright("head").for_hand("left_wrist") == Upright("head")
+    with pytest.raises(ValueError, match="without a frame"):
+        _ = Upright().term
     nlp, model, canon, st = _problem()
     goal = gru_end(model, canon, HORIZON, "right_wrist")
     with pytest.raises(ValueError, match="numbers given for"):

@@ -326,12 +326,11 @@ def _run_predict(args: argparse.Namespace) -> int:
     rates = (f"{k - first} frames at the model's {fps:g} Hz" if abs(raw.fps - fps) < 1e-9 else
              f"{k - first} frames at the model's {fps:g} Hz, resampled from the file's {raw.fps:g} Hz")
     source = f"{name}, {first / fps:.2f}-{(k - 1) / fps:.2f} s ({rates})"
-    from trajopt_nlp.kinematics import HAND_FRAMES
     from trajopt_nlp.terms import DEFAULT_MARGIN, Obstacle, Upright, term_summaries
 
     obstacles = [Obstacle.parse(tokens) for tokens in (args.obstacle or [])]
     margin = DEFAULT_MARGIN if args.margin is None else args.margin
-    terms = [] if args.upright is None else [Upright(HAND_FRAMES[args.hand], args.upright)]
+    terms = [] if args.upright is None else [Upright(max_tilt_deg=args.upright)]  # on the --hand that reaches
     goals = None
     if args.goals is not None:
         if args.goal is not None or args.no_goal:

@@ -60,7 +60,8 @@ class ProblemSpec:
             raise ValueError(f"terms must be trajopt_nlp.terms.StageTerm objects, got {self.terms}")
         names = [t.name for t in self.terms]
         if len(set(names)) != len(names):
-            raise ValueError(f"each kind of term at most once (merge its requests), got {names}")
+            raise ValueError(f"one term of each kind per problem, got {names}: give one request per kind "
+                             "(Obstacles takes several obstacles)")
         if self.inequality not in INEQUALITY_FORMS:
             raise ValueError(f"inequality must be one of {INEQUALITY_FORMS}, got {self.inequality!r}")
         if self.metric not in METRICS:

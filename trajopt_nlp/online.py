@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 from collections import deque
+from contextvars import ContextVar
 
 import numpy as np
 
@@ -24,20 +25,24 @@ def shift_delta(delta: np.ndarray) -> np.ndarray:
     return np.concatenate([delta[1:], delta[-1:]])
 
 
-class _Once(logging.Filter):
+#: The stream whose update is running in this thread (or task), if any: the filter below reads it, so
+#: other threads' and plain predictions' warnings are never touched.
+_STREAM: ContextVar[OnlinePredictor | None] = ContextVar("trajopt_nlp_online_stream", default=None)
+
+
+class _OncePerStream(logging.Filter):
     """Drops the predictor's "only N observed frames" warning after the first one of a stream (the
     stream's first frames all have fewer than the model's; each prediction still has it in ``warnings``)."""
 
-    def __init__(self) -> None:
-        super().__init__()
-        self.seen = False
-
     def filter(self, record: logging.LogRecord) -> bool:
-        short = record.getMessage().startswith("only ")
-        if short and self.seen:
-            return False
-        self.seen = self.seen or short
-        return True
+        stream = _STREAM.get()
+        if stream is None or not record.getMessage().startswith("only "):
+            return True
+        first, stream._warned = not stream._warned, True
+        return first
+
+
+logging.getLogger("trajopt_nlp.predictor").addFilter(_OncePerStream())
 
 
 class OnlinePredictor:
@@ -57,7 +62,7 @@ class OnlinePredictor:
         self.frames: deque[np.ndarray] = deque(maxlen=predictor.model.cfg.observed_frames)
         self.goal = None if goal is None else np.asarray(goal, dtype=float)
         self.last: Prediction | None = None
-        self._once = _Once()
+        self._warned = False  # the short-window warning was logged for this stream
 
     def set_goal(self, goal: np.ndarray | tuple[float, float, float] | None) -> None:
         self.goal = None if goal is None else np.asarray(goal, dtype=float)
@@ -74,11 +79,10 @@ class OnlinePredictor:
         warm = None
         if self.warm and self.goal is not None and self.last is not None and self.last.delta is not None:
             warm = shift_delta(self.last.delta)
-        log = logging.getLogger("trajopt_nlp.predictor")
-        log.addFilter(self._once)
+        token = _STREAM.set(self)
         try:
             self.last = self.pred.predict(np.stack(self.frames), goal=self.goal, skeleton=self.skeleton,
                                           warm_start=warm, **self.predict_kw)
         finally:
-            log.removeFilter(self._once)
+            _STREAM.reset(token)
         return self.last

@@ -36,7 +36,15 @@ from trajopt_nlp.solvers import (
     formulation_for,
     make_solver,
 )
-from trajopt_nlp.terms import DEFAULT_MARGIN, JointLimits, Obstacle, Obstacles, TermRequest, WindowContext
+from trajopt_nlp.terms import (
+    DEFAULT_MARGIN,
+    REQUESTS,
+    JointLimits,
+    Obstacle,
+    Obstacles,
+    TermRequest,
+    WindowContext,
+)
 
 log = logging.getLogger(__name__)
 
@@ -113,7 +121,7 @@ class Prediction:
                 "times_s": self.times.tolist(), "states": arr(self.states), "gru_states": arr(self.gru_states),
                 "delta": arr(self.delta), "key_joints": {k: arr(v) for k, v in self.key_joints.items()},
                 "gru_key_joints": {k: arr(v) for k, v in self.gru_key_joints.items()},
-                "obstacles": self.extra.get("obstacles"), "joint_limits": self.extra.get("joint_limits"),
+                **{name: self.extra.get(name) for name in REQUESTS},  # each stage term's report (None: not asked for)
                 "warnings": self.extra.get("warnings", [])}
 
     def summary(self) -> str:
@@ -407,6 +415,9 @@ class Predictor:
         each reports under its name in :attr:`Prediction.extra`.
         """
         t_start = time.perf_counter()
+        if goal is None and (obstacles or joint_limits or terms):
+            raise ValueError("obstacles, joint limits and other stage terms shape a goal-conditioned prediction: "
+                             "give a goal (the unconditioned GRU has nothing to solve)")
         (win,) = self._windows([observed], skeleton, horizon_s)  # canonical frame, encoder, the GRU's own
         if goal is None:
             return Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints, win.gru_key_joints,
@@ -455,6 +466,7 @@ class Predictor:
         if solver is None:
             solver = DEFAULT_OBSTACLE_SOLVER if terms else DEFAULT_SOLVER
         goal, frame = self._goal_and_frame(goal, hand, frame, win.skeleton, lam, solver, stop)
+        terms = tuple(t.for_hand(frame) for t in terms)  # e.g. Upright() on the reaching hand
         if solver in TORCH_SOLVERS and (constraint != "penalty" or terms):
             raise ValueError(f"{solver} solves the penalty problem only, without obstacles, joint limits or other "
                              "stage terms")

@@ -745,9 +745,10 @@ class NewtonKrylov:
 
     def _solve_inequalities(self, p: np.ndarray, w: np.ndarray, t0: float) -> SolveResult:
         """Stage inequalities (obstacles, joint limits) by an augmented Lagrangian around the inner Newton
-        solver (:func:`trajopt_nlp.terms.penalty`). After each inner solve, y ← max(0, y − ρ c), and ρ grows
-        tenfold (up to :data:`MAX_PENALTY_WEIGHT`) while the largest violation is above
-        :data:`INEQUALITY_TOL` and did not shrink fourfold. The inner tolerance starts loose (‖∇‖∞ ≤ 1e-2)
+        solver (:func:`trajopt_nlp.terms.penalty`). After each inner solve, y ← max(0, y − ρ c); after one
+        that converged, ρ also grows tenfold (up to :data:`MAX_PENALTY_WEIGHT`) while the largest violation is
+        above :data:`INEQUALITY_TOL` and did not shrink fourfold (not after one that ran out of iterations:
+        a larger ρ makes its next inner problem harder). The inner tolerance starts loose (‖∇‖∞ ≤ 1e-2)
         and tightens tenfold after each inner solve that reached it, down to ``tol``. Converged: every
         inequality holds to :data:`INEQUALITY_TOL` and the last inner solve reached ``tol``; with
         ``stop="practical"`` also once they hold, the hand is at the goal and V changed by less than
@@ -802,10 +803,10 @@ class NewtonKrylov:
             # an approximate minimiser y - ρc is still the better estimate, and without it a stalled inner
             # solve repeats itself round after round (measured: 5 identical rounds at the largest ρ)
             y = np.maximum(0.0, y - 2.0 * weight * c)
-            if worst > INEQUALITY_TOL and worst > 0.25 * worst_prev:
-                weight = min(10.0 * weight, MAX_PENALTY_WEIGHT)
-            worst_prev = worst
             if inner is Termination.CONVERGED:
+                if worst > INEQUALITY_TOL and worst > 0.25 * worst_prev:
+                    weight = min(10.0 * weight, MAX_PENALTY_WEIGHT)
+                worst_prev = worst
                 # tenfold, and exactly tol at the end: in floating point 1e-2 * 0.1**4 > 1e-6, which had cost a round
                 omega = self.tol if 0.1 * omega <= 1.01 * self.tol else 0.1 * omega
         else:  # the rounds ran out: the message says so, not the last inner solve's "converged"

@@ -159,6 +159,11 @@ class TermRequest(ABC):
     def summary(report: dict) -> str:
         """One line of a :meth:`report` for the CLI and the plot's title."""
 
+    def for_hand(self, frame: str) -> TermRequest:
+        """This request for a prediction whose goal is reached by ``frame`` (a request that refers to
+        "the reaching hand" fills it in; the others are unchanged)."""
+        return self
+
     @property
     def name(self) -> str:
         return self.term.name
@@ -519,6 +524,7 @@ class JointLimits(TermRequest):
     source: tuple[str, ...]  # per DOF: "asf", "training" or "asf+training" (see of())
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "dofs", tuple(int(j) for j in self.dofs))  # hashable: part of the problem's key
         n = len(self.dofs)
         if not (np.shape(self.lower) == np.shape(self.upper) == (n,) and len(self.source) == n):
             raise ValueError("joint limits need one lower, upper and source per DOF")
@@ -606,6 +612,7 @@ class LimitTerm(StageTerm):
     dofs: tuple[int, ...]
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "dofs", tuple(int(j) for j in self.dofs))
         if not self.dofs or len(set(self.dofs)) != len(self.dofs) or min(self.dofs) < 0:
             raise ValueError(f"joint limits need distinct non-negative state indices, got {self.dofs}")
 
@@ -631,6 +638,7 @@ class ObstacleTerm(StageTerm):
     kinds: tuple[str, ...]
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "kinds", tuple(self.kinds))
         bad = [k for k in self.kinds if k not in SHAPES]
         if not self.kinds or bad:
             raise ValueError(f"obstacle kinds must be in {sorted(SHAPES)} (at least one), got {list(self.kinds)}")
@@ -697,8 +705,9 @@ class Obstacles(TermRequest):
 # -- an upright hand -----------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class UprightTerm(StageTerm):
-    """The direction a (frame ``frame``'s coordinates) stays within an angle of the vertical:
-    θ = (a, cos max_tilt), c = (R_frame(s) a)_z − cos max_tilt."""
+    """The direction a (frame ``frame``'s coordinates) stays within an angle φ of the vertical:
+    θ = (a / sin φ, cot φ), c = (R_frame(s) θ[:3])_z − θ[3] = (cos tilt − cos φ) / sin φ, which near the
+    boundary is φ − tilt in radians (so the solvers' and the status rule's tolerances read as angles)."""
 
     name: ClassVar[str] = "upright"
     frame: str
@@ -717,35 +726,46 @@ class UprightTerm(StageTerm):
 
 @dataclass(frozen=True)
 class Upright(TermRequest):
-    """Keep what ``frame`` (default the right wrist) holds upright: its direction that points up at the
-    last observed frame stays within ``max_tilt_deg`` of the vertical at every step (module docstring)."""
+    """Keep what ``frame`` (default: the hand that reaches for the goal) holds upright: its direction that
+    points up at the last observed frame stays within ``max_tilt_deg`` of the vertical at every step
+    (module docstring)."""
 
-    frame: str = "right_wrist"
+    frame: str | None = None
     max_tilt_deg: float = DEFAULT_MAX_TILT_DEG
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.max_tilt_deg) and 0 < self.max_tilt_deg < 180):
             raise ValueError(f"max_tilt_deg must be in (0, 180) degrees, got {self.max_tilt_deg}")
 
+    def for_hand(self, frame: str) -> Upright:
+        return self if self.frame is not None else Upright(frame, self.max_tilt_deg)
+
+    def _frame(self) -> str:
+        if self.frame is None:
+            raise ValueError("Upright() without a frame takes the reaching hand's: use it in Predictor.predict, "
+                             "or give frame=")
+        return self.frame
+
     @property
     def term(self) -> UprightTerm:
-        return UprightTerm(self.frame)
+        return UprightTerm(self._frame())
 
     def axis(self, km: KinematicModel, state: np.ndarray) -> np.ndarray:
         """a: the world vertical in ``frame``'s coordinates at ``state`` [D]."""
-        return km.frame_placements(state, [self.frame])[0].rotation[2, :].copy()
+        return km.frame_placements(state, [self._frame()])[0].rotation[2, :].copy()
 
     def values(self, ctx: WindowContext) -> np.ndarray:
-        return np.concatenate([self.axis(ctx.kinematics, ctx.last_state), [np.cos(np.radians(self.max_tilt_deg))]])
+        phi = np.radians(self.max_tilt_deg)
+        return np.concatenate([self.axis(ctx.kinematics, ctx.last_state) / np.sin(phi), [np.cos(phi) / np.sin(phi)]])
 
     def tilts_deg(self, km: KinematicModel, states: np.ndarray, a: np.ndarray) -> np.ndarray:
         """The angle (degrees) between R_k a and the vertical at each state [T, D] (Pinocchio FK)."""
-        z = np.array([km.frame_placements(s, [self.frame])[0].rotation[2, :] @ a for s in np.atleast_2d(states)])
+        z = np.array([km.frame_placements(s, [self._frame()])[0].rotation[2, :] @ a for s in np.atleast_2d(states)])
         return np.degrees(np.arccos(np.clip(z, -1.0, 1.0)))
 
     def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
         a = self.axis(ctx.kinematics, ctx.last_state)
-        return {"frame": self.frame, "max_tilt_deg": float(self.tilts_deg(ctx.kinematics, states, a).max()),
+        return {"frame": self._frame(), "max_tilt_deg": float(self.tilts_deg(ctx.kinematics, states, a).max()),
                 "gru_max_tilt_deg": float(self.tilts_deg(ctx.kinematics, gru_states, a).max()),
                 "limit_deg": float(self.max_tilt_deg)}
 
