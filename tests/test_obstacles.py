@@ -311,9 +311,9 @@ def test_multiplier_rounds_running_out_say_so(monkeypatch) -> None:
 def test_gauss_newton_refuses_obstacles_with_a_clear_error() -> None:
     nlp, *_ = obstacle_problem("single", "penalty", kinds=("sphere",))
     for name in ("gauss-newton", "gauss-newton-adaptive"):
-        with pytest.raises(ValueError, match="obstacles or joint limits use"):
+        with pytest.raises(ValueError, match="stage terms .* use"):
             make_solver(nlp, name)
-    with pytest.raises(ValueError, match="hard goal with obstacles"):
+    with pytest.raises(ValueError, match="hard goal with stage terms"):
         make_solver(obstacle_problem("single", "penalty", "hard", kinds=("sphere",))[0], "newton")
 
 

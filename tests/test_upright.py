@@ -143,7 +143,7 @@ def test_terms_combine_with_obstacles_and_limits_in_one_prediction(predictor) ->
         predictor.predict(obs, horizon_s=HORIZON / FPS, terms=[Upright()])
     left = predictor.predict(obs, goal=goal - np.array([0.4, 0.0, 0.0]), hand="left", horizon_s=HORIZON / FPS,
                              terms=[Upright(max_tilt_deg=60)])
-    assert left.extra["upright"]["frame"] == "left_wrist"
+    assert left.extra["upright"]["frame"] == "left_hand"  # the palm of the reaching hand
 
 
 def test_the_problem_layer_checks_its_terms() -> None:
@@ -155,8 +155,9 @@ def test_the_problem_layer_checks_its_terms() -> None:
         ObstacleTerm(("cone",))
     with pytest.raises(ValueError, match="max_tilt_deg"):
         Upright(max_tilt_deg=0.0)
-    assert Upright().for_hand("left_wrist") == Upright("left_wrist")  # the reaching hand's, unless given
-    assert Upright("head").for_hand("left_wrist") == Upright("head")
+    km, _ = kinematics()
+    assert Upright().for_hand("left_wrist", km) == Upright("left_hand")  # the reaching hand's palm, unless given
+    assert Upright("head").for_hand("left_wrist", km) == Upright("head")
     with pytest.raises(ValueError, match="without a frame"):
         _ = Upright().term
     nlp, model, canon, st = _problem()

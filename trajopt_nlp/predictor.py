@@ -466,7 +466,8 @@ class Predictor:
         if solver is None:
             solver = DEFAULT_OBSTACLE_SOLVER if terms else DEFAULT_SOLVER
         goal, frame = self._goal_and_frame(goal, hand, frame, win.skeleton, lam, solver, stop)
-        terms = tuple(t.for_hand(frame) for t in terms)  # e.g. Upright() on the reaching hand
+        km, _ = self.kinematics(win.skeleton)
+        terms = tuple(t.for_hand(frame, km) for t in terms)  # e.g. Upright() on the reaching hand
         if solver in TORCH_SOLVERS and (constraint != "penalty" or terms):
             raise ValueError(f"{solver} solves the penalty problem only, without obstacles, joint limits or other "
                              "stage terms")

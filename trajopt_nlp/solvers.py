@@ -440,9 +440,9 @@ class GaussNewton:
         if nlp.spec.formulation != "single":
             raise ValueError("gauss-newton works on the single-shooting formulation")
         if nlp.extra_cost is not None or nlp.ng > (3 if nlp.spec.constraint == "hard" else 0):
-            raise ValueError("the Gauss-Newton solvers take the goal term only; for obstacles or joint limits use "
-                             "newton (exact Newton-Krylov, augmented Lagrangian), ipopt or fatrop (hard constraints), "
-                             "or scipy-lbfgsb (penalty)")
+            raise ValueError("the Gauss-Newton solvers take the goal term only; for stage terms (obstacles, joint "
+                             "limits, upright, ...) use newton (exact Newton-Krylov, augmented Lagrangian), ipopt or "
+                             "fatrop (hard constraints), or scipy-lbfgsb (penalty)")
         if stop not in STOPS:
             raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
         self.nlp, self.tol, self.max_iter, self.memory, self.stop = nlp, tol, max_iter, int(memory), stop
@@ -633,8 +633,8 @@ class NewtonKrylov:
         if nlp.spec.formulation != "single":
             raise ValueError("newton works on the single-shooting formulation")
         if nlp.n_clearances and (nlp.spec.constraint == "hard" or nlp.spec.inequality != "penalty"):
-            raise ValueError("newton takes obstacles with the penalty goal (an augmented Lagrangian); for a hard "
-                             "goal with obstacles use ipopt")
+            raise ValueError("newton takes stage terms (obstacles, joint limits, upright, ...) with the penalty goal "
+                             "(an augmented Lagrangian); for a hard goal with stage terms use ipopt")
         self.nlp, self.tol, self.max_iter, self.cg_iter = nlp, tol, max_iter, cg_iter
         # precondition with the most active inequalities' rows (_active_rows): measured on the demo, a sphere
         # solved in 57 iterations and 3.6 s against 381 and 23 s; with a box and a cylinder, whose distances

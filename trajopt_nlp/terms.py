@@ -90,6 +90,8 @@ SEGMENTS: tuple[tuple[str, str], ...] = (
     ("left_shoulder", "left_elbow"), ("left_elbow", "left_wrist"), ("left_wrist", "left_hand"),
     ("base", "right_knee"), ("right_knee", "right_ankle"), ("base", "left_knee"), ("left_knee", "left_ankle"),
     ("base", "head"),
+    # across the chest: the clavicles run from the sternum to the shoulders (no semantic frame has the sternum)
+    ("right_shoulder", "left_shoulder"),
 )
 #: Largest distance (m) between neighbouring body points along a segment (at the rest pose).
 SEGMENT_SPACING = 0.05
@@ -159,7 +161,7 @@ class TermRequest(ABC):
     def summary(report: dict) -> str:
         """One line of a :meth:`report` for the CLI and the plot's title."""
 
-    def for_hand(self, frame: str) -> TermRequest:
+    def for_hand(self, frame: str, kinematics: KinematicModel) -> TermRequest:
         """This request for a prediction whose goal is reached by ``frame`` (a request that refers to
         "the reaching hand" fills it in; the others are unchanged)."""
         return self
@@ -265,7 +267,7 @@ class Box(Shape):
     @staticmethod
     def check(v: np.ndarray) -> str | None:
         ok = all(v[i] < v[i + 3] for i in range(3))
-        return None if ok else f"box corners must satisfy X0 < X1, Y0 < Y1, Z0 < Z1, got {list(v)}"
+        return None if ok else f"box corners must satisfy X0 < X1, Y0 < Y1, Z0 < Z1, got {[float(x) for x in v]}"
 
     @staticmethod
     def parameters(v: np.ndarray, point, yaw: float) -> np.ndarray:
@@ -297,7 +299,7 @@ class Cylinder(Shape):
 
     @staticmethod
     def check(v: np.ndarray) -> str | None:
-        return None if v[2] > 0 and v[3] < v[4] else f"cylinder needs R > 0 and Z0 < Z1, got {list(v)}"
+        return None if v[2] > 0 and v[3] < v[4] else f"cylinder needs R > 0 and Z0 < Z1, got {[float(x) for x in v]}"
 
     @staticmethod
     def parameters(v: np.ndarray, point, yaw: float) -> np.ndarray:
@@ -585,8 +587,8 @@ class JointLimits(TermRequest):
     @staticmethod
     def summary(report: dict) -> str:
         return (f"joint limits ({report['dofs']} DOF: {report['from_asf']} with ASF limits, {report['from_training']} "
-                f"with a training range): worst {np.degrees(report['max_violation']):.2f}° beyond (the GRU's "
-                f"{np.degrees(report['gru_max_violation']):.1f}°)")
+                f"with a training range, their union where both): worst {report['max_violation']:.1e} rad beyond "
+                f"(the GRU's {report['gru_max_violation']:.1e} rad)")
 
     def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
         lo, hi = self.around(ctx.last_state)
@@ -726,9 +728,9 @@ class UprightTerm(StageTerm):
 
 @dataclass(frozen=True)
 class Upright(TermRequest):
-    """Keep what ``frame`` (default: the hand that reaches for the goal) holds upright: its direction that
-    points up at the last observed frame stays within ``max_tilt_deg`` of the vertical at every step
-    (module docstring)."""
+    """Keep what ``frame`` (default: the palm of the hand that reaches for the goal, ``right_hand`` or
+    ``left_hand``, else its wrist) holds upright: its direction that points up at the last observed frame
+    stays within ``max_tilt_deg`` of the vertical at every step (module docstring)."""
 
     frame: str | None = None
     max_tilt_deg: float = DEFAULT_MAX_TILT_DEG
@@ -737,8 +739,13 @@ class Upright(TermRequest):
         if not (np.isfinite(self.max_tilt_deg) and 0 < self.max_tilt_deg < 180):
             raise ValueError(f"max_tilt_deg must be in (0, 180) degrees, got {self.max_tilt_deg}")
 
-    def for_hand(self, frame: str) -> Upright:
-        return self if self.frame is not None else Upright(frame, self.max_tilt_deg)
+    def for_hand(self, frame: str, kinematics: KinematicModel) -> Upright:
+        """The reaching hand's palm (``right_hand`` for ``right_wrist``, the hand bone's frame), where the
+        skeleton has it, else ``frame`` itself."""
+        if self.frame is not None:
+            return self
+        palm = frame.replace("_wrist", "_hand")
+        return Upright(palm if kinematics.has_frame(palm) else frame, self.max_tilt_deg)
 
     def _frame(self) -> str:
         if self.frame is None:
