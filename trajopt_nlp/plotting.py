@@ -373,8 +373,10 @@ def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, trut
         scene.draw_step(ax, i)
         ax.set_title(f"t = +{(i + 1) / scene.fps:.2f} s", fontsize=9)
     scene.legend(fig)
-    fig.suptitle(_status_line(prediction), fontsize=11)
-    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.1, top=0.9, wspace=0.0)
+    title = _status_line(prediction)
+    fig.suptitle(title, fontsize=11)
+    # each summary line of a term (obstacles, limits, upright) takes about 0.04 of the height: keep the panels below
+    fig.subplots_adjust(left=0.0, right=1.0, bottom=0.1, top=0.9 - 0.04 * title.count("\n"), wspace=0.0)
     return fig
 
 
