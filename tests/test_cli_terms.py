@@ -52,6 +52,9 @@ def test_box_and_cylinder_parse_and_bad_obstacles_exit_2(free, tmp_path, capsys)
     assert res["obstacles"]["min_distance_m"] > 3.0
     # far away obstacles change nothing that matters: the same reach as without them, to a millimetre
     np.testing.assert_allclose(res["key_joints"]["right_wrist"], free["key_joints"]["right_wrist"], atol=1e-3)
+    for bad in (["--margin", "0.1"], ["--tau", "2"]):  # options of something not asked for are refused, not ignored
+        assert main(["predict", *FILE, *bad, "--out", str(tmp_path / "x.png")]) == 2
+        assert bad[0] in capsys.readouterr().err
     for bad in (["--obstacle", "sphere", "1", "2", "3"], ["--obstacle", "cone", "1", "2"],
                 ["--obstacle", "box", "0", "0", "0", "1", "1", "-1"]):
         assert main(["predict", *FILE, *bad, "--out", str(tmp_path / "x.png")]) == 2

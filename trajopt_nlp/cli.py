@@ -329,6 +329,10 @@ def _run_predict(args: argparse.Namespace) -> int:
     from trajopt_nlp.terms import DEFAULT_MARGIN, Obstacle, Upright, term_summaries
 
     obstacles = [Obstacle.parse(tokens) for tokens in (args.obstacle or [])]
+    if args.margin is not None and not obstacles:
+        raise ValueError("--margin is the obstacles' margin: give --obstacle too")
+    if args.tau is not None and args.goals is None:
+        raise ValueError("--tau is the goal posterior's temperature: give --goals too")
     margin = DEFAULT_MARGIN if args.margin is None else args.margin
     terms = [] if args.upright is None else [Upright(max_tilt_deg=args.upright)]  # on the --hand that reaches
     goals = None
