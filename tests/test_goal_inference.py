@@ -133,6 +133,10 @@ def test_goal_set_prefers_the_goal_the_motion_is_heading_for(pred) -> None:
     d = json.loads(json.dumps(gs.to_dict(), allow_nan=False))
     assert d["best_index"] == 1 and len(d["goal_probabilities"]) == 3
     assert d["best"]["goal"] == pytest.approx(goals[1].tolist())
+    # the plot's title says which candidate it shows and how probable it is
+    from trajopt_nlp.plotting import _status_line
+
+    assert f"goal 2 of 3 candidates, P = {gs.probabilities[1]:.2f}" in _status_line(gs.best)
 
 
 @pytest.mark.data

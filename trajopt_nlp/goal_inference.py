@@ -154,7 +154,10 @@ def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAUL
     extra = {"predict_s": time.perf_counter() - t0, "excluded": excluded}
     if len(excluded) == len(goals):
         extra["warning"] = "no candidate could be solved as a plausible reach: uniform probabilities"
-    return GoalSetPrediction(goals, costs, goal_probabilities(costs, tau, statuses), preds, float(tau), extra)
+    probs = goal_probabilities(costs, tau, statuses)
+    for k, (p, pk) in enumerate(zip(preds, probs, strict=True)):  # each prediction knows its place in the set
+        p.extra["goal_set"] = {"index": k, "probability": float(pk), "candidates": len(goals)}
+    return GoalSetPrediction(goals, costs, probs, preds, float(tau), extra)
 
 
 # ----------------------------------------------------------------------------- evaluation

@@ -347,6 +347,9 @@ def _status_line(prediction) -> str:
         return "Predicted motion (no goal)"
     line = (f"Predicted motion  —  {prediction.solver}: {prediction.status}, goal error "
             f"{100 * prediction.goal_error:.1f} cm, {1e3 * prediction.wall_time_s:.0f} ms")
+    gs = prediction.extra.get("goal_set")
+    if gs:
+        line += f"  —  goal {gs['index'] + 1} of {gs['candidates']} candidates, P = {gs['probability']:.2f}"
     from trajopt_nlp.terms import term_summaries
 
     extra = term_summaries(prediction.extra)
