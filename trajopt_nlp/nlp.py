@@ -190,21 +190,20 @@ class GoalNLP:
         self.term_parameters: dict[str, slice] = {}  # a term's θ in GoalParameters.stage
         self.term_rows: dict[str, slice] = {}  # a term's rows of c_k
         self.clearance_stage: ca.Function | None = None
+        self.n_stage = sum(t.parameter_size() for t in spec.terms)
         if spec.terms:
-            fns = [t.function(kin) for t in spec.terms]
-            n_stage = sum(t.parameter_size() for t in spec.terms)
-            s_k, th = ca.MX.sym("s", d), ca.MX.sym("theta", n_stage)
+            s_k, th = ca.MX.sym("s", d), ca.MX.sym("theta", self.n_stage)
             rows, a, r = [], 0, 0
-            for t, fn in zip(spec.terms, fns, strict=True):
-                self.term_parameters[t.name] = slice(a, a + t.parameter_size())
-                rows.append(fn(s_k, th[a:a + t.parameter_size()]))
+            for t in spec.terms:
+                n = t.parameter_size()
+                rows.append(t.function(kin)(s_k, th[a:a + n]))
+                self.term_parameters[t.name] = slice(a, a + n)
                 self.term_rows[t.name] = slice(r, r + int(rows[-1].numel()))
-                a, r = a + t.parameter_size(), r + int(rows[-1].numel())
+                a, r = a + n, r + int(rows[-1].numel())
             # expanded to SX: the kinematics and distances are scalar expressions, cheaper in CasADi's SX virtual
             # machine than as MX calls (and so are their derivatives)
             self.clearance_stage = ca.Function("stage_inequalities", [s_k, th], [ca.vertcat(*rows)], ["s", "theta"],
                                                ["c"]).expand()
-        self.n_stage = sum(t.parameter_size() for t in spec.terms)
         self.n_clearances = 0 if self.clearance_stage is None else self.clearance_stage.size1_out(0) * self.T
         self.np = sum(GoalParameters.sizes(nh, d, self.n_stage, self.n_clearances).values())
         p = ca.MX.sym("p", self.np)
@@ -504,12 +503,11 @@ class GoalNLP:
         missing, extra = set(self.term_parameters) - set(terms), set(terms) - set(self.term_parameters)
         if missing or extra:
             raise ValueError(f"the problem's terms are {list(self.term_parameters)}; numbers given for {list(terms)}")
-        stage = np.concatenate([np.zeros(0)] + [np.ravel(np.asarray(terms[t.name], float)) for t in self.spec.terms])
         prm = GoalParameters(np.asarray(h0, float), np.asarray(x0_n, float), np.asarray(offset, float),
-                             np.asarray(goal, float), float(lam), stage, float(penalty_weight),
+                             np.asarray(goal, float), float(lam), np.zeros(self.n_stage), float(penalty_weight),
                              np.zeros(self.n_clearances))
-        for t in self.spec.terms:  # each term's size, by name
-            self.with_term(prm, t.name, terms[t.name])
+        for name, theta in terms.items():  # each term's numbers in its place, its size checked
+            prm = self.with_term(prm, name, theta)
         return self.pack(prm)
 
     def initial_guess(self, p: np.ndarray) -> np.ndarray:

@@ -487,20 +487,6 @@ class BodyPoints:
         return ca.horzcat(fp, *seg)
 
 
-def clearance_function(kinds: tuple[str, ...], body: BodyPoints, fk: ca.Function) -> ca.Function:
-    """``clearance(s[D], theta[7 K], margin) -> c[K * n]``: signed distance minus margin of every body
-    point (``fk(s) -> [3, F]`` of ``body.frames``) to every obstacle, obstacle-major."""
-    s = ca.MX.sym("s", fk.size1_in(0))
-    theta = ca.MX.sym("theta", OBSTACLE_PARAMS * len(kinds))
-    margin = ca.MX.sym("margin")
-    pts = body.points(fk(s))
-    rows = []
-    for j, kind in enumerate(kinds):
-        th = theta[j * OBSTACLE_PARAMS:(j + 1) * OBSTACLE_PARAMS]
-        rows += [signed_distance_sym(kind, pts[:, i], th) - margin for i in range(body.size)]
-    return ca.Function("clearance", [s, theta, margin], [ca.vertcat(*rows)], ["s", "theta", "margin"], ["c"])
-
-
 def penalty(c: ca.MX, weight: ca.MX, multipliers: ca.MX | None = None) -> ca.MX:
     """The augmented-Lagrangian term of ``c ≥ 0`` (Powell–Hestenes–Rockafellar), ρ = 2 ``weight``:
 
@@ -598,14 +584,6 @@ class JointLimits(TermRequest):
                 "from_training": sum("training" in s for s in self.source)}
 
 
-def limits_function(dofs: tuple[int, ...], dim: int) -> ca.Function:
-    """``limits(s[D], lower[n], upper[n]) -> [s[dofs] − lower; upper − s[dofs]]`` (≥ 0 inside)."""
-    s = ca.MX.sym("s", dim)
-    lo, hi = ca.MX.sym("lower", len(dofs)), ca.MX.sym("upper", len(dofs))
-    v = s[list(dofs)]
-    return ca.Function("limits", [s, lo, hi], [ca.vertcat(v - lo, hi - v)], ["s", "lower", "upper"], ["c"])
-
-
 @dataclass(frozen=True)
 class LimitTerm(StageTerm):
     """Joint limits on the state entries ``dofs``: θ = (lower, upper), c = [s[dofs] − lower; upper − s[dofs]]."""
@@ -625,9 +603,9 @@ class LimitTerm(StageTerm):
         if max(self.dofs) >= kin.dim:
             raise ValueError(f"limits must be state indices in [0, {kin.dim}), got {self.dofs}")
         s, theta = ca.MX.sym("s", kin.dim), ca.MX.sym("theta", self.parameter_size())
-        n = len(self.dofs)
-        c = limits_function(self.dofs, kin.dim)(s, theta[:n], theta[n:])
-        return ca.Function("joint_limits", [s, theta], [c], ["s", "theta"], ["c"])
+        n, v = len(self.dofs), s[list(self.dofs)]
+        return ca.Function("joint_limits", [s, theta], [ca.vertcat(v - theta[:n], theta[n:] - v)], ["s", "theta"],
+                           ["c"])
 
 
 # -- obstacles -----------------------------------------------------------------------------------------
@@ -653,10 +631,15 @@ class ObstacleTerm(StageTerm):
         return OBSTACLE_PARAMS * len(self.kinds) + 1
 
     def function(self, kin: SymbolicKinematics) -> ca.Function:
+        """Signed distance minus the margin of every body point to every obstacle, obstacle-major."""
         body = BodyPoints.of(kin.kin)
         s, theta = ca.MX.sym("s", kin.dim), ca.MX.sym("theta", self.parameter_size())
-        c = clearance_function(self.kinds, body, kin.fk_function(body.frames))(s, theta[:-1], theta[-1])
-        return ca.Function("obstacles", [s, theta], [c], ["s", "theta"], ["c"])
+        pts = body.points(kin.fk_function(body.frames)(s))
+        rows = []
+        for j, kind in enumerate(self.kinds):
+            th = theta[j * OBSTACLE_PARAMS:(j + 1) * OBSTACLE_PARAMS]
+            rows += [signed_distance_sym(kind, pts[:, i], th) - theta[-1] for i in range(body.size)]
+        return ca.Function("obstacles", [s, theta], [ca.vertcat(*rows)], ["s", "theta"], ["c"])
 
 
 @dataclass(frozen=True)
@@ -684,19 +667,20 @@ class Obstacles(TermRequest):
     def values(self, ctx: WindowContext) -> np.ndarray:
         return self.parameters(ctx.base)
 
-    def distances(self, km: KinematicModel, states: np.ndarray) -> list[float]:
-        """The smallest exact distance (m, not the solvers' smoothed one) of the body points of ``states``
-        [T, D] (Pinocchio FK, world frame) to each obstacle."""
-        body = BodyPoints.of(km)
-        pts = body.points(km.frame_positions(states, list(body.frames))).reshape(-1, 3)
-        return [float(o.signed_distance(pts).min()) for o in self.obstacles]
-
     def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
-        per = self.distances(ctx.kinematics, states)
-        body = BodyPoints.of(ctx.kinematics)
+        """The smallest exact distance (m, not the solvers' smoothed one) of the body points (Pinocchio FK,
+        world frame) to each obstacle, of the prediction and of the GRU."""
+        km = ctx.kinematics
+        body = BodyPoints.of(km)
+
+        def distances(st: np.ndarray) -> list[float]:
+            pts = body.points(km.frame_positions(st, list(body.frames))).reshape(-1, 3)
+            return [float(o.signed_distance(pts).min()) for o in self.obstacles]
+
+        per = distances(states)
         return {"min_distance_m": min(per), "per_obstacle_min_distance_m": per, "margin_m": float(self.margin),
                 "obstacles": [{"kind": o.kind, "values": list(o.values)} for o in self.obstacles],
-                "body_points": body.size, "gru_min_distance_m": min(self.distances(ctx.kinematics, gru_states))}
+                "body_points": body.size, "gru_min_distance_m": min(distances(gru_states))}
 
     @staticmethod
     def summary(report: dict) -> str:
@@ -783,7 +767,8 @@ class Upright(TermRequest):
 
 
 #: Every kind of term's request, by the name it reports under (the CLI and the plots read its summaries here).
-REQUESTS: dict[str, type[TermRequest]] = {"obstacles": Obstacles, "joint_limits": JointLimits, "upright": Upright}
+REQUESTS: dict[str, type[TermRequest]] = {ObstacleTerm.name: Obstacles, LimitTerm.name: JointLimits,
+                                          UprightTerm.name: Upright}
 
 
 def term_summaries(extra: dict) -> list[str]:
