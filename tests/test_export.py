@@ -399,10 +399,48 @@ def test_fused_rollout_values_and_reverse_derivatives(residual: str, num_layers:
     assert abs(fd - grad @ v) <= 1e-6 * max(1.0, abs(fd))
 
 
+@pytest.mark.parametrize("residual,num_layers", FUSED_MODELS)
+def test_single_precision_rollout_is_the_double_one_to_float_rounding(residual: str, num_layers: int) -> None:
+    """precision="single" (float32 weight products): values and reverse derivatives for 1..8 seeds within
+    float rounding of the float64 step's, and not bit-equal to them (the products really are float32)."""
+    m = fused_model(residual, num_layers)
+    dec = export_decoder(m, "kernel")
+    C = dec.weights.carry_size
+    rng = np.random.default_rng(num_layers + 17)
+    h0, x0, dl = rng.standard_normal(C) * 0.7, rng.standard_normal(D), rng.standard_normal((D, T)) * 0.3
+    F64, F32 = dec.first_order_rollout(T), dec.first_order_rollout(T, "single")
+    assert F32 is not F64 and dec.first_order_rollout(T, "single") is F32
+    S64, S32 = np.array(F64(h0, x0, dl)), np.array(F32(h0, x0, dl))
+    scale = max(1.0, np.abs(S64).max())
+    assert 1e-12 * scale < np.abs(S32 - S64).max() <= 2e-6 * scale
+    H0, X0, DL = ca.MX.sym("h0", C), ca.MX.sym("x0", D), ca.MX.sym("dl", D, T)
+    arg = ca.vertcat(H0, X0, ca.vec(DL))
+    for k in (1, 3, 8):
+        seeds = rng.standard_normal((D * T, k))
+        adj = [np.array(ca.Function("a", [H0, X0, DL], [ca.jtimes(ca.vec(F(H0, X0, DL)), arg, ca.DM(seeds), True)])(
+            h0, x0, dl)) for F in (F64, F32)]
+        assert 1e-12 < np.abs(adj[1] - adj[0]).max() <= 2e-6 * np.abs(adj[0]).max(), k
+    with pytest.raises(ValueError, match="precision"):
+        dec.first_order_rollout(T, "half")
+
+
+def test_single_precision_products_cover_every_row_block() -> None:
+    """A hidden size whose 3H rows take every row block of the float kernel (32, 16, 8, 4 and single rows)."""
+    torch.manual_seed(3)
+    m = MotionGRU(GRUConfig(D, 21, 1), mean=np.zeros(D), std=np.ones(D))  # 3H = 63 = 32 + 16 + 8 + 4 + 3
+    dec = export_decoder(m, "kernel")
+    rng = np.random.default_rng(5)
+    h0, x0, dl = rng.standard_normal(21) * 0.7, rng.standard_normal(D), rng.standard_normal((D, T)) * 0.3
+    S64, S32 = np.array(dec.first_order_rollout(T)(h0, x0, dl)), np.array(dec.first_order_rollout(T, "single")(
+        h0, x0, dl))
+    assert 0 < np.abs(S32 - S64).max() <= 2e-6 * max(1.0, np.abs(S64).max())
+
+
 def test_first_order_rollout_falls_back_without_kernel() -> None:
     """Without the compiled kernel (variants "mx", "blas") the first-order rollout is the rollout itself."""
     g = exported("mx", 1)
     assert g.first_order_rollout(T) is g.rollout(T)
+    assert g.first_order_rollout(T, "single") is g.rollout(T)  # float64: nothing compiled to round
 
 
 def test_fused_rollout_keeps_non_finite_inputs_non_finite() -> None:

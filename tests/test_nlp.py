@@ -578,14 +578,15 @@ def test_anderson_acceleration_keeps_v_decreasing_and_reaches_the_optimum(monkey
     assert practical.extra["history"][-1]["full"]  # a shortened extrapolation never ends it
     # the V of each iterate, recomputed: strictly decreasing
     trace = []
-    orig = pr.nlp.iterate_numeric
+    orig = pr.nlp.gauss_newton_numeric
 
     def record(w, p):
         out = orig(w, p)
         trace.append(float(w @ w + lam * out[0].ravel() @ out[0].ravel()))
+        assert trace[-1] == pytest.approx(float(out[4][0, 0]), rel=1e-12)  # the V it returns
         return out
 
-    monkeypatch.setattr(pr.nlp, "iterate_numeric", record)
+    monkeypatch.setattr(pr.nlp, "gauss_newton_numeric", record)
     solver = make_solver(pr.nlp, "gauss-newton-anderson", 1e-8)
     res = solver.solve(pr.p)
     accepted = [trace[0]]

@@ -201,8 +201,10 @@ def run(args: argparse.Namespace) -> int:
         excluded["alpaqa"] = probe_alpaqa(args, ALPAQA_PROBE_S)
 
     # -- the practical stopping rule (the predictor's default) ------------------------------------
-    # and, interleaved window by window, the same solver without its last-step trial (the previous default)
-    prows, brows = [], []
+    # and, interleaved window by window, the same solver without its last-step trial (the previous default), and
+    # the same in float64 (Predictor(precision="double"): the default's single-precision products are its speed)
+    pred64 = Predictor(pred.ck, precision="double")
+    prows, brows, drows = [], [], []
     for (m, obs, goal), ref in zip(cases, refs, strict=True):
         r = pred.predict(obs, goal=goal, solver=DEFAULT_SOLVER, skeleton=m.skeleton, lam=lam, stop=DEFAULT_STOP)
         prows.append((1e3 * r.wall_time_s, 1e3 * r.extra["predict_s"], r.iterations, r.status, _max_dev_mm(r, ref),
@@ -214,6 +216,8 @@ def run(args: argparse.Namespace) -> int:
         b = base.solve(prm)
         out_b = pred._prediction(win, b, goal, task.spec.frame, DEFAULT_SOLVER, 1.0, GOAL_TOL, b.wall_time_s, {})
         brows.append((1e3 * b.wall_time_s, b.iterations, out_b.status, _max_dev_mm(out_b, ref), b.extra["evaluations"]))
+        d = pred64.predict(obs, goal=goal, solver=DEFAULT_SOLVER, skeleton=m.skeleton, lam=lam, stop=DEFAULT_STOP)
+        drows.append((1e3 * d.wall_time_s, d.iterations, d.status, _max_dev_mm(d, ref), d.extra["evaluations"]))
 
     practical = {"solver": DEFAULT_SOLVER, "stop": DEFAULT_STOP, **_timing([r[0] for r in prows]),
                  "predict_median_ms": float(np.median([r[1] for r in prows])),
@@ -222,11 +226,8 @@ def run(args: argparse.Namespace) -> int:
                  "forward_evaluations_mean": float(np.mean([r[6] for r in prows])),
                  "max_key_joint_dev_mm": float(np.max([r[4] for r in prows])),
                  "failures": int(sum(r[3] != "solved" for r in prows)),
-                 "without_last_step_trial": {**_timing([r[0] for r in brows]),
-                                             "iterations_median": float(np.median([r[1] for r in brows])),
-                                             "evaluations_mean": float(np.mean([r[4] for r in brows])),
-                                             "max_key_joint_dev_mm": float(np.max([r[3] for r in brows])),
-                                             "failures": int(sum(r[2] != "solved" for r in brows))}}
+                 "precision": pred.problem(cases[0][0].skeleton, task.spec).precision,
+                 "without_last_step_trial": _rows_summary(brows), "double_precision": _rows_summary(drows)}
     print(f"practical: {practical}", flush=True)
 
     # -- online: replay consecutive frames of several clips, with a fixed goal ------------------------
@@ -234,21 +235,26 @@ def run(args: argparse.Namespace) -> int:
     n_up = args.online_updates
     long_enough = [(m, s) for m, s in wins if s + steps + n_up + steps <= len(m.states)]
     replayed = long_enough[:args.online_clips]
+    drows = []  # the same updates in float64, interleaved
     for m, s in replayed:
         goal = goal_of(m, s + n_up)  # the wrist 1 s after the last update's window
         op = OnlinePredictor(pred, goal=goal, skeleton=m.skeleton, lam=lam)
+        op64 = OnlinePredictor(pred64, goal=goal, skeleton=m.skeleton, lam=lam)
         for f in m.states[s:s + steps - 1]:
             op.frames.append(f)
+            op64.frames.append(f)
         for k in range(n_up):
             r = op.update(m.states[s + steps - 1 + k])
+            d = op64.update(m.states[s + steps - 1 + k])
             ref = pred.predict(np.stack(op.frames), goal=goal, solver="newton", skeleton=m.skeleton, lam=lam, tol=1e-9)
             orows.append((1e3 * r.wall_time_s, 1e3 * r.extra["predict_s"], r.iterations, r.status,
                           _max_dev_mm(r, ref)))
+            drows.append((1e3 * d.wall_time_s, d.iterations, d.status, _max_dev_mm(d, ref), d.extra["evaluations"]))
     online = {**_timing([r[0] for r in orows]), "predict_median_ms": float(np.median([r[1] for r in orows])),
               "iterations_median": float(np.median([r[2] for r in orows])),
               "max_key_joint_dev_mm": float(np.max([r[4] for r in orows])),
               "failures": int(sum(r[3] != "solved" for r in orows)), "updates": len(orows),
-              "clips": len(replayed)}
+              "clips": len(replayed), "double_precision": _rows_summary(drows)}
     print(f"online: {online}", flush=True)
 
     # -- batch: many windows of one skeleton in one call, against one at a time ---------------------
@@ -275,22 +281,29 @@ def run(args: argparse.Namespace) -> int:
 
     # -- where the time goes: one Gauss-Newton iterate and the rest of a prediction ---------------
     m0, obs0, goal0 = cases[0]
+    iterate_ms = {}
+    for precision in ("double", "single"):
+        spec = ProblemSpec(steps, "right_wrist", "single", "penalty", pred.default_metric, DEFAULT_RAMP,
+                           precision=precision)
+        nlp = pred.problem(m0.skeleton, spec)
+        p = nlp.parameters(np.zeros(nlp.nh), np.zeros(nlp.d), goal0, lam, np.zeros(nlp.d))
+        w = np.zeros(nlp.w.numel()) + 1e-3
+        ts = []
+        for _ in range(30):
+            t = time.perf_counter()
+            nlp.iterate_numeric(w, p)
+            ts.append(time.perf_counter() - t)
+        iterate_ms[precision] = 1e3 * float(np.median(ts))
     spec = ProblemSpec(steps, "right_wrist", "single", "penalty", pred.default_metric, DEFAULT_RAMP)
-    nlp = pred.problem(m0.skeleton, spec)
+    nlp = pred.problem(m0.skeleton, spec)  # float64, for the V+∇V comparison with torch
     p = nlp.parameters(np.zeros(nlp.nh), np.zeros(nlp.d), goal0, lam, np.zeros(nlp.d))
-    w = np.zeros(nlp.w.numel()) + 1e-3
-    ts = []
-    for _ in range(30):
-        t = time.perf_counter()
-        nlp.iterate_numeric(w, p)
-        ts.append(time.perf_counter() - t)
     unc = []
     for _ in range(10):
         r = pred.predict(obs0, skeleton=m0.skeleton)
         t = time.perf_counter()
         pred.predict(obs0, skeleton=m0.skeleton)
         unc.append(time.perf_counter() - t)
-    profile = {"iterate_ms": 1e3 * float(np.median(ts)),
+    profile = {"iterate_ms": iterate_ms["double"], "iterate_single_ms": iterate_ms["single"],
                "unconditioned_predict_ms": 1e3 * float(np.median(unc)),
                "note": "iterate = residual, 3 x (T·D) Jacobian, key joints and states in one CasADi call (one "
                        "forward and three reverse sweeps); a Gauss-Newton solve is (iterations + 1) iterates plus "
@@ -336,15 +349,21 @@ def markdown(out: dict) -> str:
                  f"{nt['median_ms']:.1f} | {nt['p90_ms']:.1f} | | {nt['iterations_median']:.0f} | "
                  f"{nt['max_key_joint_dev_mm']:.3f} | {nt['failures']} |"] if (nt := pr.get("without_last_step_trial"))
                 else []),
+              *_double_row("the same in float64 (`precision=\"double\"`), interleaved", pr),
               f"| online, warm-started ({on['updates']} updates, {on['clips']} clips) | {on['median_ms']:.1f} | "
               f"{on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | {on['iterations_median']:.0f} | "
-              f"{on['max_key_joint_dev_mm']:.3f} | {on['failures']} |", "",
+              f"{on['max_key_joint_dev_mm']:.3f} | {on['failures']} |",
+              *_double_row("online in float64, interleaved", on), "",
+              "The default solves of the goal term take the decoder's weight products in float32 (`Predictor(precision="
+              "\"auto\")`, everything else float64); the float64 rows are the same solves with `precision=\"double\"`.",
+              "",
               f"Batch of {ba['n']} windows in one `predict_batch` call: {ba['ms_per_prediction']:.1f} ms per "
               f"prediction, against {ba['sequential_ms_per_prediction']:.1f} ms one at a time ({ba['speedup']:.2f}x); "
               f"{ba['failures']} failures, largest key-joint difference to the sequential predictions "
               f"{ba['max_key_joint_dev_mm_vs_sequential']:.3f} mm.", ""]
     pf, e = out["profile"], out["value_and_gradient"]
-    lines += [f"Profile: one Gauss–Newton iterate costs {pf['iterate_ms']:.2f} ms; an unconditioned prediction "
+    single = f" ({pf['iterate_single_ms']:.2f} ms with float32 products)" if "iterate_single_ms" in pf else ""
+    lines += [f"Profile: one Gauss–Newton iterate costs {pf['iterate_ms']:.2f} ms{single}; an unconditioned prediction "
               f"(encoder, decoder, FK) {pf['unconditioned_predict_ms']:.2f} ms. One V+∇V: CasADi "
               f"{e['casadi_ms']:.2f} ms, torch autograd {e['torch_ms']:.2f} ms; one forward sweep is "
               f"{e['flops_forward_sweep'] / 1e6:.2f} MFLOP.",
@@ -354,6 +373,23 @@ def markdown(out: dict) -> str:
         lines.append(f"- `{k}` not in the table: {v}.")
     lines.append("")
     return "\n".join(lines)
+
+
+def _double_row(label: str, row: dict) -> list[str]:
+    """The markdown row of a result's float64 twin (``row["double_precision"]``), if it has one."""
+    d = row.get("double_precision")
+    if not d:
+        return []
+    return [f"| {label} | {d['median_ms']:.1f} | {d['p90_ms']:.1f} | | {d['iterations_median']:.0f} | "
+            f"{d['max_key_joint_dev_mm']:.3f} | {d['failures']} |"]
+
+
+def _rows_summary(rows: list[tuple]) -> dict:
+    """Timing, iterations, evaluations, deviation and failures of rows (ms, iterations, status, dev mm, evaluations)."""
+    return {**_timing([r[0] for r in rows]), "iterations_median": float(np.median([r[1] for r in rows])),
+            "evaluations_mean": float(np.mean([r[4] for r in rows])),
+            "max_key_joint_dev_mm": float(np.max([r[3] for r in rows])),
+            "failures": int(sum(r[2] != "solved" for r in rows))}
 
 
 def main(argv: list[str] | None = None) -> int:

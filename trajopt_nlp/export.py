@@ -89,6 +89,13 @@ from trajopt_nlp.model import MotionGRU
 from trajopt_nlp.native import CBuild as _C
 
 VARIANTS = ("mx", "blas", "kernel")
+#: the arithmetic of the fused step's weight products (:meth:`CasadiGRU.first_order_rollout`)
+PRECISIONS = ("double", "single")
+#: the relative rounding level of an objective V computed through a rollout of that precision, below which a
+#: solver counts a change of V as none: float64's products round at ~1e-16; float32's inputs and accumulators at
+#: ~6e-8, which the rollout and the goal term (λ = 1e5 times the residual) amplify (tests/test_export.py measures
+#: the scatter of V under perturbations far below a step and checks it stays below this level)
+OBJECTIVE_ROUNDING = {"double": 1e-13, "single": 1e-6}
 DEFAULT_VARIANT = "kernel"
 CACHED_DIRECTIONS = 8  # forward/reverse direction counts 1..8 get dedicated (mat-mat) derivatives
 
@@ -421,6 +428,94 @@ static void gemm_any(const double* W, casadi_int m, casadi_int n, const double* 
                      casadi_int w, double* Y, casadi_int ldy, int acc) {
   if (w >= 2) gemm_mk(W, m, n, X, ldx, w, Y, ldy, acc); else gemm_ld(W, m, n, X, ldx, w, Y, ldy, acc);
 }
+#if FSINGLE
+/* single precision products (precision="single"): the weights as float copies made when the library loads, each
+   product's input columns rounded to float, float accumulators (twice the lanes of double), results added in double;
+   everything else (gates, states, adjoint seeds) stays double */
+typedef float f16 __attribute__((vector_size(64)));
+typedef float f8 __attribute__((vector_size(32)));
+typedef float f4 __attribute__((vector_size(16)));
+static inline __attribute__((always_inline)) void mkf_cols(const float* W, casadi_int m, casadi_int n,
+    const float* const* xs, const int cw, double* Y, casadi_int ldy, int acc) {
+  casadi_int i0 = 0, j, q;
+  int c;
+  for (; i0 + 32 <= m; i0 += 32) {
+    f16 a0[4] = {{0}}, a1[4] = {{0}}, w0, w1;
+    for (j = 0; j < n; ++j) {
+      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0);
+      __builtin_memcpy(&w1, W + j * m + i0 + 16, sizeof w1);
+      for (c = 0; c < cw; ++c) { const float x = xs[c][j]; a0[c] += w0 * x; a1[c] += w1 * x; }
+    }
+    for (c = 0; c < cw; ++c) {
+      double* y = Y + c * ldy + i0;
+      for (q = 0; q < 16; ++q) {
+        y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
+        y[q + 16] = acc ? y[q + 16] + a1[c][q] : a1[c][q];
+      }
+    }
+  }
+#define MKF_TAIL(VT, NR) \
+  for (; i0 + NR <= m; i0 += NR) { \
+    VT a0[4] = {{0}}, w0; \
+    for (j = 0; j < n; ++j) { \
+      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0); \
+      for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j]; \
+    } \
+    for (c = 0; c < cw; ++c) { \
+      double* y = Y + c * ldy + i0; \
+      for (q = 0; q < NR; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q]; \
+    } \
+  }
+  MKF_TAIL(f16, 16)
+  MKF_TAIL(f8, 8)
+  MKF_TAIL(f4, 4)
+#undef MKF_TAIL
+  for (; i0 < m; ++i0)
+    for (c = 0; c < cw; ++c) {
+      float s = 0;
+      for (j = 0; j < n; ++j) s += W[j * m + i0] * xs[c][j];
+      Y[c * ldy + i0] = acc ? Y[c * ldy + i0] + s : s;
+    }
+}
+#define FMAXN (3 * FH > FD ? 3 * FH : FD)
+static void gemm_f(const float* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
+                   casadi_int w, double* Y, casadi_int ldy, int acc) {
+  float xf[4][FMAXN];
+  const float* xs[4];
+  casadi_int c0, c, j;
+  for (c0 = 0; c0 < w; c0 += 4) {
+    const casadi_int cw = w - c0 < 4 ? w - c0 : 4;
+    for (c = 0; c < 4; ++c) {
+      if (c < cw) for (j = 0; j < n; ++j) xf[c][j] = (float)X[(c0 + c) * ldx + j];
+      xs[c] = xf[c < cw ? c : 0];
+    }
+    double* y = Y + c0 * ldy;
+    switch (cw) {
+      case 4: mkf_cols(W, m, n, xs, 4, y, ldy, acc); break;
+      case 3: mkf_cols(W, m, n, xs, 3, y, ldy, acc); break;
+      case 2: mkf_cols(W, m, n, xs, 2, y, ldy, acc); break;
+      default: mkf_cols(W, m, n, xs, 1, y, ldy, acc); break;
+    }
+  }
+}
+#define FMAXW (3 * FH * (FH > FD ? FH : FD))
+static float FF_ih[FL][FMAXW], FF_ihT[FL][FMAXW], FF_hh[FL][3 * FH * FH], FF_hhT[FL][3 * FH * FH];
+static float FF_out[FD * FH], FF_outT[FD * FH];
+__attribute__((constructor)) static void fused_single_weights(void) {
+  casadi_int l, i;
+  for (l = 0; l < FL; ++l) {
+    for (i = 0; i < 3 * FH * (l == 0 ? FD : FH); ++i) {
+      FF_ih[l][i] = (float)FW_ih[l][i];
+      FF_ihT[l][i] = (float)FW_ihT[l][i];
+    }
+    for (i = 0; i < 3 * FH * FH; ++i) { FF_hh[l][i] = (float)FW_hh[l][i]; FF_hhT[l][i] = (float)FW_hhT[l][i]; }
+  }
+  for (i = 0; i < FD * FH; ++i) { FF_out[i] = (float)FW_out[i]; FF_outT[i] = (float)FW_outT[i]; }
+}
+#define FPROD(WD, WF, ...) gemm_f(WF, __VA_ARGS__)
+#else
+#define FPROD(WD, WF, ...) gemm_any(WD, __VA_ARGS__)
+#endif
 /* exp(x) for |x| <= 80: x = n ln2 + r (Cody-Waite), exp(r) by its Taylor polynomial to degree 13 (|r| <= ln2/2,
    truncation < 5e-18), times 2^n by adding n to the exponent bits; branch-free, so the gate loops vectorize
    (libm's tanh is a scalar call, ~9 ns here, about a quarter of a step's forward time) */
@@ -460,8 +555,8 @@ static void fused_forward(const double* x, const double* h, casadi_int ncol, dou
     const double* inp = l == 0 ? x : ws + (l - 1) * 8 * FH * ncol + 7 * FH * ncol;
     casadi_int nin = l == 0 ? FD : FH, ldi = l == 0 ? FD : FH;
     for (c = 0; c < ncol; ++c) for (i = 0; i < FH; ++i) HP[c * FH + i] = h ? h[c * FC + l * FH + i] : 0;
-    gemm_any(FW_ih[l], 3 * FH, nin, inp, ldi, ncol, G, 3 * FH, 0);
-    gemm_any(FW_hh[l], 3 * FH, FH, HP, FH, ncol, GH, 3 * FH, 0);
+    FPROD(FW_ih[l], FF_ih[l], 3 * FH, nin, inp, ldi, ncol, G, 3 * FH, 0);
+    FPROD(FW_hh[l], FF_hh[l], 3 * FH, FH, HP, FH, ncol, GH, 3 * FH, 0);
     for (c = 0; c < ncol; ++c) {
       double *g = G + c * 3 * FH, *gh = GH + c * 3 * FH, *hp = HP + c * FH, *hnew = HN + c * FH;
       const double *bi = FB_ih[l], *bh = FB_hh[l];
@@ -477,7 +572,7 @@ static void fused_forward(const double* x, const double* h, casadi_int ncol, dou
   {
     const double* top = ws + (FL - 1) * 8 * FH * ncol + 7 * FH * ncol;
     double* y = ws + FL * 8 * FH * ncol;
-    gemm_any(FW_out, FD, FH, top, FH, ncol, y, FD, 0);
+    FPROD(FW_out, FF_out, FD, FH, top, FH, ncol, y, FD, 0);
     for (c = 0; c < ncol; ++c) {
       const double* xc = x ? x + c * FD : 0;
       for (i = 0; i < FD; ++i) {
@@ -517,7 +612,7 @@ static void fused_adjoint(const double* x, const double* h, const double* fw, ca
 #endif
     }
   for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) AH[j * FH + i] = sh ? sh[j * FC + (FL - 1) * FH + i] : 0;
-  gemm_any(FW_outT, FH, FD, AY, FD, nk, AH, FH, 1);
+  FPROD(FW_outT, FF_outT, FH, FD, AY, FD, nk, AH, FH, 1);
   for (l = FL - 1; l >= 0; --l) {
     const double *G = fw + l * 8 * FH * ncol, *GH = G + 3 * FH * ncol, *HP = GH + 3 * FH * ncol;
     for (j = 0; j < nk; ++j) {
@@ -534,14 +629,14 @@ static void fused_adjoint(const double* x, const double* h, const double* fw, ca
         agh[i] = aar; agh[FH + i] = aaz; agh[2 * FH + i] = aan * r;
       }
     }
-    gemm_any(FW_hhT[l], FH, 3 * FH, AGH, 3 * FH, nk, AHP, FH, 1);
+    FPROD(FW_hhT[l], FF_hhT[l], FH, 3 * FH, AGH, 3 * FH, nk, AHP, FH, 1);
     if (ah) for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) ah[j * FC + l * FH + i] = AHP[j * FH + i];
     if (l > 0) {  /* the layer's input is the hidden state below: its adjoint joins that layer's seed */
       for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) AB[j * FH + i] = sh ? sh[j * FC + (l - 1) * FH + i] : 0;
-      gemm_any(FW_ihT[l], FH, 3 * FH, AGI, 3 * FH, nk, AB, FH, 1);
+      FPROD(FW_ihT[l], FF_ihT[l], FH, 3 * FH, AGI, 3 * FH, nk, AB, FH, 1);
       { double* t = AH; AH = AB; AB = t; }
     } else {
-      gemm_any(FW_ihT[0], FD, 3 * FH, AGI, 3 * FH, nk, AX, FD, 1);
+      FPROD(FW_ihT[0], FF_ihT[0], FD, 3 * FH, AGI, 3 * FH, nk, AX, FD, 1);
     }
   }
   if (ax) for (j = 0; j < nk * FD; ++j) ax[j] = AX[j];
@@ -577,10 +672,18 @@ class _FusedStep:
     seeds use a register-blocked kernel (``gemm_mk``). First
     order only: the Function has reverse derivatives for 1..8 directions (its ``cache``) and no forward
     or higher ones; see :meth:`CasadiGRU.first_order_rollout`.
+
+    ``precision="single"``: the weight products (forward and adjoint) in float32, with float copies of the
+    weights and each product's input rounded to float; states, gates and seeds stay float64. Twice the SIMD
+    lanes and half the bytes of weights read per product, for values and derivatives that are those of the
+    float64 step to about 1e-6 relative, no longer to rounding (see :data:`OBJECTIVE_ROUNDING`).
     """
 
-    def __init__(self, weights: GRUWeights, maps: _LinearMaps, tag: str) -> None:
-        self.weights, self.tag = weights, tag
+    def __init__(self, weights: GRUWeights, maps: _LinearMaps, tag: str, precision: str = "double") -> None:
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
+        self.weights, self.precision = weights, precision
+        self.tag = tag if precision == "double" else f"{tag}_f32"
         # the forward's intermediates: per layer [r; z; n], W_hh h + b_hh, h, h' (8 H), and W_out h'
         self.aux_size = 8 * weights.hidden_size * weights.num_layers + weights.state_dim
         self._lib = _build_with_weights(lambda binary: self._source(maps, binary))
@@ -591,7 +694,7 @@ class _FusedStep:
         D, H, L, C = w.state_dim, w.hidden_size, w.num_layers, w.carry_size
         src, blobs = maps._c_source(w.matrices(), binary=binary)
         parts = [src, "#include <math.h>", f"#define FD {D}", f"#define FH {H}", f"#define FL {L}", f"#define FC {C}",
-                 f"#define FVEL {int(w.velocity)}",
+                 f"#define FVEL {int(w.velocity)}", f"#define FSINGLE {int(self.precision == 'single')}",
                  "static const double* const FW_ih[FL] = {" + ",".join(f"W_ih{i}" for i in range(L)) + "};",
                  "static const double* const FW_ihT[FL] = {" + ",".join(f"W_ih{i}T" for i in range(L)) + "};",
                  "static const double* const FW_hh[FL] = {" + ",".join(f"W_hh{i}" for i in range(L)) + "};",
@@ -675,8 +778,8 @@ class CasadiGRU:
                 self._maps = _LinearMaps(weights.matrices(), variant, self._tag)
         self.variant = variant
         self.step = self._make_step()
-        self._rollouts: dict[tuple[int, str], ca.Function] = {}
-        self._fused: _FusedStep | None = None
+        self._rollouts: dict[tuple, ca.Function] = {}
+        self._fused: dict[str, _FusedStep] = {}
         self._fused_failed = False
 
     # sizes
@@ -736,35 +839,39 @@ class CasadiGRU:
         self._rollouts[(steps, unroll)] = f
         return f
 
-    def _fused_step(self) -> _FusedStep | None:
-        """The fused step (built once), or None without the compiled kernel."""
+    def _fused_step(self, precision: str = "double") -> _FusedStep | None:
+        """The fused step of this precision (built once), or None without the compiled kernel."""
+        if precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         if self.variant != "kernel" or self._maps is None or self._fused_failed:
             return None
-        if self._fused is None:
+        if precision not in self._fused:
             try:
-                self._fused = _FusedStep(self.weights, self._maps, self._tag)
+                self._fused[precision] = _FusedStep(self.weights, self._maps, self._tag, precision)
             except RuntimeError as err:  # the linear maps compiled, so this is unlikely
                 warnings.warn(f"fused step unavailable ({err}); using the rollout", RuntimeWarning, stacklevel=3)
                 self._fused_failed = True
-        return self._fused
+                return None
+        return self._fused[precision]
 
     @property
     def fused(self) -> bool:
         """Whether :meth:`first_order_rollout` has the fused C step (the "kernel" variant with a compiler)."""
         return self._fused_step() is not None
 
-    def first_order_rollout(self, steps: int) -> ca.Function:
+    def first_order_rollout(self, steps: int, precision: str = "double") -> ca.Function:
         """:meth:`rollout` with the fused C step (:class:`_FusedStep`): the same values and exact reverse
         derivatives (up to 8 directions at once), nothing else. For the Functions a first-order solver calls
         per iterate (values, Jacobians, gradients); second derivatives need :meth:`rollout`. The same as
-        :meth:`rollout` for the "mx" and "blas" variants (no compiled kernel).
+        :meth:`rollout` for the "mx" and "blas" variants (no compiled kernel), in either precision.
+        ``precision="single"``: the step's weight products in float32 (see :class:`_FusedStep`).
         """
         if steps < 1:
             raise ValueError("steps must be >= 1")
-        fused = self._fused_step()
+        fused = self._fused_step(precision)
         if fused is None:
             return self.rollout(steps)
-        key = (steps, "fused")
+        key = (steps, "fused", precision)
         if key not in self._rollouts:
             D, LH = self.state_dim, self.weights.carry_size
             h0, x0, dl = ca.MX.sym("h0", LH), ca.MX.sym("x0_n", D), ca.MX.sym("delta_n", D, steps)
@@ -773,7 +880,8 @@ class CasadiGRU:
                 xn, h, _ = fused.step(x, h)
                 x = xn + dl[:, k]
                 cols.append(x)
-            self._rollouts[key] = ca.Function(f"gru_rollout{steps}_fused", [h0, x0, dl], [ca.horzcat(*cols)],
+            name = f"gru_rollout{steps}_fused" + ("_f32" if precision == "single" else "")
+            self._rollouts[key] = ca.Function(name, [h0, x0, dl], [ca.horzcat(*cols)],
                                               ["h0", "x0_n", "delta_n"], ["S_n"])
         return self._rollouts[key]
 

@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
+from trajopt_nlp.export import OBJECTIVE_ROUNDING, PRECISIONS
 from trajopt_nlp.kinematics import SymbolicKinematics
 from trajopt_nlp.metric import METRICS, DeltaMetric
 from trajopt_nlp.terms import ACTIVE_ROWS, DEFAULT_PENALTY_WEIGHT, INEQUALITY_FORMS, StageTerm, penalty
@@ -53,6 +54,10 @@ class ProblemSpec:
     #: only: their numbers are parameters
     terms: tuple[StageTerm, ...] = ()
     inequality: str = "penalty"  # how the stage terms enter: "penalty" or "constraint"
+    #: the arithmetic of the decoder's weight products in the Functions a first-order solver evaluates per iterate
+    #: (trajopt_nlp.export.PRECISIONS): "single" (float32 products) for the single-shooting goal term alone, where
+    #: the fused step serves; second derivatives, and everything else, stay float64
+    precision: str = "double"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "terms", tuple(self.terms))
@@ -72,6 +77,10 @@ class ProblemSpec:
             raise ValueError(f"constraint must be one of {CONSTRAINTS}, got {self.constraint!r}")
         if self.horizon < 1:
             raise ValueError("horizon must be at least one step")
+        if self.precision not in PRECISIONS:
+            raise ValueError(f"precision must be one of {PRECISIONS}, got {self.precision!r}")
+        if self.precision == "single" and (self.formulation != "single" or self.constraint != "penalty" or self.terms):
+            raise ValueError("precision='single' serves the single-shooting penalty problem of the goal term alone")
 
 
 @dataclass(frozen=True)
@@ -315,6 +324,10 @@ class GoalNLP:
             # would re-run the rollout)
             s_raw = raw(first_order_rollout.call([h0, x0, delta], True, False)[0])
             residual, f = goal_terms(s_raw, kin.compiled(self.hand, reverse=3))  # reverse: J's 3 rows at once
+        #: the arithmetic of the per-iterate Functions (the caller's first-order rollout is of spec.precision), and
+        #: the relative level below which a change of V is rounding (the solvers' acceptance tests)
+        self.precision = spec.precision if self.first_order_rollout is not None else "double"
+        self.v_rounding = OBJECTIVE_ROUNDING[self.precision]
         self.f_grad = ca.Function("V_grad", [w, p], [f, ca.gradient(f, w)], ["w", "p"], ["V", "grad"])
         self.f = ca.Function("V", [w, p], [f], ["w", "p"], ["V"])
         self.residual_value = ca.Function("residual_value", [w, p], [residual], ["w", "p"], ["r"])
@@ -337,6 +350,20 @@ class GoalNLP:
         self.iterate = ca.Function("iterate", [w, p], [residual, ca.jacobian(residual, w), key_points, s_raw],
                                    ["w", "p"], ["r", "J", "key_points", "states"])
         self.iterate_numeric = BufferedFunction(self.iterate) if spec.formulation == "single" else None
+        # the same plus the Gauss-Newton model of V = ‖w‖² + λ‖r‖² at w (single-shooting penalty problem of the
+        # goal term): V, g = ∇V/2 = w + λJᵀr and the step −(I + λJᵀJ)⁻¹ g, by Woodbury with the 3 x 3 system
+        # I/λ + JJᵀ, all in the one call (in numpy these small products cost as much as a single-precision
+        # iterate)
+        self.gauss_newton_numeric = None
+        if spec.formulation == "single" and spec.constraint == "penalty" and self.clearance_stage is None:
+            jac = ca.jacobian(residual, w)
+            grad_half = w + lam * ca.mtimes(jac.T, residual)
+            small = ca.DM.eye(3) / lam + ca.mtimes(jac, jac.T)
+            step = -(grad_half - ca.mtimes(jac.T, ca.solve(small, ca.mtimes(jac, grad_half))))
+            self.gauss_newton = ca.Function(
+                "gauss_newton", [w, p], [residual, jac, key_points, s_raw, f, grad_half, step],
+                ["w", "p"], ["r", "J", "key_points", "states", "V", "g", "step"])
+            self.gauss_newton_numeric = BufferedFunction(self.gauss_newton)
         # the same without the Jacobian (one forward sweep): for trial points that may end a solve
         self.value = ca.Function("value", [w, p], [residual, key_points, s_raw], ["w", "p"],
                                  ["r", "key_points", "states"])

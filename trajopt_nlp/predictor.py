@@ -67,9 +67,15 @@ DEFAULT_STOP = "practical"
 BATCH_MIN_ACTIVE = 16
 #: predict_batch's batched Gauss-Newton accelerates each window like the default solver does
 BATCH_ANDERSON = ANDERSON_MEMORY if DEFAULT_SOLVER == "gauss-newton-anderson" else 0
+#: The arithmetic a Predictor's problems are built with: "auto" gives the CasADi Gauss-Newton solvers with the
+#: practical stop (the default solve of the goal term) float32 weight products (ProblemSpec.precision "single":
+#: key joints within micrometres of float64's, each iterate cheaper), everything else float64; "double": float64
+#: everywhere
+PREDICTOR_PRECISIONS = ("auto", "double")
+#: The CasADi Gauss-Newton solvers (trajopt_nlp.solvers.GaussNewton)
+GAUSS_NEWTON_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "gauss-newton-anderson")
 #: The solvers that take a stopping rule (the others stop at their first-order tolerance).
-STOP_RULE_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "gauss-newton-anderson",
-                     "torch-gauss-newton", "newton")
+STOP_RULE_SOLVERS = (*GAUSS_NEWTON_SOLVERS, "torch-gauss-newton", "newton")
 #: Plausibility bound for goals: the hand can move its arm span plus this base speed times the horizon.
 MAX_BASE_SPEED = 2.0  # m/s
 #: :meth:`Predictor.plausible_reach`'s arm (m) for a skeleton without shoulder, elbow and wrist frames.
@@ -180,8 +186,11 @@ class PreparedSolve(NamedTuple):
 class Predictor:
     """Goal-conditioned motion prediction with a trained GRU checkpoint."""
 
-    def __init__(self, checkpoint: Checkpoint, export_variant: str | None = None) -> None:
-
+    def __init__(self, checkpoint: Checkpoint, export_variant: str | None = None, precision: str = "auto") -> None:
+        """``precision``: :data:`PREDICTOR_PRECISIONS` (``"double"`` for float64 in every solve)."""
+        if precision not in PREDICTOR_PRECISIONS:
+            raise ValueError(f"precision must be one of {PREDICTOR_PRECISIONS}, got {precision!r}")
+        self.precision = precision
         self.ck = checkpoint
         self.model = checkpoint.model.double().eval()
         self.decoder = export_decoder(self.model) if export_variant is None else export_decoder(
@@ -240,7 +249,7 @@ class Predictor:
             self._nlp[key] = GoalNLP(self.decoder.step, sym, self.model.mean.numpy(), self.model.std.numpy(), spec,
                                      rollout=self.decoder.rollout(spec.horizon) if spec.formulation == "single"
                                      else None, metric=self.metric(spec.metric, spec.ramp),
-                                     first_order_rollout=self.decoder.first_order_rollout(spec.horizon)
+                                     first_order_rollout=self.decoder.first_order_rollout(spec.horizon, spec.precision)
                                      if spec.formulation == "single" and self.decoder.fused else None)
         return self._nlp[key]
 
@@ -471,13 +480,21 @@ class Predictor:
         if solver in TORCH_SOLVERS and (constraint != "penalty" or terms):
             raise ValueError(f"{solver} solves the penalty problem only, without obstacles, joint limits or other "
                              "stage terms")
-        spec = ProblemSpec(win.steps, frame, formulation or formulation_for(solver), constraint,
+        formulation = formulation or formulation_for(solver)
+        spec = ProblemSpec(win.steps, frame, formulation, constraint,
                            metric or self.default_metric, DEFAULT_RAMP if ramp is None else float(ramp),
                            tuple(t.term for t in terms),
-                           "constraint" if solver in HARD_INEQUALITY_SOLVERS else "penalty")
+                           "constraint" if solver in HARD_INEQUALITY_SOLVERS else "penalty",
+                           self._precision(solver, stop, formulation, constraint, bool(terms)))
         target, check = self._plausible_goal(win, goal, frame, horizon_s)
         return _Task(goal, solver, spec, self.solver(win.skeleton, spec, solver, tol, stop),
                      win.base.point_to_canonical(target), check, lam, terms)
+
+    def _precision(self, solver: str, stop: str, formulation: str, constraint: str, terms: bool) -> str:
+        """The problem's :attr:`ProblemSpec.precision` for this solve (see :data:`PREDICTOR_PRECISIONS`)."""
+        fast = (self.precision == "auto" and solver in GAUSS_NEWTON_SOLVERS and stop == "practical"
+                and formulation == "single" and constraint == "penalty" and not terms)
+        return "single" if fast else "double"
 
     def _context(self, win: _Window) -> WindowContext:
         return WindowContext(win.base, win.states[-1], self.kinematics(win.skeleton)[0])
@@ -548,7 +565,8 @@ class Predictor:
                    for g in goals]
         frame = checked[0][1]
         spec = ProblemSpec(wins[0].steps, frame, "single", "penalty", metric or self.default_metric,
-                           DEFAULT_RAMP if ramp is None else float(ramp))
+                           DEFAULT_RAMP if ramp is None else float(ramp),
+                           precision=self._precision(DEFAULT_SOLVER, stop, "single", "penalty", False))
         key = ("batch", id(wins[0].skeleton), spec, tol, stop, max_iter)
         nlp = self.problem(wins[0].skeleton, spec)
         # with the compiled kernel, each window by the default solver: its iterate is cheap (the fused step), and a

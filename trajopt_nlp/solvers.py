@@ -40,6 +40,7 @@ from typing import NamedTuple, Protocol, runtime_checkable
 import casadi as ca
 import numpy as np
 
+from trajopt_nlp.export import OBJECTIVE_ROUNDING
 from trajopt_nlp.nlp import GoalNLP
 from trajopt_nlp.terms import ACTIVE_ROWS, AL_ROUNDS
 
@@ -59,8 +60,9 @@ LINE_SEARCH_FAILED = "line search failed"
 ROUND_COST_RTOL = 1e-4
 SR1_MEMORY = 5  # secant pairs of gauss-newton-sr1 and -adaptive
 SLOW_RATE = 0.5  # gauss-newton-adaptive turns the secant term on when moves shrink by less than this
-#: relative rounding level of V (a few hundred ulps: V sums ~1e3 squares) below which a change is no change
-V_ROUNDING = 1e-13
+#: relative rounding level of V (a few hundred ulps: V sums ~1e3 squares) below which a change is no change, for
+#: a float64 problem (a problem's own level is GoalNLP.v_rounding)
+V_ROUNDING = OBJECTIVE_ROUNDING["double"]
 #: Past iterates gauss-newton-anderson extrapolates from, chosen on the train actors
 #: (benchmarks/results/solver_selection.json, python -m trajopt_nlp.solver_selection)
 ANDERSON_MEMORY = 2
@@ -264,20 +266,20 @@ class AndersonMemory:
 # The acceptance tests of the Gauss-Newton solvers, on floats or (batched) numpy arrays alike. A change of V
 # below its rounding error (V_ROUNDING relative) counts as no change: near the optimum the predicted decrease
 # g·Δ drops below it, and the Armijo test alone would refuse the (contracting) full step.
-def rounding_noise(v0):
-    """The rounding level of V at ``v0`` (a float or an array of them)."""
-    return V_ROUNDING * np.maximum(np.abs(v0), 1.0)
+def rounding_noise(v0, rel: float = V_ROUNDING):
+    """The rounding level of V at ``v0`` (a float or an array of them), ``rel`` relative."""
+    return rel * np.maximum(np.abs(v0), 1.0)
 
 
-def armijo_accepts(v, v0, alpha, slope):
+def armijo_accepts(v, v0, alpha, slope, rel: float = V_ROUNDING):
     """A (damped) Gauss-Newton trial: the Armijo decrease, or no change beyond rounding where none is predicted."""
-    noise = rounding_noise(v0)
+    noise = rounding_noise(v0, rel)
     return (v <= v0 + 2e-4 * alpha * slope) | ((-slope <= noise) & (v <= v0 + noise))
 
 
-def extrapolation_accepts(v, v0, slope):
+def extrapolation_accepts(v, v0, slope, rel: float = V_ROUNDING):
     """An extrapolated trial: V must drop (to rounding, where the Gauss-Newton step predicts no decrease)."""
-    noise = rounding_noise(v0)
+    noise = rounding_noise(v0, rel)
     return v < v0 + noise * (-slope <= noise)
 
 
@@ -445,6 +447,9 @@ class GaussNewton:
                              "fatrop (hard constraints), or scipy-lbfgsb (penalty)")
         if stop not in STOPS:
             raise ValueError(f"stop must be one of {STOPS}, got {stop!r}")
+        if nlp.precision != "double" and stop != "practical":
+            raise ValueError(f"a {nlp.precision}-precision problem takes the practical stop: its gradient is exact to "
+                             "about 1e-6 relative, which a first-order tolerance would chase")
         self.nlp, self.tol, self.max_iter, self.memory, self.stop = nlp, tol, max_iter, int(memory), stop
         self.adaptive = bool(adaptive) and self.memory > 0
         self.anderson = int(anderson)
@@ -500,10 +505,16 @@ class GaussNewton:
         evaluations = forward_only = 0
 
         def evaluate(w: np.ndarray):
+            """One iterate: residual, Jacobian, key joints, states, V, g = ∇V/2 and the Gauss-Newton step (None
+            where the problem has no Function for it)."""
             nonlocal evaluations
             evaluations += 1
+            if nlp.gauss_newton_numeric is not None:
+                r, jac, kp, states, v, g, step = nlp.gauss_newton_numeric(w, p)
+                return r.ravel(), jac, kp, states, float(v[0, 0]), g.ravel(), step.ravel()
             r, jac, kp, states = nlp.iterate_numeric(w, p)
-            return r.ravel(), jac, kp, states
+            r = r.ravel()
+            return r, jac, kp, states, float(w @ w + lam * r @ r), w + lam * jac.T @ r, None
 
         def value(w: np.ndarray):
             nonlocal forward_only
@@ -516,7 +527,7 @@ class GaussNewton:
                             "accelerated": accelerated, "full": full, "confirm": confirm, "refused": refused,
                             "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
 
-        r, jac, kp, states = evaluate(w)
+        r, jac, kp, states, v_w, g, gn_step = evaluate(w)
         term, msg, it = Termination.MAX_ITER, "max_iter reached", 0
         anderson = AndersonMemory(self.anderson) if self.anderson else None
         use_secant = self.memory > 0 and not self.adaptive
@@ -525,8 +536,7 @@ class GaussNewton:
             if not np.isfinite(r.sum() + jac.sum()):  # (a sum is finite only if every entry is)
                 term, msg = Termination.FAILED, "non-finite residual or Jacobian"
                 break
-            g = w + lam * jac.T @ r  # ∇V / 2
-            if 2.0 * np.linalg.norm(g, np.inf) <= self.tol:
+            if 2.0 * float(np.max(np.abs(g))) <= self.tol:  # g = ∇V / 2
                 term, msg, it = Termination.CONVERGED, "converged", it - 1
                 break
             if self.adaptive and not use_secant and len(history) >= 3:
@@ -534,14 +544,15 @@ class GaussNewton:
                 # joints' moves shrink by less than SLOW_RATE twice in a row, use the secant estimate of it
                 m = [h["key_joint_move_m"] for h in history[-3:]]
                 use_secant = m[1] > SLOW_RATE * m[0] and m[2] > SLOW_RATE * m[1]
-            step = self._direction(g, jac, lam, ys if use_secant else [], ss)
-            slope = float(g @ step)
-            if slope >= 0:  # the secant model is indefinite here: take the Gauss-Newton direction
+            step = self._direction(g, jac, lam, ys, ss) if use_secant and ys else None
+            if step is not None and float(g @ step) >= 0:  # the secant model is indefinite here: take Gauss-Newton's
                 ys.clear()
                 ss.clear()
-                step = self._direction(g, jac, lam, ys, ss)
-                slope = float(g @ step)
-            v0 = float(w @ w + lam * r @ r)
+                step = None
+            if step is None:  # the Gauss-Newton step
+                step = gn_step if gn_step is not None else self._direction(g, jac, lam, [], ss)
+            slope = float(g @ step)
+            v0 = v_w
             accepted = accelerated = refused = False
             w_aa = anderson.propose(w, step) if anderson is not None else None
             alpha = 1.0
@@ -551,29 +562,27 @@ class GaussNewton:
                 w_try = w + step
                 r_t, kp_t, states_t = value(w_try)
                 v = float(w_try @ w_try + lam * r_t @ r_t)
-                if np.isfinite(v) and armijo_accepts(v, v0, 1.0, slope):
+                if np.isfinite(v) and armijo_accepts(v, v0, 1.0, slope, nlp.v_rounding):
                     moved = largest_move(kp_t, kp)
                     if moved < KEY_JOINT_TOL and np.linalg.norm(r_t) <= GOAL_TOL:
                         record(g, 1.0, False, True, True, False, moved, r_t)
                         w, r, states = w_try, r_t, states_t
                         term, msg = Termination.CONVERGED, PRACTICAL_CONVERGED
                         break
-                    r_t, jac_t, kp_t, states_t = evaluate(w_try)  # not the last: go on from it
+                    r_t, jac_t, kp_t, states_t, v, g_t, step_t = evaluate(w_try)  # not the last: go on from it
                     accepted = True
                 else:  # refused: the extrapolation, else backtracking from half the step, as without the trial
                     alpha, refused = 0.5, True
             if not accepted and w_aa is not None:
                 w_try = w_aa
-                r_t, jac_t, kp_t, states_t = evaluate(w_try)
-                v = float(w_try @ w_try + lam * r_t @ r_t)
-                accepted = accelerated = bool(np.isfinite(v) and extrapolation_accepts(v, v0, slope))
+                r_t, jac_t, kp_t, states_t, v, g_t, step_t = evaluate(w_try)
+                accepted = accelerated = bool(np.isfinite(v) and extrapolation_accepts(v, v0, slope, nlp.v_rounding))
                 if not accelerated:  # the extrapolation overshot: restart from the Gauss-Newton step
                     anderson.reset()
             while not accepted and alpha > 1e-8:
                 w_try = w + alpha * step
-                r_t, jac_t, kp_t, states_t = evaluate(w_try)
-                v = float(w_try @ w_try + lam * r_t @ r_t)
-                accepted = bool(np.isfinite(v) and armijo_accepts(v, v0, alpha, slope))
+                r_t, jac_t, kp_t, states_t, v, g_t, step_t = evaluate(w_try)
+                accepted = bool(np.isfinite(v) and armijo_accepts(v, v0, alpha, slope, nlp.v_rounding))
                 if not accepted:
                     alpha *= 0.5
             if not accepted:
@@ -584,7 +593,7 @@ class GaussNewton:
             moved = largest_move(kp_t, kp)
             full = full_step(alpha, accelerated, np.linalg.norm(w_try - w), np.linalg.norm(step))
             record(g, alpha, accelerated, bool(full), confirm, refused, moved, r_t)
-            w, r, jac, kp, states = w_try, r_t, jac_t, kp_t, states_t
+            w, r, jac, kp, states, v_w, g, gn_step = w_try, r_t, jac_t, kp_t, states_t, v, g_t, step_t
             if self.stop == "practical":
                 if full and moved < KEY_JOINT_TOL and np.linalg.norm(r) <= GOAL_TOL:
                     term, msg = Termination.CONVERGED, PRACTICAL_CONVERGED
@@ -930,6 +939,9 @@ class ScipyLBFGSB:
 
 def make_solver(nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, **kw):
     """Build a solver object with ``.solve(p, w0=None) -> SolveResult`` for an NLP."""
+    if nlp.precision != "double" and not name.startswith("gauss-newton"):
+        raise ValueError(f"{name} needs a float64 problem (ProblemSpec.precision='double'): a {nlp.precision}-"
+                         "precision one serves the Gauss-Newton solvers with the practical stop")
     if name == "newton":
         return NewtonKrylov(nlp, tol, **kw)
     if name == "gauss-newton":
