@@ -10,6 +10,8 @@ import json
 import sys
 from pathlib import Path
 
+from trajopt_nlp.benchmark import double_row
+
 ROOT = Path(__file__).resolve().parents[1]
 BEGIN, END = "<!-- speed:begin -->", "<!-- speed:end -->"
 
@@ -60,9 +62,15 @@ def speed_section(out: dict) -> str:
            f"{nt['median_ms']:.1f} | {nt['p90_ms']:.1f} | | {nt['iterations_median']:.0f} | "
            f"{nt['max_key_joint_dev_mm']:.2f} | {nt['failures']} |"] if (nt := pr.get("without_last_step_trial"))
           else []),
+        *double_row("one prediction in float64 (`precision=\"double\"`; interleaved, same run)", pr, 2),
         f"| online, warm-started ({on['updates']} updates of {on['clips']} clips) | {on['median_ms']:.1f} | "
         f"{on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | {on['iterations_median']:.0f} | "
-        f"{on['max_key_joint_dev_mm']:.2f} | {on['failures']} |", "",
+        f"{on['max_key_joint_dev_mm']:.2f} | {on['failures']} |",
+        *double_row("online in float64 (interleaved, same run)", on, 2), "",
+        *([f"The default solve takes the decoder's weight products in float32 (one iterate "
+           f"{pf['iterate_single_ms']:.2f} ms against {pf['iterate_ms']:.2f}); the float64 rows are the same solves "
+           "with `precision=\"double\"`.",
+           ""] if "iterate_single_ms" in pf else []),
         f"- `predict_batch` of {ba['n']} windows: {ba['ms_per_prediction']:.1f} ms per prediction against "
         f"{ba['sequential_ms_per_prediction']:.1f} ms one at a time ({ba['speedup']:.2f}x), the same predictions to "
         f"{ba['max_key_joint_dev_mm_vs_sequential']:.2f} mm.",

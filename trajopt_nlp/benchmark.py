@@ -349,11 +349,11 @@ def markdown(out: dict) -> str:
                  f"{nt['median_ms']:.1f} | {nt['p90_ms']:.1f} | | {nt['iterations_median']:.0f} | "
                  f"{nt['max_key_joint_dev_mm']:.3f} | {nt['failures']} |"] if (nt := pr.get("without_last_step_trial"))
                 else []),
-              *_double_row("the same in float64 (`precision=\"double\"`), interleaved", pr),
+              *double_row("the same in float64 (`precision=\"double\"`), interleaved", pr),
               f"| online, warm-started ({on['updates']} updates, {on['clips']} clips) | {on['median_ms']:.1f} | "
               f"{on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | {on['iterations_median']:.0f} | "
               f"{on['max_key_joint_dev_mm']:.3f} | {on['failures']} |",
-              *_double_row("online in float64, interleaved", on), "",
+              *double_row("online in float64, interleaved", on), "",
               "The default solves of the goal term take the decoder's weight products in float32 (`Predictor(precision="
               "\"auto\")`, everything else float64); the float64 rows are the same solves with `precision=\"double\"`.",
               "",
@@ -375,13 +375,13 @@ def markdown(out: dict) -> str:
     return "\n".join(lines)
 
 
-def _double_row(label: str, row: dict) -> list[str]:
-    """The markdown row of a result's float64 twin (``row["double_precision"]``), if it has one."""
+def double_row(label: str, row: dict, digits: int = 3) -> list[str]:
+    """The markdown table row of a result's float64 twin (``row["double_precision"]``), if it has one."""
     d = row.get("double_precision")
     if not d:
         return []
     return [f"| {label} | {d['median_ms']:.1f} | {d['p90_ms']:.1f} | | {d['iterations_median']:.0f} | "
-            f"{d['max_key_joint_dev_mm']:.3f} | {d['failures']} |"]
+            f"{d['max_key_joint_dev_mm']:.{digits}f} | {d['failures']} |"]
 
 
 def _rows_summary(rows: list[tuple]) -> dict:

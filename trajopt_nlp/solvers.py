@@ -158,15 +158,14 @@ def solve_status(finite: bool, converged: bool, max_iter_hit: bool, goal_error: 
 
 
 def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, termination: Termination, iters: int,
-            t0: float, message: str, evaluated: tuple[np.ndarray, np.ndarray] | None = None) -> SolveResult:
-    """The result at ``w``; ``evaluated`` = (states [D, T], r) of ``w`` if the solver has them already."""
+            t0: float, message: str, evaluated: tuple[np.ndarray, np.ndarray, float] | None = None) -> SolveResult:
+    """The result at ``w``; ``evaluated`` = (states [D, T], r, V) of ``w`` if the solver has them already."""
     w = np.asarray(w, dtype=float).ravel()
     if evaluated is None:
         delta, states, cost, r = (np.asarray(a) for a in nlp.report(w, p))
     else:
-        states, r = evaluated  # from the single-shooting Gauss-Newton iterates
+        states, r, cost = evaluated  # from the single-shooting Gauss-Newton iterates (penalty problems)
         delta = nlp.delta_of(w).T
-        cost = float(w @ w + nlp.unpack(p).lam * r @ r) if nlp.spec.constraint == "penalty" else float(w @ w)
     wall = time.perf_counter() - t0
     cost, goal_err = float(np.reshape(cost, -1)[0]), float(np.linalg.norm(np.asarray(r)))
     clearance = None
@@ -224,7 +223,8 @@ def _small_lstsq(cols: list[np.ndarray], b: np.ndarray) -> np.ndarray | None:
 def largest_move(a: np.ndarray, b: np.ndarray) -> float:
     """The largest distance between corresponding points of two [3, N] arrays (a key-joint move)."""
     d = a - b
-    return math.sqrt(float(np.max(np.einsum("ij,ij->j", d, d))))
+    d *= d
+    return math.sqrt(float((d[0] + d[1] + d[2]).max()))
 
 
 class AndersonMemory:
@@ -522,10 +522,10 @@ class GaussNewton:
             r, kp, states = nlp.value_numeric(w, p)
             return r.ravel(), kp, states
 
-        def record(g, alpha, accelerated, full, confirm, refused, moved, r_t) -> None:
-            history.append({"grad_inf": 2.0 * float(np.linalg.norm(g, np.inf)), "step": alpha,
+        def record(grad_inf, alpha, accelerated, full, confirm, refused, moved, r_t) -> None:
+            history.append({"grad_inf": grad_inf, "step": alpha,
                             "accelerated": accelerated, "full": full, "confirm": confirm, "refused": refused,
-                            "key_joint_move_m": moved, "goal_error_m": float(np.linalg.norm(r_t))})
+                            "key_joint_move_m": moved, "goal_error_m": math.sqrt(float(r_t @ r_t))})
 
         r, jac, kp, states, v_w, g, gn_step = evaluate(w)
         term, msg, it = Termination.MAX_ITER, "max_iter reached", 0
@@ -536,7 +536,8 @@ class GaussNewton:
             if not np.isfinite(r.sum() + jac.sum()):  # (a sum is finite only if every entry is)
                 term, msg = Termination.FAILED, "non-finite residual or Jacobian"
                 break
-            if 2.0 * float(np.max(np.abs(g))) <= self.tol:  # g = ∇V / 2
+            grad_inf = 2.0 * float(np.max(np.abs(g)))  # g = ∇V / 2
+            if grad_inf <= self.tol:
                 term, msg, it = Termination.CONVERGED, "converged", it - 1
                 break
             if self.adaptive and not use_secant and len(history) >= 3:
@@ -564,9 +565,9 @@ class GaussNewton:
                 v = float(w_try @ w_try + lam * r_t @ r_t)
                 if np.isfinite(v) and armijo_accepts(v, v0, 1.0, slope, nlp.v_rounding):
                     moved = largest_move(kp_t, kp)
-                    if moved < KEY_JOINT_TOL and np.linalg.norm(r_t) <= GOAL_TOL:
-                        record(g, 1.0, False, True, True, False, moved, r_t)
-                        w, r, states = w_try, r_t, states_t
+                    if moved < KEY_JOINT_TOL and float(r_t @ r_t) <= GOAL_TOL ** 2:
+                        record(grad_inf, 1.0, False, True, True, False, moved, r_t)
+                        w, r, states, v_w = w_try, r_t, states_t, v
                         term, msg = Termination.CONVERGED, PRACTICAL_CONVERGED
                         break
                     r_t, jac_t, kp_t, states_t, v, g_t, step_t = evaluate(w_try)  # not the last: go on from it
@@ -591,17 +592,18 @@ class GaussNewton:
             if self.memory:
                 self._update(ss, ys, w_try - w, lam * (jac_t - jac).T @ r_t)
             moved = largest_move(kp_t, kp)
-            full = full_step(alpha, accelerated, np.linalg.norm(w_try - w), np.linalg.norm(step))
-            record(g, alpha, accelerated, bool(full), confirm, refused, moved, r_t)
+            full = full_step(alpha, accelerated, float(np.linalg.norm(w_try - w)) if accelerated else 0.0,
+                             float(np.linalg.norm(step)) if accelerated else 0.0)
+            record(grad_inf, alpha, accelerated, bool(full), confirm, refused, moved, r_t)
             w, r, jac, kp, states, v_w, g, gn_step = w_try, r_t, jac_t, kp_t, states_t, v, g_t, step_t
             if self.stop == "practical":
-                if full and moved < KEY_JOINT_TOL and np.linalg.norm(r) <= GOAL_TOL:
+                if full and moved < KEY_JOINT_TOL and float(r @ r) <= GOAL_TOL ** 2:
                     term, msg = Termination.CONVERGED, PRACTICAL_CONVERGED
                     break
                 # not again right after a refused trial: near the optimum a full step can keep failing Armijo
                 # while half steps move little, and repeated trials would waste a sweep each
                 confirm = self.last_step_trial and expect_last(history) and not refused
-        res = _finish(nlp, self.name, w, p, term, it, t0, msg, evaluated=(states, r))
+        res = _finish(nlp, self.name, w, p, term, it, t0, msg, evaluated=(states, r, v_w))
         res.extra["history"] = history
         res.extra["evaluations"] = evaluations  # of nlp.iterate: the cost, machine-independent
         res.extra["forward_evaluations"] = forward_only  # of nlp.value (no Jacobian: a fraction of an iterate)
