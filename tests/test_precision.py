@@ -97,6 +97,7 @@ def test_single_precision_predictions_are_the_double_ones_to_the_practical_toler
     exact = Predictor(pred.ck, precision="double")
     fast, ref = pred.predict(obs, goal=goal, skeleton=sk), exact.predict(obs, goal=goal, skeleton=sk)
     assert fast.status == ref.status == "solved"
+    assert (fast.to_dict()["precision"], ref.to_dict()["precision"]) == ("single", "double")  # said in the JSON
     assert fast.extra["evaluations"] <= ref.extra["evaluations"] + 1
     for name in ref.key_joints:
         assert np.linalg.norm(fast.key_joints[name] - ref.key_joints[name], axis=-1).max() < 1e-3, name
@@ -127,3 +128,31 @@ def test_single_precision_serves_the_practical_gauss_newton_only(demo) -> None:
                 {"terms": (LimitTerm((0,)),)}):
         with pytest.raises(ValueError, match="single-shooting penalty problem"):
             ProblemSpec(4, "right_wrist", precision="single", **bad)
+
+
+def test_the_cli_says_and_takes_the_precision(tmp_path) -> None:
+    """``trajopt-nlp predict --precision double``: float64 in the JSON; the default's JSON says single."""
+    import json
+
+    from trajopt_nlp.cli import main
+    from trajopt_nlp.demo import DEMO_AMC
+
+    for flag, want in ((["--precision", "double"], "double"), ([], "single")):
+        js = tmp_path / f"{want}.json"
+        assert main(["predict", str(DEMO_AMC), "--json", str(js), *flag]) == 0
+        out = json.loads(js.read_text())
+        assert (out["precision"], out["status"]) == (want, "solved")
+
+
+@pytest.mark.parametrize("trial", [True, False])
+def test_the_practical_stop_ends_below_the_gradient_noise(demo, trial: bool) -> None:
+    """With float32 products the gradient stalls at its rounding floor (~1e-4 here), above any first-order
+    tolerance, while Anderson's extrapolations keep being accepted as 'no change beyond rounding' without being
+    full steps: the solve must still end by the practical stop (a plain step after an extrapolation that moved
+    the key joints below the tolerance), with or without the last-step trial."""
+    pred, sk, obs, goal = demo
+    problems, prm, _ = _problems(pred, sk, obs, goal)
+    res = make_solver(problems["single"], "gauss-newton-anderson", stop="practical", last_step_trial=trial,
+                      max_iter=40).solve(prm)
+    assert res.status == "solved" and res.message.startswith("converged: a full step"), res.message
+    assert res.extra["evaluations"] <= 15

@@ -215,6 +215,9 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                    help="metric of ‖δ‖²: identity, diagonal or learned (default: the predictor's, chosen on the "
                         "train actors' reaches)")
     p.add_argument("--ramp", type=float, default=None, help="time profile γ of the δ metric (default: the predictor's)")
+    p.add_argument("--precision", choices=("auto", "double"), default="auto",
+                   help="auto (default): the Gauss-Newton solve of the goal term takes float32 weight products, "
+                        "everything else float64; double: float64 everywhere")
     p.add_argument("--horizon", type=float, default=1.0, help="seconds to predict")
     p.add_argument("--out", type=Path, default=None,
                    help=f"PNG to write (default, when no other output is asked for: {DEFAULT_PREDICT_PNG} in the "
@@ -291,7 +294,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     if args.out is None and not (args.gif or args.json or args.bvh):
         args.out = _free_path(Path(DEFAULT_PREDICT_PNG))
     _refuse_overwriting_inputs([args.out, args.gif, args.json, args.bvh], _predict_inputs(args))
-    pred = Predictor.load(args.model)
+    pred = Predictor.load(args.model, precision=args.precision)
     fps = pred.fps
     n_obs = pred.model.cfg.observed_frames
     steps = int(round(args.horizon * fps)) if np.isfinite(args.horizon) else 0

@@ -128,6 +128,7 @@ class Prediction:
                 "delta": arr(self.delta), "key_joints": {k: arr(v) for k, v in self.key_joints.items()},
                 "gru_key_joints": {k: arr(v) for k, v in self.gru_key_joints.items()},
                 **{name: self.extra.get(name) for name in REQUESTS},  # each stage term's report (None: not asked for)
+                "precision": self.extra.get("precision"),  # of the solve's decoder products (None: no solve)
                 "warnings": self.extra.get("warnings", [])}
 
     def summary(self) -> str:

@@ -174,6 +174,7 @@ def _finish(nlp: GoalNLP, solver: str, w: np.ndarray, p: np.ndarray, termination
     res = SolveResult(solver, "", w, np.asarray(delta).T, np.asarray(states).T, cost, goal_err, iters, wall,
                       message, termination=termination, min_clearance=clearance)
     res.status = res.status_at(goal_err)
+    res.extra["precision"] = nlp.precision  # the arithmetic of the Functions it iterated on
     return res
 
 
@@ -527,6 +528,14 @@ class GaussNewton:
                             "accelerated": accelerated, "full": full, "confirm": confirm, "refused": refused,
                             "key_joint_move_m": moved, "goal_error_m": math.sqrt(float(r_t @ r_t))})
 
+        def settle(history: list[dict]) -> bool:
+            """Whether to take the Gauss-Newton step instead of an extrapolation: the practical stop counts full
+            steps only, and once an extrapolation moved the key joints below the tolerance the extrapolations
+            are accepted as no change of V beyond rounding without ever being full ones (with float32 products
+            the gradient never reaches a first-order tolerance to stop them either)."""
+            return (self.stop == "practical" and bool(history) and history[-1]["accelerated"]
+                    and history[-1]["key_joint_move_m"] < KEY_JOINT_TOL)
+
         r, jac, kp, states, v_w, g, gn_step = evaluate(w)
         term, msg, it = Termination.MAX_ITER, "max_iter reached", 0
         anderson = AndersonMemory(self.anderson) if self.anderson else None
@@ -556,6 +565,8 @@ class GaussNewton:
             v0 = v_w
             accepted = accelerated = refused = False
             w_aa = anderson.propose(w, step) if anderson is not None else None
+            if settle(history):
+                w_aa = None  # the plain step, which alone may end the practical stop (see settle)
             alpha = 1.0
             if confirm:
                 # the full Gauss-Newton step, the one the practical stop counts, first by one forward sweep:
