@@ -146,6 +146,24 @@ def test_terms_combine_with_obstacles_and_limits_in_one_prediction(predictor) ->
     assert left.extra["upright"]["frame"] == "left_hand"  # the palm of the reaching hand
 
 
+def test_predict_batch_takes_stage_terms_like_predict(predictor) -> None:
+    """predict_batch with stage terms: each window (here one window for two goals) is the predict() with them,
+    report included; bad goal shapes are still refused."""
+    obs = window()
+    hand = predictor.predict(obs, horizon_s=HORIZON / FPS).key_joints["right_wrist"][-1]
+    goals = hand + np.array([[0.15, 0.1, 0.12], [0.1, -0.1, 0.05]])
+    kw = {"horizon_s": HORIZON / FPS, "joint_limits": True, "terms": [Upright(max_tilt_deg=60)]}
+    batch = predictor.predict_batch(obs, goals, **kw)
+    assert len(batch) == 2
+    for g, b in zip(goals, batch, strict=True):
+        one = predictor.predict(obs, goal=g, **kw)
+        assert b.status == one.status == "solved"
+        np.testing.assert_allclose(b.states, one.states, atol=1e-9)
+        assert b.extra["upright"] == one.extra["upright"] and "joint_limits" in b.extra
+    with pytest.raises(ValueError, match="goals must be"):
+        predictor.predict_batch([obs, obs], goals[:1], **kw)
+
+
 def test_the_problem_layer_checks_its_terms() -> None:
     with pytest.raises(ValueError, match="one term of each kind"):
         ProblemSpec(4, "right_wrist", terms=(UprightTerm("right_wrist"), UprightTerm("left_wrist")))

@@ -536,7 +536,9 @@ class Predictor:
                       frame: str | None = None, lam: float = DEFAULT_LAMBDA, horizon_s: float = 1.0,
                       skeleton: Skeleton | None = None, tol: float = DEFAULT_TOL, goal_tol: float = GOAL_TOL,
                       metric: str | None = None, ramp: float | None = None, stop: str = DEFAULT_STOP,
-                      max_iter: int = 100) -> list[Prediction]:
+                      max_iter: int = 100, obstacles: list[Obstacle] | tuple[Obstacle, ...] | None = (),
+                      margin: float = DEFAULT_MARGIN, joint_limits: bool = False,
+                      terms: list[TermRequest] | tuple[TermRequest, ...] = ()) -> list[Prediction]:
         """Goal-conditioned predictions of B windows (or of one window for B goals) in one call.
 
         ``observed``: B windows ([B, t, D] states on ``skeleton``, or a list of states / Motions of one
@@ -546,13 +548,25 @@ class Predictor:
         default solver (measured faster than a batched iteration, see the comment below); without it, the
         default solver's algorithm on the whole batch in torch (:meth:`TorchGaussNewton.solve_batch`).
         Each window keeps its own iterations and stopping test, and gets the same statuses and checks as
-        :meth:`predict`. Penalty problem only.
+        :meth:`predict`. Penalty problem only. With stage terms (``obstacles``, ``joint_limits``, ``terms``, the
+        same for every window, world frame) each window is one :meth:`predict` call with them (their Newton
+        solves take a second or more; a shared encoder saves nothing there); ``max_iter`` then does not apply.
         """
         from trajopt_nlp.torch_baseline import TorchGaussNewton
 
         t_start = time.perf_counter()
         if isinstance(observed, Motion) or (isinstance(observed, np.ndarray) and observed.ndim == 2):
             observed = [observed]  # one window
+        if obstacles or joint_limits or terms:
+            goals = np.asarray(goals, dtype=float)
+            observed = list(observed) * (len(goals) if len(observed) == 1 and goals.ndim == 2 else 1)
+            if goals.shape != (len(observed), 3):
+                raise ValueError(f"goals must be [{len(observed)}, 3] (one per window), or [B, 3] for one window, "
+                                 f"got {goals.shape}")
+            return [self.predict(o, goal=g, hand=hand, frame=frame, lam=lam, horizon_s=horizon_s, skeleton=skeleton,
+                                 tol=tol, goal_tol=goal_tol, metric=metric, ramp=ramp, stop=stop, obstacles=obstacles,
+                                 margin=margin, joint_limits=joint_limits, terms=terms)
+                    for o, g in zip(observed, goals, strict=True)]
         wins = self._windows(list(observed), skeleton, horizon_s)
         goals = np.asarray(goals, dtype=float)
         if len(wins) == 1 and goals.ndim == 2 and goals.shape[1:] == (3,):
