@@ -366,6 +366,15 @@ def fused_model(residual: str, num_layers: int) -> MotionGRU:
     return make_model(num_layers) if residual == "position" else velocity_model(residual)
 
 
+def reverse_sweeps(rollouts, point: tuple, seeds: np.ndarray) -> list[np.ndarray]:
+    """Each rollout's reverse derivative (h0, x0, δ) of vec(S) with the seeds' columns, by CasADi at ``point``."""
+    h0, x0, dl = point
+    H0, X0, DL = ca.MX.sym("h0", len(h0)), ca.MX.sym("x0", len(x0)), ca.MX.sym("dl", *dl.shape)
+    arg = ca.vertcat(H0, X0, ca.vec(DL))
+    return [np.array(ca.Function("a", [H0, X0, DL], [ca.jtimes(ca.vec(F(H0, X0, DL)), arg, ca.DM(seeds), True)])(
+        h0, x0, dl)) for F in rollouts]
+
+
 @pytest.mark.parametrize("residual,num_layers", FUSED_MODELS)
 def test_fused_rollout_values_and_reverse_derivatives(residual: str, num_layers: int) -> None:
     """The fused C step (forward, and its hand-written adjoint for 1..8 directions) against the MX graph's
@@ -379,13 +388,11 @@ def test_fused_rollout_values_and_reverse_derivatives(residual: str, num_layers:
     assert "fused" in F.name()
     S_ref = np.array(R(h0, x0, dl))
     assert np.abs(np.array(F(h0, x0, dl)) - S_ref).max() <= 1e-12 * max(1.0, np.abs(S_ref).max())
+    for k in (1, 3, 8):
+        adj = reverse_sweeps((R, F), (h0, x0, dl), rng.standard_normal((D * T, k)))
+        assert np.abs(adj[1] - adj[0]).max() <= 1e-10 * np.abs(adj[0]).max(), k
     H0, X0, DL = ca.MX.sym("h0", C), ca.MX.sym("x0", D), ca.MX.sym("dl", D, T)
     arg = ca.vertcat(H0, X0, ca.vec(DL))
-    for k in (1, 3, 8):
-        seeds = rng.standard_normal((D * T, k))
-        adj = [np.array(ca.Function("a", [H0, X0, DL], [ca.jtimes(ca.vec(RR(H0, X0, DL)), arg, ca.DM(seeds), True)])(
-            h0, x0, dl)) for RR in (R, F)]
-        assert np.abs(adj[1] - adj[0]).max() <= 1e-10 * np.abs(adj[0]).max(), k
     # central differences of u·S along a random direction, against the fused reverse sweep
     u, v = rng.standard_normal(D * T), rng.standard_normal(C + D + D * T)
     grad = np.array(ca.Function("g", [H0, X0, DL], [ca.gradient(ca.dot(ca.DM(u), ca.vec(F(H0, X0, DL))), arg)])(
@@ -413,12 +420,8 @@ def test_single_precision_rollout_is_the_double_one_to_float_rounding(residual: 
     S64, S32 = np.array(F64(h0, x0, dl)), np.array(F32(h0, x0, dl))
     scale = max(1.0, np.abs(S64).max())
     assert 1e-12 * scale < np.abs(S32 - S64).max() <= 2e-6 * scale
-    H0, X0, DL = ca.MX.sym("h0", C), ca.MX.sym("x0", D), ca.MX.sym("dl", D, T)
-    arg = ca.vertcat(H0, X0, ca.vec(DL))
     for k in (1, 3, 8):
-        seeds = rng.standard_normal((D * T, k))
-        adj = [np.array(ca.Function("a", [H0, X0, DL], [ca.jtimes(ca.vec(F(H0, X0, DL)), arg, ca.DM(seeds), True)])(
-            h0, x0, dl)) for F in (F64, F32)]
+        adj = reverse_sweeps((F64, F32), (h0, x0, dl), rng.standard_normal((D * T, k)))
         assert 1e-12 < np.abs(adj[1] - adj[0]).max() <= 2e-6 * np.abs(adj[0]).max(), k
     with pytest.raises(ValueError, match="precision"):
         dec.first_order_rollout(T, "half")

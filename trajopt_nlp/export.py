@@ -363,50 +363,15 @@ class _LinearMaps:
 _FUSED_C = r"""
 typedef double v8 __attribute__((vector_size(64)));
 typedef double v4 __attribute__((vector_size(32)));
-/* Y (+)= W X for cw <= 4 columns (a compile-time constant once inlined): rows in blocks of 16, 8, 4, 1, each
-   block's cw columns of Y kept in registers over all of n */
-static inline __attribute__((always_inline)) void mk_cols(const double* W, casadi_int m, casadi_int n,
-    const double* const* xs, const int cw, double* Y, casadi_int ldy, int acc) {
-  casadi_int i0 = 0, j, q;
-  int c;
-  for (; i0 + 16 <= m; i0 += 16) {
-    v8 a0[4] = {{0}}, a1[4] = {{0}}, w0, w1;
-    for (j = 0; j < n; ++j) {
-      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0);
-      __builtin_memcpy(&w1, W + j * m + i0 + 8, sizeof w1);
-      for (c = 0; c < cw; ++c) { const double x = xs[c][j]; a0[c] += w0 * x; a1[c] += w1 * x; }
-    }
-    for (c = 0; c < cw; ++c) {
-      double* y = Y + c * ldy + i0;
-      for (q = 0; q < 8; ++q) {
-        y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
-        y[q + 8] = acc ? y[q + 8] + a1[c][q] : a1[c][q];
-      }
-    }
+@MK_COLS@
+/* the kernel FN for the cw columns at y, cw a compile-time constant in each branch */
+#define MK_DISPATCH(FN) \
+  switch (cw) { \
+    case 4: FN(W, m, n, xs, 4, y, ldy, acc); break; \
+    case 3: FN(W, m, n, xs, 3, y, ldy, acc); break; \
+    case 2: FN(W, m, n, xs, 2, y, ldy, acc); break; \
+    default: FN(W, m, n, xs, 1, y, ldy, acc); break; \
   }
-  /* the tail rows: a block of NR rows in one vector of type VT */
-#define MK_TAIL(VT, NR) \
-  for (; i0 + NR <= m; i0 += NR) { \
-    VT a0[4] = {{0}}, w0; \
-    for (j = 0; j < n; ++j) { \
-      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0); \
-      for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j]; \
-    } \
-    for (c = 0; c < cw; ++c) { \
-      double* y = Y + c * ldy + i0; \
-      for (q = 0; q < NR; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q]; \
-    } \
-  }
-  MK_TAIL(v8, 8)
-  MK_TAIL(v4, 4)
-#undef MK_TAIL
-  for (; i0 < m; ++i0)
-    for (c = 0; c < cw; ++c) {
-      double s = 0;
-      for (j = 0; j < n; ++j) s += W[j * m + i0] * xs[c][j];
-      Y[c * ldy + i0] = acc ? Y[c * ldy + i0] + s : s;
-    }
-}
 static void gemm_mk(const double* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
                     casadi_int w, double* Y, casadi_int ldy, int acc) {
   casadi_int c0, c;
@@ -415,12 +380,7 @@ static void gemm_mk(const double* W, casadi_int m, casadi_int n, const double* X
     const double* xs[4];
     for (c = 0; c < 4; ++c) xs[c] = X + (c0 + (c < cw ? c : 0)) * ldx;
     double* y = Y + c0 * ldy;
-    switch (cw) {
-      case 4: mk_cols(W, m, n, xs, 4, y, ldy, acc); break;
-      case 3: mk_cols(W, m, n, xs, 3, y, ldy, acc); break;
-      case 2: mk_cols(W, m, n, xs, 2, y, ldy, acc); break;
-      default: mk_cols(W, m, n, xs, 1, y, ldy, acc); break;
-    }
+    MK_DISPATCH(mk_cols)
   }
 }
 /* one column: stream W once (bandwidth-bound); several: the register-blocked kernel */
@@ -435,48 +395,7 @@ static void gemm_any(const double* W, casadi_int m, casadi_int n, const double* 
 typedef float f16 __attribute__((vector_size(64)));
 typedef float f8 __attribute__((vector_size(32)));
 typedef float f4 __attribute__((vector_size(16)));
-static inline __attribute__((always_inline)) void mkf_cols(const float* W, casadi_int m, casadi_int n,
-    const float* const* xs, const int cw, double* Y, casadi_int ldy, int acc) {
-  casadi_int i0 = 0, j, q;
-  int c;
-  for (; i0 + 32 <= m; i0 += 32) {
-    f16 a0[4] = {{0}}, a1[4] = {{0}}, w0, w1;
-    for (j = 0; j < n; ++j) {
-      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0);
-      __builtin_memcpy(&w1, W + j * m + i0 + 16, sizeof w1);
-      for (c = 0; c < cw; ++c) { const float x = xs[c][j]; a0[c] += w0 * x; a1[c] += w1 * x; }
-    }
-    for (c = 0; c < cw; ++c) {
-      double* y = Y + c * ldy + i0;
-      for (q = 0; q < 16; ++q) {
-        y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
-        y[q + 16] = acc ? y[q + 16] + a1[c][q] : a1[c][q];
-      }
-    }
-  }
-#define MKF_TAIL(VT, NR) \
-  for (; i0 + NR <= m; i0 += NR) { \
-    VT a0[4] = {{0}}, w0; \
-    for (j = 0; j < n; ++j) { \
-      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0); \
-      for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j]; \
-    } \
-    for (c = 0; c < cw; ++c) { \
-      double* y = Y + c * ldy + i0; \
-      for (q = 0; q < NR; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q]; \
-    } \
-  }
-  MKF_TAIL(f16, 16)
-  MKF_TAIL(f8, 8)
-  MKF_TAIL(f4, 4)
-#undef MKF_TAIL
-  for (; i0 < m; ++i0)
-    for (c = 0; c < cw; ++c) {
-      float s = 0;
-      for (j = 0; j < n; ++j) s += W[j * m + i0] * xs[c][j];
-      Y[c * ldy + i0] = acc ? Y[c * ldy + i0] + s : s;
-    }
-}
+@MKF_COLS@
 #define FMAXN (3 * FH > FD ? 3 * FH : FD)
 static void gemm_f(const float* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
                    casadi_int w, double* Y, casadi_int ldy, int acc) {
@@ -490,12 +409,7 @@ static void gemm_f(const float* W, casadi_int m, casadi_int n, const double* X, 
       xs[c] = xf[c < cw ? c : 0];
     }
     double* y = Y + c0 * ldy;
-    switch (cw) {
-      case 4: mkf_cols(W, m, n, xs, 4, y, ldy, acc); break;
-      case 3: mkf_cols(W, m, n, xs, 3, y, ldy, acc); break;
-      case 2: mkf_cols(W, m, n, xs, 2, y, ldy, acc); break;
-      default: mkf_cols(W, m, n, xs, 1, y, ldy, acc); break;
-    }
+    MK_DISPATCH(mkf_cols)
   }
 }
 #define FMAXW (3 * FH * (FH > FD ? FH : FD))
@@ -655,6 +569,62 @@ EXPORT const casadi_int* NAME##_sparsity_out(casadi_int i) { return SPO(i); } \
 EXPORT int NAME##_work(casadi_int* a, casadi_int* r, casadi_int* iw, casadi_int* w) { \
   if (a) *a = NI; if (r) *r = NO; if (iw) *iw = 0; if (w) *w = WORK; return 0; }
 """
+
+def _mk_cols_c(name: str, scalar: str, vec: str, lanes: int, tails: tuple[tuple[str, int], ...]) -> str:
+    """C of ``name``: Y (+)= W X for cw <= 4 columns (a compile-time constant once inlined) with W and X of type
+    ``scalar`` and Y double; rows in blocks of 2 ``vec`` (``lanes`` each), then the ``tails`` (vector type, rows),
+    then single rows, each block's cw columns of Y kept in registers over all of n. The float64 and the float32
+    product of the fused step are this one kernel."""
+    tail = "\n".join(f"  MK_TAIL({v}, {n})" for v, n in tails)
+    return f"""/* {name}: see export._mk_cols_c */
+static inline __attribute__((always_inline)) void {name}(const {scalar}* W, casadi_int m, casadi_int n,
+    const {scalar}* const* xs, const int cw, double* Y, casadi_int ldy, int acc) {{
+  casadi_int i0 = 0, j, q;
+  int c;
+  for (; i0 + {2 * lanes} <= m; i0 += {2 * lanes}) {{
+    {vec} a0[4] = {{{{0}}}}, a1[4] = {{{{0}}}}, w0, w1;
+    for (j = 0; j < n; ++j) {{
+      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0);
+      __builtin_memcpy(&w1, W + j * m + i0 + {lanes}, sizeof w1);
+      for (c = 0; c < cw; ++c) {{ const {scalar} x = xs[c][j]; a0[c] += w0 * x; a1[c] += w1 * x; }}
+    }}
+    for (c = 0; c < cw; ++c) {{
+      double* y = Y + c * ldy + i0;
+      for (q = 0; q < {lanes}; ++q) {{
+        y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
+        y[q + {lanes}] = acc ? y[q + {lanes}] + a1[c][q] : a1[c][q];
+      }}
+    }}
+  }}
+{tail}
+  for (; i0 < m; ++i0)
+    for (c = 0; c < cw; ++c) {{
+      {scalar} s = 0;
+      for (j = 0; j < n; ++j) s += W[j * m + i0] * xs[c][j];
+      Y[c * ldy + i0] = acc ? Y[c * ldy + i0] + s : s;
+    }}
+}}
+"""
+
+
+#: the tail rows of a product: a block of NR rows in one vector of type VT (for _mk_cols_c)
+_MK_TAIL_C = r"""#define MK_TAIL(VT, NR) \
+  for (; i0 + NR <= m; i0 += NR) { \
+    VT a0[4] = {{0}}, w0; \
+    for (j = 0; j < n; ++j) { \
+      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0); \
+      for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j]; \
+    } \
+    for (c = 0; c < cw; ++c) { \
+      double* y = Y + c * ldy + i0; \
+      for (q = 0; q < NR; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q]; \
+    } \
+  }
+"""
+_FUSED_C = (_FUSED_C
+            .replace("@MK_COLS@\n", _MK_TAIL_C + _mk_cols_c("mk_cols", "double", "v8", 8, (("v8", 8), ("v4", 4))))
+            .replace("@MKF_COLS@\n", _mk_cols_c("mkf_cols", "float", "f16", 16, (("f16", 16), ("f8", 8), ("f4", 4)))))
+
 
 
 def _c_vector(name: str, values: np.ndarray) -> str:
