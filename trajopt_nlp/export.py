@@ -93,7 +93,7 @@ VARIANTS = ("mx", "blas", "kernel")
 PRECISIONS = ("double", "single")
 #: the relative rounding level of an objective V computed through a rollout of that precision, below which a
 #: solver counts a change of V as none: float64's products round at ~1e-16; float32's inputs and accumulators at
-#: ~6e-8, which the rollout and the goal term (λ = 1e5 times the residual) amplify (tests/test_export.py measures
+#: ~6e-8, which the rollout and the goal term (λ = 1e5 times the residual) amplify (tests/test_precision.py measures
 #: the scatter of V under perturbations far below a step and checks it stays below this level)
 OBJECTIVE_ROUNDING = {"double": 1e-13, "single": 1e-6}
 DEFAULT_VARIANT = "kernel"
@@ -750,7 +750,7 @@ class CasadiGRU:
         self.step = self._make_step()
         self._rollouts: dict[tuple, ca.Function] = {}
         self._fused: dict[str, _FusedStep] = {}
-        self._fused_failed = False
+        self._fused_failed: set[str] = set()  # the precisions whose fused step did not build
 
     # sizes
     @property
@@ -813,14 +813,15 @@ class CasadiGRU:
         """The fused step of this precision (built once), or None without the compiled kernel."""
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
-        if self.variant != "kernel" or self._maps is None or self._fused_failed:
+        if self.variant != "kernel" or self._maps is None or precision in self._fused_failed:
             return None
         if precision not in self._fused:
             try:
                 self._fused[precision] = _FusedStep(self.weights, self._maps, self._tag, precision)
             except RuntimeError as err:  # the linear maps compiled, so this is unlikely
-                warnings.warn(f"fused step unavailable ({err}); using the rollout", RuntimeWarning, stacklevel=3)
-                self._fused_failed = True
+                warnings.warn(f"fused {precision}-precision step unavailable ({err}); using the float64 rollout",
+                              RuntimeWarning, stacklevel=3)
+                self._fused_failed.add(precision)
                 return None
         return self._fused[precision]
 
@@ -828,6 +829,10 @@ class CasadiGRU:
     def fused(self) -> bool:
         """Whether :meth:`first_order_rollout` has the fused C step (the "kernel" variant with a compiler)."""
         return self._fused_step() is not None
+
+    def has_fused(self, precision: str) -> bool:
+        """Whether :meth:`first_order_rollout` of this precision is the fused C step (else the float64 rollout)."""
+        return self._fused_step(precision) is not None
 
     def first_order_rollout(self, steps: int, precision: str = "double") -> ca.Function:
         """:meth:`rollout` with the fused C step (:class:`_FusedStep`): the same values and exact reverse

@@ -68,9 +68,9 @@ BATCH_MIN_ACTIVE = 16
 #: predict_batch's batched Gauss-Newton accelerates each window like the default solver does
 BATCH_ANDERSON = ANDERSON_MEMORY if DEFAULT_SOLVER == "gauss-newton-anderson" else 0
 #: The arithmetic a Predictor's problems are built with: "auto" gives the CasADi Gauss-Newton solvers with the
-#: practical stop (the default solve of the goal term) float32 weight products (ProblemSpec.precision "single":
-#: key joints within micrometres of float64's, each iterate cheaper), everything else float64; "double": float64
-#: everywhere
+#: practical stop (the default solve of the goal term) float32 weight products (ProblemSpec.precision "single",
+#: where the compiled kernel builds: each iterate cheaper, key joints within tens of micrometres of float64's on
+#: train-actor reaches), everything else float64; "double": float64 everywhere
 PREDICTOR_PRECISIONS = ("auto", "double")
 #: The CasADi Gauss-Newton solvers (trajopt_nlp.solvers.GaussNewton)
 GAUSS_NEWTON_SOLVERS = ("gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "gauss-newton-anderson")
@@ -251,7 +251,8 @@ class Predictor:
                                      rollout=self.decoder.rollout(spec.horizon) if spec.formulation == "single"
                                      else None, metric=self.metric(spec.metric, spec.ramp),
                                      first_order_rollout=self.decoder.first_order_rollout(spec.horizon, spec.precision)
-                                     if spec.formulation == "single" and self.decoder.fused else None)
+                                     if spec.formulation == "single" and self.decoder.has_fused(spec.precision)
+                                     else None)
         return self._nlp[key]
 
     def solver(self, skeleton: Skeleton, spec: ProblemSpec, name: str, tol: float, stop: str = "strict"):
@@ -494,7 +495,8 @@ class Predictor:
     def _precision(self, solver: str, stop: str, formulation: str, constraint: str, terms: bool) -> str:
         """The problem's :attr:`ProblemSpec.precision` for this solve (see :data:`PREDICTOR_PRECISIONS`)."""
         fast = (self.precision == "auto" and solver in GAUSS_NEWTON_SOLVERS and stop == "practical"
-                and formulation == "single" and constraint == "penalty" and not terms)
+                and formulation == "single" and constraint == "penalty" and not terms
+                and self.decoder.has_fused("single"))  # no float32 kernel: the problem is float64, and says so
         return "single" if fast else "double"
 
     def _context(self, win: _Window) -> WindowContext:

@@ -118,6 +118,7 @@ class TorchLBFGS:
                           termination=Termination.CONVERGED if converged else Termination.MAX_ITER
                           if iters >= self.max_iter else Termination.FAILED)
         res.status = res.status_at(err)
+        res.extra["precision"] = "double"  # torch float64 throughout
         return res
 
 
@@ -212,5 +213,6 @@ class TorchGaussNewton:
             res = SolveResult(self.name, "", z[i].copy(), deltas[i], states[i].copy(), v, err,
                               int(iters[i]), wall, msgs[i], termination=terms[i])
             res.status = res.status_at(err)
+            res.extra["precision"] = "double"
             out.append(res)
         return out
