@@ -409,19 +409,20 @@ def test_fused_rollout_values_and_reverse_derivatives(residual: str, num_layers:
 @pytest.mark.parametrize("residual,num_layers", FUSED_MODELS)
 def test_single_precision_rollout_is_the_double_one_to_float_rounding(residual: str, num_layers: int) -> None:
     """precision="single" (float32 weight products): values and reverse derivatives for 1..8 seeds within
-    float rounding of the float64 step's, and not bit-equal to them (the products really are float32)."""
+    float rounding of the MX graph's (CasADi's own product and AD), and not bit-equal to them (the products really
+    are float32)."""
     m = fused_model(residual, num_layers)
     dec = export_decoder(m, "kernel")
     C = dec.weights.carry_size
     rng = np.random.default_rng(num_layers + 17)
     h0, x0, dl = rng.standard_normal(C) * 0.7, rng.standard_normal(D), rng.standard_normal((D, T)) * 0.3
-    F64, F32 = dec.first_order_rollout(T), dec.first_order_rollout(T, "single")
-    assert F32 is not F64 and dec.first_order_rollout(T, "single") is F32
-    S64, S32 = np.array(F64(h0, x0, dl)), np.array(F32(h0, x0, dl))
-    scale = max(1.0, np.abs(S64).max())
-    assert 1e-12 * scale < np.abs(S32 - S64).max() <= 2e-6 * scale
+    R, F32 = export_decoder(m, "mx").rollout(T), dec.first_order_rollout(T, "single")
+    assert F32 is not dec.first_order_rollout(T) and dec.first_order_rollout(T, "single") is F32
+    S_ref, S32 = np.array(R(h0, x0, dl)), np.array(F32(h0, x0, dl))
+    scale = max(1.0, np.abs(S_ref).max())
+    assert 1e-12 * scale < np.abs(S32 - S_ref).max() <= 2e-6 * scale
     for k in (1, 3, 8):
-        adj = reverse_sweeps((F64, F32), (h0, x0, dl), rng.standard_normal((D * T, k)))
+        adj = reverse_sweeps((R, F32), (h0, x0, dl), rng.standard_normal((D * T, k)))
         assert 1e-12 < np.abs(adj[1] - adj[0]).max() <= 2e-6 * np.abs(adj[0]).max(), k
     with pytest.raises(ValueError, match="precision"):
         dec.first_order_rollout(T, "half")
@@ -434,9 +435,9 @@ def test_single_precision_products_cover_every_row_block() -> None:
     dec = export_decoder(m, "kernel")
     rng = np.random.default_rng(5)
     h0, x0, dl = rng.standard_normal(21) * 0.7, rng.standard_normal(D), rng.standard_normal((D, T)) * 0.3
-    S64, S32 = np.array(dec.first_order_rollout(T)(h0, x0, dl)), np.array(dec.first_order_rollout(T, "single")(
-        h0, x0, dl))
-    assert 0 < np.abs(S32 - S64).max() <= 2e-6 * max(1.0, np.abs(S64).max())
+    S_ref, S32 = np.array(export_decoder(m, "mx").rollout(T)(h0, x0, dl)), np.array(
+        dec.first_order_rollout(T, "single")(h0, x0, dl))
+    assert 0 < np.abs(S32 - S_ref).max() <= 2e-6 * max(1.0, np.abs(S_ref).max())
 
 
 def test_first_order_rollout_falls_back_without_kernel() -> None:

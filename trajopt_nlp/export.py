@@ -828,7 +828,7 @@ class CasadiGRU:
     @property
     def fused(self) -> bool:
         """Whether :meth:`first_order_rollout` has the fused C step (the "kernel" variant with a compiler)."""
-        return self._fused_step() is not None
+        return self.has_fused("double")
 
     def has_fused(self, precision: str) -> bool:
         """Whether :meth:`first_order_rollout` of this precision is the fused C step (else the float64 rollout)."""

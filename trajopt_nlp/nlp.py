@@ -331,7 +331,8 @@ class GoalNLP:
         self.f_grad = ca.Function("V_grad", [w, p], [f, ca.gradient(f, w)], ["w", "p"], ["V", "grad"])
         self.f = ca.Function("V", [w, p], [f], ["w", "p"], ["V"])
         self.residual_value = ca.Function("residual_value", [w, p], [residual], ["w", "p"], ["r"])
-        self.residual = ca.Function("residual", [w, p], [residual, ca.jacobian(residual, w)], ["w", "p"],
+        jac = ca.jacobian(residual, w)  # 3 x n: the goal's Gauss-Newton building block, in every Function below
+        self.residual = ca.Function("residual", [w, p], [residual, jac], ["w", "p"],
                                     ["r", "J"])
         # the curvature beyond the goal's Gauss-Newton term, (Σ_i y_i ∇²r_i + ∇²P) v, with P the penalty terms
         # (extra_cost; none: 0): exact, forward over reverse, one rollout for both, for Newton methods
@@ -347,7 +348,7 @@ class GoalNLP:
         key_points = ca.reshape(fk_keys.map(self.T)(s_raw), 3, -1)
         # one call per Gauss-Newton iterate (single shooting): residual, its Jacobian, the key joints and
         # the states
-        self.iterate = ca.Function("iterate", [w, p], [residual, ca.jacobian(residual, w), key_points, s_raw],
+        self.iterate = ca.Function("iterate", [w, p], [residual, jac, key_points, s_raw],
                                    ["w", "p"], ["r", "J", "key_points", "states"])
         self.iterate_numeric = BufferedFunction(self.iterate) if spec.formulation == "single" else None
         # the same plus the Gauss-Newton model of V = ‖w‖² + λ‖r‖² at w (single-shooting penalty problem of the
@@ -356,7 +357,6 @@ class GoalNLP:
         # iterate)
         self.gauss_newton_numeric = None
         if spec.formulation == "single" and spec.constraint == "penalty" and self.clearance_stage is None:
-            jac = ca.jacobian(residual, w)
             grad_half = w + lam * ca.mtimes(jac.T, residual)
             small = ca.DM.eye(3) / lam + ca.mtimes(jac, jac.T)
             step = -(grad_half - ca.mtimes(jac.T, ca.solve(small, ca.mtimes(jac, grad_half))))

@@ -471,24 +471,23 @@ class GaussNewton:
         sty = sm.T @ y
         return y, np.tril(sty, -1) + np.tril(sty, -1).T + np.diag(np.diag(sty))
 
-    def _direction(self, g: np.ndarray, jac: np.ndarray, lam: float, ys: list, ss: list) -> np.ndarray:
-        """−(I + λJᵀJ + Y N⁻¹ Yᵀ)⁻¹ g by Woodbury (plain Gauss–Newton without pairs)."""
-        if ys:
-            y, n_mat = self._sr1_middle(ss, ys)
-            wm = np.concatenate([jac.T, y], axis=1)
-            cinv = np.zeros((wm.shape[1], wm.shape[1]))
-            cinv[:3, :3] = np.eye(3) / lam
-            cinv[3:, 3:] = n_mat
-        else:
-            wm, cinv = jac.T, np.eye(len(jac)) / lam
+    def _secant_direction(self, g: np.ndarray, jac: np.ndarray, lam: float, ys: list, ss: list) -> np.ndarray | None:
+        """−(I + λJᵀJ + Y N⁻¹ Yᵀ)⁻¹ g by Woodbury with a (3 + m) x (3 + m) system; None (the memory dropped) where
+        the secant model is singular or not a descent direction: the caller takes the Gauss-Newton step then."""
+        y, n_mat = self._sr1_middle(ss, ys)
+        wm = np.concatenate([jac.T, y], axis=1)
+        cinv = np.zeros((wm.shape[1], wm.shape[1]))
+        cinv[:3, :3] = np.eye(3) / lam
+        cinv[3:, 3:] = n_mat
         try:
-            return -(g - wm @ np.linalg.solve(cinv + wm.T @ wm, wm.T @ g))
+            step = -(g - wm @ np.linalg.solve(cinv + wm.T @ wm, wm.T @ g))
         except np.linalg.LinAlgError:
-            if not ys:
-                raise
-            ys.clear()  # a singular secant model: drop it, take the Gauss-Newton direction
+            step = None
+        if step is None or float(g @ step) >= 0:
+            ys.clear()
             ss.clear()
-            return self._direction(g, jac, lam, ys, ss)
+            return None
+        return step
 
     def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
         if self._al is not None:
@@ -506,16 +505,12 @@ class GaussNewton:
         evaluations = forward_only = 0
 
         def evaluate(w: np.ndarray):
-            """One iterate: residual, Jacobian, key joints, states, V, g = ∇V/2 and the Gauss-Newton step (None
-            where the problem has no Function for it)."""
+            """One iterate (nlp.gauss_newton: the penalty problem of the goal term alone, as checked at
+            construction): residual, Jacobian, key joints, states, V, g = ∇V/2 and the Gauss-Newton step."""
             nonlocal evaluations
             evaluations += 1
-            if nlp.gauss_newton_numeric is not None:
-                r, jac, kp, states, v, g, step = nlp.gauss_newton_numeric(w, p)
-                return r.ravel(), jac, kp, states, float(v[0, 0]), g.ravel(), step.ravel()
-            r, jac, kp, states = nlp.iterate_numeric(w, p)
-            r = r.ravel()
-            return r, jac, kp, states, float(w @ w + lam * r @ r), w + lam * jac.T @ r, None
+            r, jac, kp, states, v, g, step = nlp.gauss_newton_numeric(w, p)
+            return r.ravel(), jac, kp, states, float(v[0, 0]), g.ravel(), step.ravel()
 
         def value(w: np.ndarray):
             nonlocal forward_only
@@ -554,13 +549,9 @@ class GaussNewton:
                 # joints' moves shrink by less than SLOW_RATE twice in a row, use the secant estimate of it
                 m = [h["key_joint_move_m"] for h in history[-3:]]
                 use_secant = m[1] > SLOW_RATE * m[0] and m[2] > SLOW_RATE * m[1]
-            step = self._direction(g, jac, lam, ys, ss) if use_secant and ys else None
-            if step is not None and float(g @ step) >= 0:  # the secant model is indefinite here: take Gauss-Newton's
-                ys.clear()
-                ss.clear()
-                step = None
+            step = self._secant_direction(g, jac, lam, ys, ss) if use_secant and ys else None
             if step is None:  # the Gauss-Newton step
-                step = gn_step if gn_step is not None else self._direction(g, jac, lam, [], ss)
+                step = gn_step
             slope = float(g @ step)
             v0 = v_w
             accepted = accelerated = refused = False
