@@ -365,71 +365,83 @@ typedef double v8 __attribute__((vector_size(64)));
 typedef double v4 __attribute__((vector_size(32)));
 @MK_COLS@
 /* the kernel FN for the cw columns at y, cw a compile-time constant in each branch */
-#define MK_DISPATCH(FN) \
+#define MK_DISPATCH(FN, LDW) \
   switch (cw) { \
-    case 4: FN(W, m, n, xs, 4, y, ldy, acc); break; \
-    case 3: FN(W, m, n, xs, 3, y, ldy, acc); break; \
-    case 2: FN(W, m, n, xs, 2, y, ldy, acc); break; \
-    default: FN(W, m, n, xs, 1, y, ldy, acc); break; \
+    case 4: FN(W, m, LDW, n, xs, 4, y, ldy, acc); break; \
+    case 3: FN(W, m, LDW, n, xs, 3, y, ldy, acc); break; \
+    case 2: FN(W, m, LDW, n, xs, 2, y, ldy, acc); break; \
+    default: FN(W, m, LDW, n, xs, 1, y, ldy, acc); break; \
   }
-static void gemm_mk(const double* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
-                    casadi_int w, double* Y, casadi_int ldy, int acc) {
-  casadi_int c0, c;
-  for (c0 = 0; c0 < w; c0 += 4) {
-    const casadi_int cw = w - c0 < 4 ? w - c0 : 4;
-    const double* xs[4];
-    for (c = 0; c < 4; ++c) xs[c] = X + (c0 + (c < cw ? c : 0)) * ldx;
-    double* y = Y + c0 * ldy;
-    MK_DISPATCH(mk_cols)
-  }
-}
-/* one column: stream W once (bandwidth-bound); several: the register-blocked kernel */
-static void gemm_any(const double* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
-                     casadi_int w, double* Y, casadi_int ldy, int acc) {
-  if (w >= 2) gemm_mk(W, m, n, X, ldx, w, Y, ldy, acc); else gemm_ld(W, m, n, X, ldx, w, Y, ldy, acc);
-}
 #if FSINGLE
-/* single precision products (precision="single"): the weights as float copies made when the library loads, each
-   product's input columns rounded to float, float accumulators (twice the lanes of double), results added in double;
-   everything else (gates, states, adjoint seeds) stays double */
+/* single precision products (precision="single"): the weights as float copies, each product's input columns
+   rounded to float, float accumulators (twice the lanes of double), results added in double; everything else
+   (gates, states, adjoint seeds) stays double */
 typedef float f16 __attribute__((vector_size(64)));
 typedef float f8 __attribute__((vector_size(32)));
 typedef float f4 __attribute__((vector_size(16)));
 @MKF_COLS@
+typedef float fw_t;
+#define FLANES 16
+#else
+typedef double fw_t;
+#define FLANES 8
+#endif
+/* the weights as copies of the products' type made when the library loads, each column padded with zero rows to
+   FPAD(m) (whole blocks of 2 x FLANES rows of the kernel) and 64-byte aligned: every row of a product is then in a
+   full block and every vector load is aligned (measured on the float 62 x 384 product of the adjoint: its tail
+   rows, strided loads, took 3.4x the time of the same product padded to 64 rows) */
+#define FPAD(m) (((m) + 2 * FLANES - 1) / (2 * FLANES) * (2 * FLANES))
+#define FMAXD (FH > FD ? FH : FD)
+#define FALIGN __attribute__((aligned(64)))
+static fw_t FF_ih[FL][FPAD(3 * FH) * FMAXD] FALIGN, FF_ihT[FL][FPAD(FMAXD) * 3 * FH] FALIGN;
+static fw_t FF_hh[FL][FPAD(3 * FH) * FH] FALIGN, FF_hhT[FL][FPAD(FH) * 3 * FH] FALIGN;
+static fw_t FF_out[FPAD(FD) * FH] FALIGN, FF_outT[FPAD(FH) * FD] FALIGN;
+/* dst (FPAD(m) x n, zero-initialised) = src (m x n), both column-major */
+static void fused_pad_copy(fw_t* dst, const double* src, casadi_int m, casadi_int n) {
+  casadi_int i, j;
+  for (j = 0; j < n; ++j) for (i = 0; i < m; ++i) dst[j * FPAD(m) + i] = (fw_t)src[j * m + i];
+}
+__attribute__((constructor)) static void fused_weights(void) {
+  casadi_int l;
+  for (l = 0; l < FL; ++l) {
+    const casadi_int nin = l == 0 ? FD : FH;
+    fused_pad_copy(FF_ih[l], FW_ih[l], 3 * FH, nin);
+    fused_pad_copy(FF_ihT[l], FW_ihT[l], nin, 3 * FH);
+    fused_pad_copy(FF_hh[l], FW_hh[l], 3 * FH, FH);
+    fused_pad_copy(FF_hhT[l], FW_hhT[l], FH, 3 * FH);
+  }
+  fused_pad_copy(FF_out, FW_out, FD, FH);
+  fused_pad_copy(FF_outT, FW_outT, FH, FD);
+}
+/* Y (+)= W X for w columns of X (ldx apart) and Y (ldy apart), W a padded copy of m x n: the register-blocked
+   kernel on blocks of 4 columns (float: each block's inputs rounded to float first) */
 #define FMAXN (3 * FH > FD ? 3 * FH : FD)
-static void gemm_f(const float* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
-                   casadi_int w, double* Y, casadi_int ldy, int acc) {
+static void fprod(const fw_t* W, casadi_int m, casadi_int n, const double* X, casadi_int ldx,
+                  casadi_int w, double* Y, casadi_int ldy, int acc) {
+  const fw_t* xs[4];
+  casadi_int c0, c;
+#if FSINGLE
   float xf[4][FMAXN];
-  const float* xs[4];
-  casadi_int c0, c, j;
+  casadi_int j;
+#endif
   for (c0 = 0; c0 < w; c0 += 4) {
     const casadi_int cw = w - c0 < 4 ? w - c0 : 4;
+    double* y = Y + c0 * ldy;
     for (c = 0; c < 4; ++c) {
+#if FSINGLE
       if (c < cw) for (j = 0; j < n; ++j) xf[c][j] = (float)X[(c0 + c) * ldx + j];
       xs[c] = xf[c < cw ? c : 0];
-    }
-    double* y = Y + c0 * ldy;
-    MK_DISPATCH(mkf_cols)
-  }
-}
-#define FMAXW (3 * FH * (FH > FD ? FH : FD))
-static float FF_ih[FL][FMAXW], FF_ihT[FL][FMAXW], FF_hh[FL][3 * FH * FH], FF_hhT[FL][3 * FH * FH];
-static float FF_out[FD * FH], FF_outT[FD * FH];
-__attribute__((constructor)) static void fused_single_weights(void) {
-  casadi_int l, i;
-  for (l = 0; l < FL; ++l) {
-    for (i = 0; i < 3 * FH * (l == 0 ? FD : FH); ++i) {
-      FF_ih[l][i] = (float)FW_ih[l][i];
-      FF_ihT[l][i] = (float)FW_ihT[l][i];
-    }
-    for (i = 0; i < 3 * FH * FH; ++i) { FF_hh[l][i] = (float)FW_hh[l][i]; FF_hhT[l][i] = (float)FW_hhT[l][i]; }
-  }
-  for (i = 0; i < FD * FH; ++i) { FF_out[i] = (float)FW_out[i]; FF_outT[i] = (float)FW_outT[i]; }
-}
-#define FPROD(WD, WF, ...) gemm_f(WF, __VA_ARGS__)
 #else
-#define FPROD(WD, WF, ...) gemm_any(WD, __VA_ARGS__)
+      xs[c] = X + (c0 + (c < cw ? c : 0)) * ldx;
 #endif
+    }
+#if FSINGLE
+    MK_DISPATCH(mkf_cols, FPAD(m))
+#else
+    MK_DISPATCH(mk_cols, FPAD(m))
+#endif
+  }
+}
 /* exp(x) for |x| <= 80: x = n ln2 + r (Cody-Waite), exp(r) by its Taylor polynomial to degree 13 (|r| <= ln2/2,
    truncation < 5e-18), times 2^n by adding n to the exponent bits; branch-free, so the gate loops vectorize
    (libm's tanh is a scalar call, ~9 ns here, about a quarter of a step's forward time) */
@@ -469,8 +481,8 @@ static void fused_forward(const double* x, const double* h, casadi_int ncol, dou
     const double* inp = l == 0 ? x : ws + (l - 1) * 8 * FH * ncol + 7 * FH * ncol;
     casadi_int nin = l == 0 ? FD : FH, ldi = l == 0 ? FD : FH;
     for (c = 0; c < ncol; ++c) for (i = 0; i < FH; ++i) HP[c * FH + i] = h ? h[c * FC + l * FH + i] : 0;
-    FPROD(FW_ih[l], FF_ih[l], 3 * FH, nin, inp, ldi, ncol, G, 3 * FH, 0);
-    FPROD(FW_hh[l], FF_hh[l], 3 * FH, FH, HP, FH, ncol, GH, 3 * FH, 0);
+    fprod(FF_ih[l], 3 * FH, nin, inp, ldi, ncol, G, 3 * FH, 0);
+    fprod(FF_hh[l], 3 * FH, FH, HP, FH, ncol, GH, 3 * FH, 0);
     for (c = 0; c < ncol; ++c) {
       double *g = G + c * 3 * FH, *gh = GH + c * 3 * FH, *hp = HP + c * FH, *hnew = HN + c * FH;
       const double *bi = FB_ih[l], *bh = FB_hh[l];
@@ -486,7 +498,7 @@ static void fused_forward(const double* x, const double* h, casadi_int ncol, dou
   {
     const double* top = ws + (FL - 1) * 8 * FH * ncol + 7 * FH * ncol;
     double* y = ws + FL * 8 * FH * ncol;
-    FPROD(FW_out, FF_out, FD, FH, top, FH, ncol, y, FD, 0);
+    fprod(FF_out, FD, FH, top, FH, ncol, y, FD, 0);
     for (c = 0; c < ncol; ++c) {
       const double* xc = x ? x + c * FD : 0;
       for (i = 0; i < FD; ++i) {
@@ -526,7 +538,7 @@ static void fused_adjoint(const double* x, const double* h, const double* fw, ca
 #endif
     }
   for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) AH[j * FH + i] = sh ? sh[j * FC + (FL - 1) * FH + i] : 0;
-  FPROD(FW_outT, FF_outT, FH, FD, AY, FD, nk, AH, FH, 1);
+  fprod(FF_outT, FH, FD, AY, FD, nk, AH, FH, 1);
   for (l = FL - 1; l >= 0; --l) {
     const double *G = fw + l * 8 * FH * ncol, *GH = G + 3 * FH * ncol, *HP = GH + 3 * FH * ncol;
     for (j = 0; j < nk; ++j) {
@@ -543,14 +555,14 @@ static void fused_adjoint(const double* x, const double* h, const double* fw, ca
         agh[i] = aar; agh[FH + i] = aaz; agh[2 * FH + i] = aan * r;
       }
     }
-    FPROD(FW_hhT[l], FF_hhT[l], FH, 3 * FH, AGH, 3 * FH, nk, AHP, FH, 1);
+    fprod(FF_hhT[l], FH, 3 * FH, AGH, 3 * FH, nk, AHP, FH, 1);
     if (ah) for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) ah[j * FC + l * FH + i] = AHP[j * FH + i];
     if (l > 0) {  /* the layer's input is the hidden state below: its adjoint joins that layer's seed */
       for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) AB[j * FH + i] = sh ? sh[j * FC + (l - 1) * FH + i] : 0;
-      FPROD(FW_ihT[l], FF_ihT[l], FH, 3 * FH, AGI, 3 * FH, nk, AB, FH, 1);
+      fprod(FF_ihT[l], FH, 3 * FH, AGI, 3 * FH, nk, AB, FH, 1);
       { double* t = AH; AH = AB; AB = t; }
     } else {
-      FPROD(FW_ihT[0], FF_ihT[0], FD, 3 * FH, AGI, 3 * FH, nk, AX, FD, 1);
+      fprod(FF_ihT[0], FD, 3 * FH, AGI, 3 * FH, nk, AX, FD, 1);
     }
   }
   if (ax) for (j = 0; j < nk * FD; ++j) ax[j] = AX[j];
@@ -573,34 +585,34 @@ EXPORT int NAME##_work(casadi_int* a, casadi_int* r, casadi_int* iw, casadi_int*
 def _mk_cols_c(name: str, scalar: str, vec: str, lanes: int, tails: tuple[tuple[str, int], ...]) -> str:
     """C of ``name``: Y (+)= W X for cw <= 4 columns (a compile-time constant once inlined) with W and X of type
     ``scalar`` and Y double; rows in blocks of 2 ``vec`` (``lanes`` each), then the ``tails`` (vector type, rows),
-    then single rows, each block's cw columns of Y kept in registers over all of n. The float64 and the float32
-    product of the fused step are this one kernel."""
+    then single rows, each block's cw columns of Y kept in registers over all of n. W's columns are ``ldw`` >= m
+    apart: with ldw a multiple of 2 ``lanes`` (rows padded with zeros) every row is in a full block, and only the
+    first m rows of Y are written. The float64 and the float32 product of the fused step are this one kernel."""
     tail = "\n".join(f"  MK_TAIL({v}, {n})" for v, n in tails)
     return f"""/* {name}: see export._mk_cols_c */
-static inline __attribute__((always_inline)) void {name}(const {scalar}* W, casadi_int m, casadi_int n,
-    const {scalar}* const* xs, const int cw, double* Y, casadi_int ldy, int acc) {{
-  casadi_int i0 = 0, j, q;
+static inline __attribute__((always_inline)) void {name}(const {scalar}* W, casadi_int m, casadi_int ldw,
+    casadi_int n, const {scalar}* const* xs, const int cw, double* Y, casadi_int ldy, int acc) {{
+  casadi_int i0 = 0, j, q, nq;
   int c;
-  for (; i0 + {2 * lanes} <= m; i0 += {2 * lanes}) {{
+  for (; i0 + {2 * lanes} <= ldw; i0 += {2 * lanes}) {{
     {vec} a0[4] = {{{{0}}}}, a1[4] = {{{{0}}}}, w0, w1;
     for (j = 0; j < n; ++j) {{
-      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0);
-      __builtin_memcpy(&w1, W + j * m + i0 + {lanes}, sizeof w1);
+      __builtin_memcpy(&w0, W + j * ldw + i0, sizeof w0);
+      __builtin_memcpy(&w1, W + j * ldw + i0 + {lanes}, sizeof w1);
       for (c = 0; c < cw; ++c) {{ const {scalar} x = xs[c][j]; a0[c] += w0 * x; a1[c] += w1 * x; }}
     }}
+    nq = m - i0 < {2 * lanes} ? m - i0 : {2 * lanes};  /* the padding's rows are not written */
     for (c = 0; c < cw; ++c) {{
       double* y = Y + c * ldy + i0;
-      for (q = 0; q < {lanes}; ++q) {{
-        y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
-        y[q + {lanes}] = acc ? y[q + {lanes}] + a1[c][q] : a1[c][q];
-      }}
+      for (q = 0; q < nq && q < {lanes}; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
+      for (q = {lanes}; q < nq; ++q) y[q] = acc ? y[q] + a1[c][q - {lanes}] : a1[c][q - {lanes}];
     }}
   }}
 {tail}
   for (; i0 < m; ++i0)
     for (c = 0; c < cw; ++c) {{
       {scalar} s = 0;
-      for (j = 0; j < n; ++j) s += W[j * m + i0] * xs[c][j];
+      for (j = 0; j < n; ++j) s += W[j * ldw + i0] * xs[c][j];
       Y[c * ldy + i0] = acc ? Y[c * ldy + i0] + s : s;
     }}
 }}
@@ -612,7 +624,7 @@ _MK_TAIL_C = r"""#define MK_TAIL(VT, NR) \
   for (; i0 + NR <= m; i0 += NR) { \
     VT a0[4] = {{0}}, w0; \
     for (j = 0; j < n; ++j) { \
-      __builtin_memcpy(&w0, W + j * m + i0, sizeof w0); \
+      __builtin_memcpy(&w0, W + j * ldw + i0, sizeof w0); \
       for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j]; \
     } \
     for (c = 0; c < cw; ++c) { \
@@ -638,13 +650,14 @@ class _FusedStep:
     adjoints) stays ~30 CasADi nodes per step and direction; here the whole step and its reverse sweep
     are one call each (``fused_forward``, ``fused_adjoint``). The step's third output ``aux`` holds its
     gates, which the adjoint reads instead of recomputing them (``aux`` is internal: it has no derivatives, a
-    seed on it is ignored, and the rollout discards it), and the adjoint's products with several
-    seeds use a register-blocked kernel (``gemm_mk``). First
+    seed on it is ignored, and the rollout discards it). Every product (any number of columns: one forward,
+    several seeds) is one register-blocked kernel (``fprod``) on copies of the weights made when the library
+    loads, their columns zero-padded to whole row blocks and aligned. First
     order only: the Function has reverse derivatives for 1..8 directions (its ``cache``) and no forward
     or higher ones; see :meth:`CasadiGRU.first_order_rollout`.
 
-    ``precision="single"``: the weight products (forward and adjoint) in float32, with float copies of the
-    weights and each product's input rounded to float; states, gates and seeds stay float64. Twice the SIMD
+    ``precision="single"``: the weight products (forward and adjoint) in float32, the copies of the weights
+    float and each product's input rounded to float; states, gates and seeds stay float64. Twice the SIMD
     lanes and half the bytes of weights read per product, for values and derivatives that are those of the
     float64 step to about 1e-6 relative, no longer to rounding (see :data:`OBJECTIVE_ROUNDING`).
     """
