@@ -28,6 +28,7 @@ order; so one built NLP serves every prediction.
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass, field
 
 import casadi as ca
@@ -144,7 +145,9 @@ class BufferedFunction:
     The plain Python call converts every output DM to numpy element by element (a 3 x 1488
     Jacobian costs more to convert than to compute a step of); here inputs and outputs are
     preallocated float64 arrays bound once, so a call is one C evaluation plus two copies.
-    Outputs come back as fresh arrays of the Function's (rows, cols) shape.
+    Outputs come back as fresh arrays of the Function's (rows, cols) shape. The buffers are shared, so a
+    lock makes each call whole: threads that share a problem (a :class:`~trajopt_nlp.predictor.Predictor`)
+    take turns instead of reading each other's results.
     """
 
     def __init__(self, f: ca.Function) -> None:
@@ -159,12 +162,14 @@ class BufferedFunction:
             self._buf.set_arg(i, memoryview(a))
         for i, a in enumerate(self._out):
             self._buf.set_res(i, memoryview(a))
+        self._lock = threading.Lock()
 
     def __call__(self, *args: np.ndarray) -> tuple[np.ndarray, ...]:
-        for a, v in zip(self._in, args, strict=True):
-            np.copyto(a, np.ravel(v, order="F"))
-        self._trigger()
-        return tuple(o.T.copy() for o in self._out)
+        with self._lock:
+            for a, v in zip(self._in, args, strict=True):
+                np.copyto(a, np.ravel(v, order="F"))
+            self._trigger()
+            return tuple(o.T.copy() for o in self._out)
 
 
 class GoalNLP:
