@@ -14,6 +14,7 @@ import torch
 from trajopt_nlp import export
 from trajopt_nlp.export import (
     DEFAULT_VARIANT,
+    PRECISIONS,
     VARIANTS,
     CasadiGRU,
     GRUWeights,
@@ -428,16 +429,24 @@ def test_single_precision_rollout_is_the_double_one_to_float_rounding(residual: 
         dec.first_order_rollout(T, "half")
 
 
-def test_single_precision_products_cover_every_row_block() -> None:
-    """A hidden size whose 3H rows take every row block of the float kernel (32, 16, 8, 4 and single rows)."""
+@pytest.mark.parametrize("precision", PRECISIONS)
+def test_padded_products_write_only_the_real_rows(precision: str) -> None:
+    """Sizes that fill no whole row block of the kernel (3H = 63 rows padded to 64, H = 21 and D = 6 to 32 or 16):
+    values and three-seed reverse derivatives of both precisions against the MX graph, so no padding row leaks
+    into a result and every real row is computed."""
     torch.manual_seed(3)
-    m = MotionGRU(GRUConfig(D, 21, 1), mean=np.zeros(D), std=np.ones(D))  # 3H = 63 = 32 + 16 + 8 + 4 + 3
-    dec = export_decoder(m, "kernel")
+    m = MotionGRU(GRUConfig(D, 21, 2), mean=np.zeros(D), std=np.ones(D))
+    dec, ref = export_decoder(m, "kernel"), export_decoder(m, "mx")
+    C = dec.weights.carry_size
     rng = np.random.default_rng(5)
-    h0, x0, dl = rng.standard_normal(21) * 0.7, rng.standard_normal(D), rng.standard_normal((D, T)) * 0.3
-    S_ref, S32 = np.array(export_decoder(m, "mx").rollout(T)(h0, x0, dl)), np.array(
-        dec.first_order_rollout(T, "single")(h0, x0, dl))
-    assert 0 < np.abs(S32 - S_ref).max() <= 2e-6 * max(1.0, np.abs(S_ref).max())
+    h0, x0, dl = rng.standard_normal(C) * 0.7, rng.standard_normal(D), rng.standard_normal((D, T)) * 0.3
+    R, F = ref.rollout(T), dec.first_order_rollout(T, precision)
+    assert "fused" in F.name()
+    tol = 1e-12 if precision == "double" else 2e-6
+    S_ref, S = np.array(R(h0, x0, dl)), np.array(F(h0, x0, dl))
+    assert np.abs(S - S_ref).max() <= tol * max(1.0, np.abs(S_ref).max())
+    adj = reverse_sweeps((R, F), (h0, x0, dl), rng.standard_normal((D * T, 3)))
+    assert np.abs(adj[1] - adj[0]).max() <= 10 * tol * np.abs(adj[0]).max()
 
 
 def test_first_order_rollout_falls_back_without_kernel() -> None:
