@@ -52,7 +52,8 @@ def speed_section(out: dict) -> str:
         f"`benchmarks/results/solvers.md` (one run, one thread, {out['n_windows']} test windows, 1 s observed and 1 s "
         f"predicted, the default metric and λ = {out['lambda']:g}):", "", *rows, "",
         "Key-joint deviation: the largest distance over every key joint and step from the same window solved to tol "
-        f"1e-9.{per_it} One iterate (residual, Jacobian, key joints) costs {pf['iterate_ms']:.2f} ms.", "",
+        f"1e-9.{per_it} One iterate (residual, Jacobian, key joints, the Gauss–Newton step; one call, timed "
+        f"alone) costs {pf['iterate_ms']:.2f} ms.", "",
         "The predictor's default (practical stop), same windows and run:", "",
         "| | solver median ms | p90 ms | whole predict, median ms | iterations | key-joint dev. max (mm) | failures |",
         "| --- | --- | --- | --- | --- | --- | --- |",

@@ -288,10 +288,11 @@ def run(args: argparse.Namespace) -> int:
         nlp = pred.problem(m0.skeleton, spec)
         p = nlp.parameters(np.zeros(nlp.nh), np.zeros(nlp.d), goal0, lam, np.zeros(nlp.d))
         w = np.zeros(nlp.w.numel()) + 1e-3
+        nlp.gauss_newton_numeric(w, p)  # the call a Gauss-Newton iterate makes
         ts = []
-        for _ in range(30):
+        for _ in range(200):
             t = time.perf_counter()
-            nlp.iterate_numeric(w, p)
+            nlp.gauss_newton_numeric(w, p)
             ts.append(time.perf_counter() - t)
         iterate_ms[precision] = 1e3 * float(np.median(ts))
     spec = ProblemSpec(steps, "right_wrist", "single", "penalty", pred.default_metric, DEFAULT_RAMP)
@@ -305,8 +306,9 @@ def run(args: argparse.Namespace) -> int:
         unc.append(time.perf_counter() - t)
     profile = {"iterate_ms": iterate_ms["double"], "iterate_single_ms": iterate_ms["single"],
                "unconditioned_predict_ms": 1e3 * float(np.median(unc)),
-               "note": "iterate = residual, 3 x (T·D) Jacobian, key joints and states in one CasADi call (one "
-                       "forward and three reverse sweeps); a Gauss-Newton solve is (iterations + 1) iterates plus "
+               "note": "iterate = GoalNLP.gauss_newton: residual, 3 x (T·D) Jacobian, key joints, states, V, "
+                       "gradient and the Gauss-Newton step in one CasADi call (one forward and three reverse sweeps), "
+                       "median of 200 calls alone; a Gauss-Newton solve is (iterations + 1) iterates plus "
                        "numpy; a prediction adds the torch encoder and unconditioned decoder and the world-frame FK"}
     evals = time_value_and_gradient(pred, nlp, p)
     out = {"n_windows": len(cases), "horizon_steps": steps, "fps": fps, "lambda": lam, "tol": tol,
