@@ -532,6 +532,32 @@ def test_predict_batch_equals_one_at_a_time(pred: Predictor, unconditioned, monk
         pred.predict_batch(obs, goals[:-1], horizon_s=HORIZON_S)
 
 
+def test_predict_batch_takes_clips_read_with_their_own_copy_of_one_skeleton(pred: Predictor, unconditioned) -> None:
+    """Windows of clips whose files each brought their own Skeleton object (as BVH files do) batch together when
+    the skeletons are the same kinematics, with each window's prediction the one of its own call; a skeleton with
+    another bone length is refused with the window named."""
+    sk = skeleton()
+    twin = replace(sk, bones=tuple(replace(b) for b in sk.bones))  # equal content, other objects
+    assert twin is not sk and twin.same_kinematics(sk)
+    wins = [Motion(sk, FPS, window(START), "a"), Motion(twin, FPS, window(START + 3), "b")]
+    goals = np.stack([pred.predict(w, horizon_s=HORIZON_S).key_joints["right_wrist"][-1] + SHIFT_W for w in wins])
+    for w, g, b in zip(wins, goals, pred.predict_batch(wins, goals, horizon_s=HORIZON_S, stop="strict"), strict=True):
+        one = pred.predict(w, goal=g, horizon_s=HORIZON_S, stop="strict")
+        assert b.status == one.status == "solved"
+        for k in one.key_joints:
+            np.testing.assert_allclose(b.key_joints[k], one.key_joints[k], atol=1e-4)
+    def scaled(field: str, i: int) -> Skeleton:
+        return replace(sk, bones=tuple(replace(b, **{field: 1.1 * getattr(b, field)}) if j == i else b
+                                       for j, b in enumerate(sk.bones)))
+
+    tip = next(i for i, b in enumerate(sk.bones) if b.end_offset is not None)
+    longer = scaled("offset", 3)
+    assert not longer.same_kinematics(sk) and not scaled("end_offset", tip).same_kinematics(sk)
+    assert scaled("end_offset", tip).same_structure(sk)  # the tips are what same_kinematics adds
+    with pytest.raises(ValueError, match="window 1's .* differs from window 0's"):
+        pred.predict_batch([wins[0], Motion(longer, FPS, window(START + 3), "c")], goals, horizon_s=HORIZON_S)
+
+
 def test_only_the_kernel_variant_takes_the_fused_first_order_functions(pred: Predictor, ckpt_path) -> None:
     """The "mx" reference keeps CasADi's own graph everywhere (no compiled rollout or kinematics)."""
     spec = ProblemSpec(8, "right_wrist")

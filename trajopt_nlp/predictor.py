@@ -576,8 +576,11 @@ class Predictor:
         if goals.shape != (len(wins), 3):
             raise ValueError(f"goals must be [{len(wins)}, 3] (one per window), or [B, 3] for one window, "
                              f"got {goals.shape}")
-        if len({id(w.skeleton) for w in wins}) != 1:
-            raise ValueError("a batch shares one skeleton")
+        for i, w in enumerate(wins):  # e.g. one subject's clips, each file read with its own skeleton: one model
+            if w.skeleton is not wins[0].skeleton and not w.skeleton.same_kinematics(wins[0].skeleton):
+                raise ValueError(f"a batch shares one skeleton: window {i}'s ({w.skeleton.name!r}) differs from "
+                                 f"window 0's ({wins[0].skeleton.name!r}) in its bones, lengths, tips or frame map; "
+                                 "predict those windows in separate calls")
         checked = [self._goal_and_frame(g, hand, frame, wins[0].skeleton, lam, "torch-gauss-newton", stop)
                    for g in goals]
         frame = checked[0][1]

@@ -314,6 +314,18 @@ class Skeleton:
                 return False
         return True
 
+    def same_kinematics(self, other: Skeleton, atol: float = 1e-6) -> bool:
+        """:meth:`same_structure`, and the same bone tips and frame map: every frame (joint, tip or
+        semantic name) is at the same place for every state, so one kinematic model serves both."""
+        if not self.same_structure(other, atol) or self.frame_map != other.frame_map:
+            return False
+        for a, b in zip(self.bones, other.bones, strict=True):
+            if (a.end_offset is None) != (b.end_offset is None):
+                return False
+            if a.end_offset is not None and not np.allclose(a.end_offset, b.end_offset, atol=atol):
+                return False
+        return True
+
 
 
 def same_dofs(a: Bone, b: Bone) -> bool:
