@@ -621,10 +621,12 @@ def test_the_online_warning_filter_only_touches_its_own_stream() -> None:
         online._STREAM.reset(token)
 
 
-def test_threads_sharing_a_predictor_get_their_own_predictions(ckpt_path) -> None:
+@pytest.mark.parametrize("solver", [None, "ipopt"])
+def test_threads_sharing_a_predictor_get_their_own_predictions(ckpt_path, solver: str | None) -> None:
     """One Predictor called from several threads at once: each prediction equals the same call made alone
     (the compiled Functions' buffers are shared: without the lock in BufferedFunction a thread read another's
-    result, in a scratch run of the shipped model on the demo 17 of 18 predictions)."""
+    result, in a scratch run of the shipped model on the demo 17 of 18 predictions; one nlpsol, which the
+    predictor caches, crashed when two threads ran it at once)."""
     import sys
     import threading
 
@@ -632,14 +634,14 @@ def test_threads_sharing_a_predictor_get_their_own_predictions(ckpt_path) -> Non
     obs = window()
     base = fast.predict(obs, horizon_s=HORIZON_S).key_joints["right_wrist"][-1]
     goals = [base + SHIFT_W * (0.5 + 0.25 * i) for i in range(4)]
-    alone = [fast.predict(obs, goal=g, horizon_s=HORIZON_S).states for g in goals]
+    alone = [fast.predict(obs, goal=g, horizon_s=HORIZON_S, solver=solver).states for g in goals]
     interval = sys.getswitchinterval()
     sys.setswitchinterval(1e-6)  # switch threads as often as possible, inside a call's copies too
     got: dict[tuple[int, int], np.ndarray] = {}
 
     def work(i: int) -> None:
         for rep in range(3):
-            got[(i, rep)] = fast.predict(obs, goal=goals[i], horizon_s=HORIZON_S).states
+            got[(i, rep)] = fast.predict(obs, goal=goals[i], horizon_s=HORIZON_S, solver=solver).states
 
     try:
         threads = [threading.Thread(target=work, args=(i,)) for i in range(len(goals))]
@@ -651,4 +653,4 @@ def test_threads_sharing_a_predictor_get_their_own_predictions(ckpt_path) -> Non
         sys.setswitchinterval(interval)
     assert len(got) == 3 * len(goals)
     for (i, _), states in got.items():
-        np.testing.assert_allclose(states, alone[i], atol=1e-9)
+        np.testing.assert_allclose(states, alone[i], atol=1e-9 if solver is None else 1e-7)

@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import enum
 import math
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -859,7 +860,9 @@ class NewtonKrylov:
 
 
 class NlpsolSolver:
-    """A CasADi ``nlpsol`` plugin (ipopt, ipopt-lbfgs, alpaqa, sqpmethod), built once per problem."""
+    """A CasADi ``nlpsol`` plugin (ipopt, ipopt-lbfgs, alpaqa, sqpmethod), built once per problem. One solve at a
+    time: threads sharing it (through a Predictor's cache) take turns, since concurrent calls of one ``nlpsol``
+    corrupted its workspaces (crashes in a review's test), and a solve's stats are read under the same lock."""
 
     def __init__(self, nlp: GoalNLP, name: str, tol: float = DEFAULT_TOL, max_iter: int = 500,
                  verbose: bool = False, max_time: float | None = None) -> None:
@@ -897,6 +900,7 @@ class NlpsolSolver:
         if nlp.spec.formulation != "single" and name == "ipopt":
             opts["hess_lag"] = nlp.hess_lag  # block-sparse, from one stage (CasADi's own takes minutes)
         self.solver = ca.nlpsol(f"goal_{name.replace('-', '_')}", plugin, nlp.nlp, opts)
+        self._lock = threading.Lock()
 
     def solve(self, p: np.ndarray, w0: np.ndarray | None = None) -> SolveResult:
         nlp = self.nlp
@@ -904,8 +908,9 @@ class NlpsolSolver:
         w0 = nlp.initial_guess(p) if w0 is None else w0
         lbg, ubg = nlp.bounds_g()
         try:
-            sol = self.solver(x0=w0, p=p, lbg=lbg, ubg=ubg)
-            stats = self.solver.stats()
+            with self._lock:
+                sol = self.solver(x0=w0, p=p, lbg=lbg, ubg=ubg)
+                stats = self.solver.stats()
             w = np.asarray(sol["x"]).ravel()
         except RuntimeError as e:  # a plugin error is reported, not raised
             return _finish(nlp, self.name, w0, p, Termination.FAILED, 0, t0, f"solver error: {e}")
