@@ -546,6 +546,7 @@ def test_predict_batch_takes_clips_read_with_their_own_copy_of_one_skeleton(pred
         assert b.status == one.status == "solved"
         for k in one.key_joints:
             np.testing.assert_allclose(b.key_joints[k], one.key_joints[k], atol=1e-4)
+
     def scaled(field: str, i: int) -> Skeleton:
         return replace(sk, bones=tuple(replace(b, **{field: 1.1 * getattr(b, field)}) if j == i else b
                                        for j, b in enumerate(sk.bones)))
@@ -554,6 +555,10 @@ def test_predict_batch_takes_clips_read_with_their_own_copy_of_one_skeleton(pred
     longer = scaled("offset", 3)
     assert not longer.same_kinematics(sk) and not scaled("end_offset", tip).same_kinematics(sk)
     assert scaled("end_offset", tip).same_structure(sk)  # the tips are what same_kinematics adds
+    hand = sk.bones[tip].name
+    mapped = replace(sk, frame_map={"right_hand": ("bone", hand)})
+    assert not mapped.same_kinematics(sk)  # another frame map: the same names at other places
+    assert replace(sk, frame_map={"right_hand": ["bone", hand]}).same_kinematics(mapped)  # as read from JSON
     with pytest.raises(ValueError, match="window 1's .* differs from window 0's"):
         pred.predict_batch([wins[0], Motion(longer, FPS, window(START + 3), "c")], goals, horizon_s=HORIZON_S)
 

@@ -362,7 +362,6 @@ class _LinearMaps:
 # -- the fused step: one C function per step and one per adjoint sweep -------------------------------
 _FUSED_C = r"""
 typedef double v8 __attribute__((vector_size(64)));
-typedef double v4 __attribute__((vector_size(32)));
 @MK_COLS@
 /* the kernel FN for the cw columns at y, cw a compile-time constant in each branch */
 #define MK_DISPATCH(FN, LDW) \
@@ -377,8 +376,6 @@ typedef double v4 __attribute__((vector_size(32)));
    rounded to float, float accumulators (twice the lanes of double), results added in double; everything else
    (gates, states, adjoint seeds) stays double */
 typedef float f16 __attribute__((vector_size(64)));
-typedef float f8 __attribute__((vector_size(32)));
-typedef float f4 __attribute__((vector_size(16)));
 @MKF_COLS@
 typedef float fw_t;
 #define FLANES 16
@@ -582,19 +579,18 @@ EXPORT int NAME##_work(casadi_int* a, casadi_int* r, casadi_int* iw, casadi_int*
   if (a) *a = NI; if (r) *r = NO; if (iw) *iw = 0; if (w) *w = WORK; return 0; }
 """
 
-def _mk_cols_c(name: str, scalar: str, vec: str, lanes: int, tails: tuple[tuple[str, int], ...]) -> str:
+def _mk_cols_c(name: str, scalar: str, vec: str, lanes: int) -> str:
     """C of ``name``: Y (+)= W X for cw <= 4 columns (a compile-time constant once inlined) with W and X of type
-    ``scalar`` and Y double; rows in blocks of 2 ``vec`` (``lanes`` each), then the ``tails`` (vector type, rows),
-    then single rows, each block's cw columns of Y kept in registers over all of n. W's columns are ``ldw`` >= m
-    apart: with ldw a multiple of 2 ``lanes`` (rows padded with zeros) every row is in a full block, and only the
-    first m rows of Y are written. The float64 and the float32 product of the fused step are this one kernel."""
-    tail = "\n".join(f"  MK_TAIL({v}, {n})" for v, n in tails)
+    ``scalar`` and Y double, rows in blocks of 2 ``vec`` (``lanes`` each), each block's cw columns of Y kept in
+    registers over all of n. W's columns are ``ldw`` apart, a multiple of 2 ``lanes`` >= m (the fused step's padded
+    weight copies, zero rows below m): every row is in a full block, and only the first m rows of Y are written.
+    The float64 and the float32 product of the fused step are this one kernel."""
     return f"""/* {name}: see export._mk_cols_c */
 static inline __attribute__((always_inline)) void {name}(const {scalar}* W, casadi_int m, casadi_int ldw,
     casadi_int n, const {scalar}* const* xs, const int cw, double* Y, casadi_int ldy, int acc) {{
-  casadi_int i0 = 0, j, q, nq;
+  casadi_int i0, j, q, nq;
   int c;
-  for (; i0 + {2 * lanes} <= ldw; i0 += {2 * lanes}) {{
+  for (i0 = 0; i0 + {2 * lanes} <= ldw; i0 += {2 * lanes}) {{
     {vec} a0[4] = {{{{0}}}}, a1[4] = {{{{0}}}}, w0, w1;
     for (j = 0; j < n; ++j) {{
       __builtin_memcpy(&w0, W + j * ldw + i0, sizeof w0);
@@ -608,35 +604,13 @@ static inline __attribute__((always_inline)) void {name}(const {scalar}* W, casa
       for (q = {lanes}; q < nq; ++q) y[q] = acc ? y[q] + a1[c][q - {lanes}] : a1[c][q - {lanes}];
     }}
   }}
-{tail}
-  for (; i0 < m; ++i0)
-    for (c = 0; c < cw; ++c) {{
-      {scalar} s = 0;
-      for (j = 0; j < n; ++j) s += W[j * ldw + i0] * xs[c][j];
-      Y[c * ldy + i0] = acc ? Y[c * ldy + i0] + s : s;
-    }}
 }}
 """
 
 
-#: the tail rows of a product: a block of NR rows in one vector of type VT (for _mk_cols_c)
-_MK_TAIL_C = r"""#define MK_TAIL(VT, NR) \
-  for (; i0 + NR <= m; i0 += NR) { \
-    VT a0[4] = {{0}}, w0; \
-    for (j = 0; j < n; ++j) { \
-      __builtin_memcpy(&w0, W + j * ldw + i0, sizeof w0); \
-      for (c = 0; c < cw; ++c) a0[c] += w0 * xs[c][j]; \
-    } \
-    for (c = 0; c < cw; ++c) { \
-      double* y = Y + c * ldy + i0; \
-      for (q = 0; q < NR; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q]; \
-    } \
-  }
-"""
 _FUSED_C = (_FUSED_C
-            .replace("@MK_COLS@\n", _MK_TAIL_C + _mk_cols_c("mk_cols", "double", "v8", 8, (("v8", 8), ("v4", 4))))
-            .replace("@MKF_COLS@\n", _mk_cols_c("mkf_cols", "float", "f16", 16, (("f16", 16), ("f8", 8), ("f4", 4)))))
-
+            .replace("@MK_COLS@\n", _mk_cols_c("mk_cols", "double", "v8", 8))
+            .replace("@MKF_COLS@\n", _mk_cols_c("mkf_cols", "float", "f16", 16)))
 
 
 def _c_vector(name: str, values: np.ndarray) -> str:

@@ -317,7 +317,10 @@ class Skeleton:
     def same_kinematics(self, other: Skeleton, atol: float = 1e-6) -> bool:
         """:meth:`same_structure`, and the same bone tips and frame map: every frame (joint, tip or
         semantic name) is at the same place for every state, so one kinematic model serves both."""
-        if not self.same_structure(other, atol) or self.frame_map != other.frame_map:
+        def frames(sk: Skeleton) -> dict | None:  # a map read from JSON has lists where one built in code has tuples
+            return None if sk.frame_map is None else {k: tuple(v) for k, v in sk.frame_map.items()}
+
+        if not self.same_structure(other, atol) or frames(self) != frames(other):
             return False
         for a, b in zip(self.bones, other.bones, strict=True):
             if (a.end_offset is None) != (b.end_offset is None):
