@@ -6,6 +6,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 from pathlib import Path
@@ -81,7 +82,12 @@ def speed_section(out: dict) -> str:
     return "\n".join(lines)
 
 
-def main() -> int:
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python benchmarks/readme_speed.py",
+                                description="Rewrite the README's Speed section (between its speed markers) from "
+                                            "benchmarks/results/solvers.json.")
+    p.add_argument("--check", action="store_true", help="only say whether the README matches the file (exit 1 if not)")
+    args = p.parse_args(argv)
     out = json.loads((ROOT / "benchmarks/results/solvers.json").read_text())
     readme = ROOT / "README.md"
     text = readme.read_text()
@@ -90,7 +96,13 @@ def main() -> int:
         return 2
     head, rest = text.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
-    readme.write_text(head + BEGIN + "\n" + speed_section(out) + "\n" + END + tail)
+    new = head + BEGIN + "\n" + speed_section(out) + "\n" + END + tail
+    if args.check:
+        same = new == text
+        print("README.md: the Speed section " + ("matches" if same else "differs from")
+              + " benchmarks/results/solvers.json")
+        return 0 if same else 1
+    readme.write_text(new)
     print("README.md: Speed section regenerated from benchmarks/results/solvers.json")
     return 0
 

@@ -70,7 +70,37 @@ CONVENTIONS = {
     "unity": (_names(("HipJoint_{s}", "UpperLeg_{s}", "LowerLeg_{s}", "Foot_{s}", "Toes_{s}", "Shoulder_{s}",
                       "UpperArm_{s}", "LowerArm_{s}", "Hand_{s}", "Palm_{s}", "Fingers_{s}", "Thumb_{s}"),
                      ("Spine", "Chest", "UpperChest", "Neck", "UpperNeck", "Head")), "Hips", "unity"),
+    # the conventions below are matched after a prefix all bones share, without case or separators
+    "optitrack": (_names(("{s}Hip0", "{s}Thigh", "{s}Shin", "{s}Foot", "{s}Toe", "{s}Shoulder", "{s}UArm",
+                          "{s}FArm", "{s}Hand", "{s}Palm", "{s}Fingers", "{s}Thumb"),
+                         ("Ab", "Chest", "Chest2", "Neck", "Neck2", "Head"), "Skeleton1_"),
+                  "Skeleton1_Hip", "optitrack"),
+    # names with spaces, written with underscores (write_bvh warns)
+    "biped": (_names(("{s} Hip", "{s} Thigh", "{s} Calf", "{s} Foot", "{s} Toe0", "{s} Clavicle", "{s} UpperArm",
+                      "{s} Forearm", "{s} Hand", "{s} Palm", "{s} Finger2", "{s} Finger0"),
+                     ("Spine", "Spine1", "Spine2", "Neck", "Neck1", "Head"), "Bip01 "), "Bip01", "biped"),
+    "xsens": (_names(("{side}Hip0", "{side}UpperLeg", "{side}LowerLeg", "{side}Foot", "{side}Toe", "{side}Shoulder",
+                      "{side}UpperArm", "{side}ForeArm", "{side}Hand", "{side}Palm", "{side}Fingers", "{side}Thumb"),
+                     ("L5", "L3", "T12", "T8", "Neck", "Head")), "Pelvis", "xsens"),
+    "rokoko": (_names(("{side}Hip0", "{side}Thigh", "{side}Shin", "{side}Foot", "{side}Toe", "{side}Shoulder",
+                       "{side}Arm", "{side}ForeArm", "{side}Hand", "{side}Palm", "{side}Fingers", "{side}Thumb"),
+                      ("Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head")), "Hips", "rokoko"),
+    "kinect": (_names(("HipJoint{side}", "Hip{side}", "Knee{side}", "Ankle{side}", "Foot{side}", "Clavicle{side}",
+                       "Shoulder{side}", "Elbow{side}", "Wrist{side}", "Hand{side}", "HandTip{side}", "Thumb{side}"),
+                      ("SpineMid", "SpineChest", "SpineShoulder", "Neck", "Neck2", "Head")), "SpineBase", "kinect"),
+    "smpl": (_names(("{s}_HipJoint", "{s}_Hip", "{s}_Knee", "{s}_Ankle", "{s}_Foot", "{s}_Collar", "{s}_Shoulder",
+                     "{s}_Elbow", "{s}_Wrist", "{s}_Hand", "{s}_Fingers", "{s}_Thumb"),
+                    ("Spine1", "Spine2", "Spine3", "Neck", "Neck1", "Head")), "Pelvis", "smpl"),
+    "rigify": (_names(("pelvis.{s}", "thigh.{s}", "shin.{s}", "foot.{s}", "toe.{s}", "shoulder.{s}", "upper_arm.{s}",
+                       "forearm.{s}", "hand.{s}", "palm.{s}", "f_middle.{s}", "thumb.{s}"),
+                      ("spine.001", "spine.002", "spine.003", "spine.004", "spine.005", "head"), "DEF-"),
+               "DEF-spine", "rigify"),
+    "camel_case": ({b: n[0].lower() + n[1:] for b, n in _names(_HUMANIK, _HUMANIK_SPINE).items()}, "hips",
+                   "bvh_humanik"),
 }
+#: Conventions whose hand point is another one than the ASF's (the tip of the wrist bone, or the hand bone's
+#: start, not the ASF hand bone's tip): their hand frames are not compared.
+OTHER_HAND = {"optitrack", "xsens", "rokoko", "kinect", "smpl", "rigify"}
 
 
 def _custom(skeleton: Skeleton, tmp_path: Path) -> tuple[dict[str, str], Path]:
@@ -99,14 +129,21 @@ def _three_fks(motion: Motion, frames: tuple[str, ...]) -> dict[str, np.ndarray]
 
 
 @pytest.mark.parametrize("convention", [*CONVENTIONS, "custom_toml"])
-def test_conventions_six_channels_cm_30hz_match_the_asf_motion(clip: Motion, tmp_path: Path, convention: str):
+def test_conventions_six_channels_cm_30hz_match_the_asf_motion(clip: Motion, tmp_path: Path, convention: str,
+                                                              caplog):
     if convention == "custom_toml":
         names, frame_map = _custom(clip.skeleton, tmp_path)
         root, scheme = "pelvis", "frame_map"
     else:
         (names, root, scheme), frame_map = CONVENTIONS[convention], None
+    spaced = any(" " in n for n in names.values())  # 3ds Max Biped: written with "_", then given their spaces
     files = {ch: write_bvh(tmp_path / f"{convention}_{ch}.bvh", clip, channels=ch, units="cm", up="y",
-                           names=names, root_name=root) for ch in ("rotation", "position+rotation")}
+                           names={b: n.replace(" ", "_") for b, n in names.items()}, root_name=root)
+             for ch in ("rotation", "position+rotation")}
+    if spaced:
+        for path in files.values():
+            path.write_text(re.sub(r"(?m)^(\s*JOINT) (\S+)$", lambda m: f"{m[1]} {m[2].replace('_', ' ')}",
+                                   path.read_text()))
     six = files["position+rotation"].read_text()
     assert six.count("CHANNELS 6") == len(clip.skeleton.bones) + 1 and "CHANNELS 3" not in six
     assert "Frame Time: 0.03333333333" in six and f"ROOT {root}" in six
@@ -116,19 +153,27 @@ def test_conventions_six_channels_cm_30hz_match_the_asf_motion(clip: Motion, tmp
     for ch, path in files.items():
         m = load_motion(path, frame_map=frame_map)
         assert m.fps == 30.0 and len(m) == len(clip)
+        assert set(names.values()) <= set(m.skeleton.bone_names)
         res = resolve_frames(m.skeleton)
         assert res.scheme == scheme, res.tried
         assert set(KEY_FRAMES) <= set(res.frames)
-        frames = tuple(res.frames)
+        frames = tuple(f for f in res.frames if not (convention in OTHER_HAND and f.endswith("_hand")))
         expected = semantic_positions(clip.skeleton, clip.states, frames)
         for fk, got in _three_fks(m, frames).items():
             err = np.abs(got - expected).max()
             assert err < TOL, (ch, fk, err)
         results[ch] = semantic_positions(m.skeleton, m.states, frames)
     np.testing.assert_allclose(results["position+rotation"], results["rotation"], atol=TOL, rtol=0)
+    if spaced:  # written back (predict --bvh): white space becomes "_", with a warning, and reads the same
+        with caplog.at_level(logging.WARNING, logger="trajopt_nlp.data.bvh"):
+            back = read_bvh(write_bvh(tmp_path / "back.bvh", m))
+        assert "names with spaces written with underscores" in caplog.text
+        assert list(back.skeleton.bone_names) == [n.replace(" ", "_") for n in m.skeleton.bone_names]
+        np.testing.assert_allclose(semantic_positions(back.skeleton, back.states, frames), results["rotation"],
+                                   atol=1e-4)
     # conventions without a hand tip (unity) lack exactly those frames
     missing = set(oracle_frames.frames) - set(res.frames)
-    assert missing == ({"right_hand", "left_hand"} if convention == "unity" else set())
+    assert missing == ({"right_hand", "left_hand"} if convention in ("unity", "biped") else set())
 
 
 # ---------------------------------------------------------------- position channels that vary
@@ -232,6 +277,53 @@ def test_zero_offset_reference_root_above_the_hips(clip, tmp_path):
         expected = p0 @ (a @ r_file @ a.T).T + a @ shift * 0.01
         for fk, got in _three_fks(m, frames).items():
             assert np.abs(got - expected).max() < TOL, fk
+
+
+def test_root_channels_absolute_as_blender_writes_them_or_added_to_the_offset(clip, tmp_path, caplog):
+    """Blender's exporter writes the root's OFFSET at the rest hip and its channels as absolute positions; the
+    BVH definition adds the channels to the OFFSET. ``root_position="auto"`` reads both files as the same motion
+    (and says which it chose); an explicit rule reads the channels as told."""
+    names = CONVENTIONS["motionbuilder"][0]
+    plain = write_bvh(tmp_path / "plain.bvh", clip, units="cm", up="y", names=names)
+    m0 = read_bvh(plain)
+    frames = tuple(resolve_frames(m0.skeleton).frames)
+    p0 = semantic_positions(m0.skeleton, m0.states, frames)
+    text = plain.read_text()
+    hip = float(np.median(parse_bvh(plain).values[:, 1]))  # the root's Yposition (cm): about the hip height
+    assert 80 < hip < 110
+    raised = re.sub(r"(ROOT Hips\s*\{\s*OFFSET) \S+ \S+ \S+", rf"\1 0 {hip:.6f} 0", text, count=1)
+    assert raised != text
+    blender = tmp_path / "blender.bvh"
+    blender.write_text(raised)
+    delta = _rewrite(blender, tmp_path / "delta.bvh", lambda v, b: v - np.eye(v.shape[1])[1] * hip)
+    with caplog.at_level(logging.WARNING, logger="trajopt_nlp.data.bvh"):
+        mb = read_bvh(blender)
+    assert "read as absolute positions" in caplog.text
+    caplog.clear()
+    md = read_bvh(delta)
+    assert "absolute" not in caplog.text
+    for m in (mb, md):
+        assert np.abs(semantic_positions(m.skeleton, m.states, frames) - p0).max() < TOL
+    forced = read_bvh(blender, root_position="offset+channels")
+    shifted = semantic_positions(forced.skeleton, forced.states, frames) - p0
+    np.testing.assert_allclose(shifted, np.broadcast_to([0, 0, hip / 100], shifted.shape), atol=TOL)
+    assert np.abs(semantic_positions(*(lambda m: (m.skeleton, m.states))(read_bvh(delta, root_position="channels")),
+                                     frames) - p0).max() > 0.5
+    with pytest.raises(ValueError, match="root_position"):
+        read_bvh(blender, root_position="absolute")
+
+
+def test_utf8_joint_names_without_a_byte_order_mark(clip, tmp_path):
+    names = {**CONVENTIONS["motionbuilder"][0], "rwrist": "右手首", "lwrist": "Poignet_gauche_à"}
+    path = write_bvh(tmp_path / "utf8.bvh", clip, names=names)
+    assert not path.read_bytes().startswith(b"\xef\xbb\xbf")
+    m = read_bvh(path)
+    assert "右手首" in m.skeleton.bone_names and "Poignet_gauche_à" in m.skeleton.bone_names
+    latin = tmp_path / "latin1.bvh"  # not valid UTF-8: still read, as Latin-1
+    latin.write_bytes(write_bvh(tmp_path / "l.bvh", clip, names={**CONVENTIONS["motionbuilder"][0],
+                                                                  "lwrist": "Gauche"}).read_bytes()
+                      .replace(b"Gauche", "Gauche_é".encode("latin-1")))
+    assert "Gauche_é" in read_bvh(latin).skeleton.bone_names
 
 
 def test_60hz_and_non_integer_rates_resample_to_the_model_fps(clip120, tmp_path):

@@ -52,8 +52,13 @@ def test_predict_never_writes_over_an_input_file(user_clip: Path, flag: str, cap
         args = ["predict", str(user_clip), flag, str(target)]
         if flag != "--out":
             args += ["--out", str(user_clip.parent / "plot.png")]
-        assert main(args) == EXIT_USAGE
-        assert "is an input file" in capsys.readouterr().err
+        try:
+            rc = main(args)
+        except SystemExit as e:  # argparse: an image, GIF or BVH output named like the input (.amc, .asf)
+            rc = e.code
+        assert rc == EXIT_USAGE
+        err = capsys.readouterr().err
+        assert "is an input file" in err or ("give a file name ending in" in err and flag != "--json"), err
         assert target.read_bytes() == before
 
 
@@ -69,10 +74,10 @@ def test_predict_refuses_the_default_inputs_hard_links_and_one_path_for_two_outp
     os.link(user_clip, link)
     before = user_clip.read_bytes()
     cases = [(["predict", "--json", str(DEMO_ASF)], "is an input file"),
-             (["predict", "--bvh", str(DEMO_AMC)], "is an input file"),
+             (["predict", "--json", str(DEMO_AMC)], "is an input file"),
              (["predict", "--json", str(default_model_path())], "is an input file"),
              (["predict", str(user_clip), "--json", str(link)], "is an input file"),
-             (["predict", str(user_clip), "--out", str(tmp_path / "a.png"), "--gif", str(tmp_path / "a.png")],
+             (["predict", str(user_clip), "--out", str(tmp_path / "a.png"), "--json", str(tmp_path / "a.png")],
               "two outputs")]
     for args, message in cases:
         assert main(args) == EXIT_USAGE, args
@@ -94,3 +99,42 @@ def test_predict_writes_its_default_png_only_when_nothing_is_asked_and_never_ove
     assert mine.read_bytes() == b"my own picture"
     for name in ("prediction-1.png", "prediction-2.png"):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_an_output_without_its_suffix_is_refused_before_any_work(user_clip: Path, tmp_path: Path, capsys) -> None:
+    """matplotlib would write ``x`` as ``x.png`` elsewhere, and an unknown suffix fail after the solve."""
+    for flag, name in (("--out", "x"), ("--out", "x.x"), ("--gif", "x.png"), ("--bvh", "x.txt")):
+        with pytest.raises(SystemExit) as e:
+            main(["predict", str(user_clip), flag, str(tmp_path / name)])
+        assert e.value.code == EXIT_USAGE
+        assert "give a file name ending in" in capsys.readouterr().err
+    assert not list(tmp_path.iterdir())
+
+
+def test_a_clip_too_short_for_the_model_rate_and_a_nan_start_are_clear_errors(user_clip: Path, tmp_path: Path,
+                                                                            capsys) -> None:
+    text = user_clip.read_text(encoding="latin-1").splitlines()
+    frame_lines = [i for i, ln in enumerate(text) if ln.strip().isdigit()]
+    short = tmp_path / "short.amc"
+    short.write_text("\n".join(text[:frame_lines[3]]) + "\n", encoding="latin-1")  # 3 frames at 120 Hz
+    shutil.copy(user_clip.with_name(DEMO_ASF.name), tmp_path / DEMO_ASF.name)
+    assert main(["predict", str(short), "--json", str(tmp_path / "p.json")]) == EXIT_USAGE
+    err = capsys.readouterr().err
+    assert "3 frames" in err and "at least 2 observed frames" in err and "Traceback" not in err
+    assert main(["predict", str(user_clip), "--start", "nan", "--json", str(tmp_path / "p.json")]) == EXIT_USAGE
+    assert "--start must be a time" in capsys.readouterr().err
+
+
+def test_file_fps_sets_the_rate_of_an_amc(user_clip: Path, tmp_path: Path, capsys) -> None:
+    assert main(["predict", str(user_clip), "--file-fps", "60", "--json", str(tmp_path / "p.json")]) in (0, 1)
+    assert "resampled from the file's 60 Hz" in capsys.readouterr().out
+
+
+def test_evaluate_refuses_the_shipped_models_own_training_files(user_clip: Path, tmp_path: Path, capsys) -> None:
+    """The shipped checkpoint lists its clips by file name only (it predates full paths): matched by name."""
+    d = tmp_path / "data"
+    d.mkdir()
+    shutil.copy(user_clip.with_name(DEMO_ASF.name), d / DEMO_ASF.name)
+    shutil.copy(user_clip, d / "HDM_dg_grabHighR_012_120.amc")  # a training clip of the shipped model, by name
+    assert main(["evaluate", "--set", "all", "--data", str(d), "--test-files", "*.amc"]) == EXIT_USAGE
+    assert "also training or validation files" in capsys.readouterr().err

@@ -142,6 +142,19 @@ def test_prediction_axes_have_one_scale(demo_prediction, tmp_path) -> None:
         assert spans[2] > 1.6  # the whole standing person, floor to head
 
 
+@pytest.mark.parametrize("horizon_s", [0.5, 2.0])
+def test_panels_span_the_horizon_to_the_goal(demo_prediction, horizon_s: float) -> None:
+    """The default panels are a quarter, half, three quarters and all of the horizon: the last one shows the hand
+    at the goal whatever the horizon (they were fixed at 0.25-1 s, so a 2 s prediction never showed the reach)."""
+    sk, obs, _ = demo_prediction
+    pred = Predictor.load()
+    res = pred.predict(obs, goal=pred.default_goal(obs, sk), skeleton=sk, horizon_s=horizon_s)
+    fig = prediction_figure(sk, obs, res)
+    titles = [ax.get_title() for ax in fig.axes if ax.name == "3d"]
+    assert titles == [f"t = +{f * horizon_s:.2f} s" for f in (0.25, 0.5, 0.75, 1.0)]
+    assert len(res.states) == round(horizon_s * pred.fps)
+
+
 def test_gif_frames_follow_observed_then_predicted(demo_prediction, tmp_path) -> None:
     sk, obs, res = demo_prediction
     short = obs[-6:]

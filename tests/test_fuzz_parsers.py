@@ -584,7 +584,7 @@ _ASF_REGRESSIONS = {
     # RuntimeWarning: the direction's norm overflowed (inf, so the bone's direction became 0)
     "huge direction": (_asf_with(b"direction 0 1 0", b"direction 0 1e308 0"), b"     direction 0 1e308", "beyond"),
     # NaN joint limits were accepted
-    "nan limits": (_asf_with(b"(-10.0 170.0)", b"(nan 170.0)"), b"    limits (nan", "non-finite limits"),
+    "nan limits": (_asf_with(b"(-10.0 170.0)", b"(nan 170.0)"), b"    limits (nan", "NaN limits"),
     # ValueError from the Bone ("bad dofs")
     "dof twice": (_asf_with(b"dof rx ry rz", b"dof rx rx rz"), b"    dof rx rx", "twice"),
     # hierarchy errors had no line

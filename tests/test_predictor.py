@@ -316,6 +316,44 @@ def test_unreachable_goal_with_the_hard_constraint_is_flagged(pred: Predictor, u
     assert p.status == "goal_unreachable" and not p.success
 
 
+@pytest.mark.parametrize("where", ["under the floor", "above any standing reach"])
+def test_a_goal_at_an_implausible_height_is_unreachable(pred: Predictor, unconditioned, obs: np.ndarray,
+                                                        where: str) -> None:
+    """Within the plausible distance of the hand, but 1 m under the lowest observed ankle or 1 m above a standing
+    reach plus a jump: ``goal_unreachable``, solved for the nearest plausible height, the error to the real goal."""
+    from trajopt_nlp.predictor import FLOOR_SLACK_M, MAX_JUMP_M
+
+    sk = pred.skeleton
+    lo, hi = pred.plausible_heights(sk, obs, "right")
+    km = pred.key_joint_positions(sk, obs)
+    floor = min(km["left_ankle"][:, 2].min(), km["right_ankle"][:, 2].min())
+    assert lo == pytest.approx(floor - FLOOR_SLACK_M)
+    assert hi - floor > pred.arm_length(sk, "right") + MAX_JUMP_M + 1.0  # a shoulder above the ankles, at least 1 m
+    hand = unconditioned.key_joints["right_wrist"][-1]
+    z = lo - 1.0 if where == "under the floor" else hi + 1.0
+    goal = np.array([hand[0], hand[1], z])
+    assert np.linalg.norm(goal - hand) < pred.plausible_reach(sk, HORIZON_S, "right")  # near enough: height alone
+    p = pred.predict(obs, goal=goal, horizon_s=HORIZON_S)
+    assert p.status == "goal_unreachable" and "height" in p.message, p.message
+    solved = np.asarray(p.extra["goal_check"]["solved_goal"])
+    assert solved[2] == pytest.approx(lo if where == "under the floor" else hi)
+    np.testing.assert_allclose(solved[:2], goal[:2])
+    assert p.goal_error == pytest.approx(np.linalg.norm(fk_end(p.states, "right_wrist") - goal), rel=1e-9)
+    inside = np.array([hand[0], hand[1], 0.5 * (lo + hi)])
+    assert "solved_goal" not in pred.predict(obs, goal=inside, horizon_s=HORIZON_S).extra["goal_check"]
+
+
+def test_ankles_under_the_observed_floor_are_warned_about() -> None:
+    from trajopt_nlp.predictor import FLOOR_SLACK_M, SINK_WARN_M
+
+    check = {"plausible_heights_m": [0.08 - FLOOR_SLACK_M, 2.3]}  # the lowest observed ankle at 8 cm
+    ankles = lambda z: {"left_ankle": np.array([[0, 0, 0.1], [0, 0, z]]), "right_ankle": np.full((2, 3), 0.09)}  # noqa: E731
+    assert Predictor._below_floor(check, ankles(0.08 - SINK_WARN_M + 1e-3)) is None
+    msg = Predictor._below_floor(check, ankles(0.08 - 0.15))
+    assert msg is not None and "15 cm below" in msg
+    assert Predictor._below_floor({}, ankles(-1.0)) is None  # no floor known (no ankle frames)
+
+
 def test_solver_failure_is_reported_not_solved(pred: Predictor, unconditioned, obs: np.ndarray, monkeypatch) -> None:
     """An iteration limit of 1 (forced into the predictor's solver cache) is reported as such."""
     goal = reachable_goal(unconditioned)

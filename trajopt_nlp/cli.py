@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -50,6 +51,33 @@ def _frame_list(text: str) -> list[int]:
     return frames
 
 
+def _positive_float(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from e
+    if not (math.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return v
+
+
+#: What matplotlib writes by the name's suffix (a name without one would get ".png" appended, elsewhere).
+IMAGE_SUFFIXES = (".png", ".pdf", ".svg", ".jpg", ".jpeg", ".eps", ".ps", ".tif", ".tiff", ".webp")
+
+
+def _path_with_suffix(*suffixes: str) -> Callable[[str], Path]:
+    """An argparse type: a path whose suffix is one of ``suffixes``, checked before any work is done."""
+    def parse(text: str) -> Path:
+        path = Path(text)
+        if path.suffix.lower() not in suffixes:
+            raise argparse.ArgumentTypeError(f"{text!r}: give a file name ending in {', '.join(suffixes)}")
+        return path
+    return parse
+
+
+_image_path = _path_with_suffix(*IMAGE_SUFFIXES)
+
+
 def _units(text: str) -> str | float:
     """``--units``: a unit name (checked by the BVH reader) or a number of metres per file unit."""
     try:
@@ -66,6 +94,25 @@ def add_reader_arguments(p: argparse.ArgumentParser) -> None:
                         "rest pose's size; ASF/AMC files give their own)")
     p.add_argument("--up", choices=("auto", "y", "z"), default="auto",
                    help="BVH up axis (default: auto, from the rest pose, else the first frame)")
+    p.add_argument("--file-fps", type=_positive_float, default=None, metavar="HZ",
+                   help="frame rate of the motion files, for AMC files that do not carry one (default: their "
+                        ":SAMPLES-PER-SECOND line, an HDM05 name's _120, else 120 Hz with a warning); for BVH "
+                        "files it replaces their Frame Time")
+    p.add_argument("--position-tolerance", type=float, default=None, metavar="M",
+                   help="BVH: how far (m) position channels below the root may vary around their mean before the "
+                        "file is refused (default 0.02)")
+    p.add_argument("--root-position", choices=("auto", "offset+channels", "channels"), default="auto",
+                   help="BVH: the root's position channels added to its OFFSET (the BVH definition), or its "
+                        "absolute position (Blender's exporter); auto: absolute where the channels' height is "
+                        "near a raised OFFSET")
+
+
+def _bvh_options(args: argparse.Namespace) -> dict:
+    """:func:`~trajopt_nlp.data.bvh.read_bvh`'s options from :func:`add_reader_arguments`' arguments."""
+    opts = {"units": args.units, "up": args.up, "root_position": args.root_position}
+    if args.position_tolerance is not None:
+        opts["position_tolerance"] = args.position_tolerance
+    return opts
 
 
 def _add_frame_map(p: argparse.ArgumentParser) -> None:
@@ -77,7 +124,7 @@ def _add_frame_map(p: argparse.ArgumentParser) -> None:
 
 def _add_show(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", type=Path, help="motion file: .amc (with its .asf) or .bvh")
-    p.add_argument("--out", type=Path, required=True, help="PNG to write")
+    p.add_argument("--out", type=_image_path, required=True, help="PNG (or .pdf, .svg, ...) to write")
     p.add_argument("--frames", type=_frame_list, default=None,
                    help="comma-separated frame indices, e.g. 0,60,120 (default: 4 evenly spaced)")
     p.add_argument("--asf", type=Path, default=None, help="ASF skeleton for an AMC (default: found beside it)")
@@ -90,7 +137,8 @@ def _run_show(args: argparse.Namespace) -> int:
     from trajopt_nlp.data import load_motion
     from trajopt_nlp.plotting import plot_skeleton_frames
 
-    motion = load_motion(args.file, asf=args.asf, frame_map=args.frame_map, units=args.units, up=args.up)
+    motion = load_motion(args.file, asf=args.asf, fps=args.file_fps, frame_map=args.frame_map,
+                         **_bvh_options(args))
     out = plot_skeleton_frames(motion, args.frames, args.out, title=args.title)
     print(f"wrote {out} ({len(motion)} frames at {motion.fps:g} Hz)")
     return 0
@@ -129,7 +177,7 @@ def _add_evaluate(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", type=Path, default=None, help="checkpoint (default: the shipped model)")
     p.add_argument("--json", type=Path, default=None, help="results JSON to write")
     p.add_argument("--markdown", type=Path, default=None, help="results markdown table to write")
-    p.add_argument("--figure", type=Path, default=None, help="reaching only: Figure-3-style PNG to write")
+    p.add_argument("--figure", type=_image_path, default=None, help="reaching only: Figure-3-style PNG to write")
     p.add_argument("--solver", default=None, help="reaching only: solver for the 'ours' row")
     p.add_argument("--no-ablations", action="store_true",
                    help="reaching only: just the main rows (zerovel, constvel, gru, ours, interp, minjerk)")
@@ -167,7 +215,7 @@ def _run_evaluate_reading(args: argparse.Namespace) -> int:
     """:func:`_run_evaluate` with ``--units``/``--up`` applied to every clip it loads."""
     from trajopt_nlp.dataset import reader_options
 
-    with reader_options(args.units, args.up):
+    with reader_options(args.units, args.up, args.file_fps, args.position_tolerance, args.root_position):
         return _run_evaluate(args)
 
 
@@ -219,14 +267,14 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                    help="auto (default): the Gauss-Newton solve of the goal term takes float32 weight products, "
                         "everything else float64; double: float64 everywhere")
     p.add_argument("--horizon", type=float, default=1.0, help="seconds to predict")
-    p.add_argument("--out", type=Path, default=None,
-                   help=f"PNG to write (default, when no other output is asked for: {DEFAULT_PREDICT_PNG} in the "
-                        "current folder, or the first free prediction-N.png: an existing file is never replaced "
-                        "unless you name it here)")
-    p.add_argument("--gif", type=Path, default=None, help="also write an animated GIF: the observed, then the "
-                                                          "predicted frames")
+    p.add_argument("--out", type=_image_path, default=None,
+                   help=f"PNG (or .pdf, .svg, ...) to write (default, when no other output is asked for: "
+                        f"{DEFAULT_PREDICT_PNG} in the current folder, or the first free prediction-N.png: an existing "
+                        "file is never replaced unless you name it here)")
+    p.add_argument("--gif", type=_path_with_suffix(".gif"), default=None,
+                   help="also write an animated GIF: the observed, then the predicted frames")
     p.add_argument("--json", type=Path, default=None, help="write the prediction as JSON")
-    p.add_argument("--bvh", type=Path, default=None,
+    p.add_argument("--bvh", type=_path_with_suffix(".bvh"), default=None,
                    help="also write the observed frames followed by the prediction as a BVH file (cm, Y up, the "
                         "model's fps), for Blender, MotionBuilder and the like")
     add_reader_arguments(p)
@@ -313,15 +361,22 @@ def _run_predict(args: argparse.Namespace) -> int:
         k_default = len(motion)  # all of it observed
         name = f"demo clip ({ATTRIBUTION})"
     else:
-        raw = load_motion(args.file, asf=args.asf, frame_map=args.frame_map, units=args.units, up=args.up)
+        raw = load_motion(args.file, asf=args.asf, fps=args.file_fps, frame_map=args.frame_map,
+                         **_bvh_options(args))
         motion = raw.resample(fps)
         k_default = min(n_obs, len(motion))  # the model's observed frames, or the whole clip when shorter
         name = str(args.file)
+    if args.start is not None and not math.isfinite(args.start):
+        raise ValueError(f"--start must be a time in the clip in seconds, got {args.start}")
     k = int(round(args.start * fps)) if args.start is not None else k_default
+    if len(motion) < 2:
+        raise ValueError(f"{name}: {len(raw)} frames ({raw.duration:.3f} s at {raw.fps:g} Hz) give {len(motion)} frame "
+                         f"at the model's {fps:g} Hz; a prediction needs at least 2 observed frames "
+                         f"({1 / fps:.3f} s)")
     if not 2 <= k <= len(motion):
-        given = f"--start {args.start:g} s"
-        raise ValueError(f"{given} is outside the clip: the prediction starts after at least 2 observed frames "
-                         f"({2 / fps:.3f} s at {fps:g} Hz) and at most at the clip's end ({len(motion) / fps:.2f} s)")
+        raise ValueError(f"--start {args.start:g} s is outside the clip: the prediction starts after at least 2 "
+                         f"observed frames ({2 / fps:.3f} s at {fps:g} Hz) and at most at the clip's end "
+                         f"({len(motion) / fps:.2f} s)")
     first = max(0, k - n_obs)
     observed = motion.states[first:k]
     skeleton = pred.model_skeleton(motion.skeleton)

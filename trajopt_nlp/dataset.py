@@ -139,9 +139,12 @@ def refuse_test_actors(clips: list[ClipInfo], what: str = "training") -> None:
 
 
 def check_disjoint(test: list[ClipInfo], used: list[ClipInfo] | list[str], what: str = "training") -> None:
-    """Refuse test clips that are also ``used`` clips (same file after resolving links), naming them."""
-    keys = {Path(getattr(u, "path", u)).resolve() for u in used}
-    both = [c.path for c in test if c.path.resolve() in keys]
+    """Refuse test clips that are also ``used`` clips (same file after resolving links; a bare file name,
+    as older checkpoints list them, is the same file by name), naming them."""
+    paths = [Path(getattr(u, "path", u)) for u in used]
+    keys = {p.resolve() for p in paths if len(p.parts) > 1}
+    names = {p.name for p in paths if len(p.parts) == 1}
+    both = [c.path for c in test if c.path.resolve() in keys or c.path.name in names]
     if both:
         shown = ", ".join(str(p) for p in both[:5]) + (f" and {len(both) - 5} more" if len(both) > 5 else "")
         raise ValueError(f"{len(both)} test files are also {what} files: {shown}")
@@ -216,30 +219,35 @@ _READER: ContextVar[tuple[tuple[str, str | float], ...]] = ContextVar("trajopt_n
 
 
 @contextmanager
-def reader_options(units: str | float = "auto", up: str = "auto") -> Iterator[None]:
+def reader_options(units: str | float = "auto", up: str = "auto", fps: float | None = None,
+                   position_tolerance: float | None = None, root_position: str | None = None) -> Iterator[None]:
     """Within the block, :func:`load_clip` (so :func:`load_resampled`, the reaching loaders and
-    everything built on them) reads BVH files with these ``units`` and ``up`` unless given others.
-    The CLI wraps ``train``, ``evaluate`` and ``predict`` in it; from Python, pass them directly."""
-    token = _READER.set((("units", units), ("up", up)))
+    everything built on them) reads BVH files with these ``units``, ``up``, ``position_tolerance`` and
+    ``root_position`` (:func:`~trajopt_nlp.data.bvh.read_bvh`'s) unless given others, and every file at
+    ``fps`` (:func:`load_motion`'s); ``None``: the readers' defaults. The CLI wraps ``evaluate`` and
+    training in it; from Python, pass them directly."""
+    extra = (("fps", fps), ("position_tolerance", position_tolerance), ("root_position", root_position))
+    token = _READER.set((("units", units), ("up", up), *((k, v) for k, v in extra if v is not None)))
     try:
         yield
     finally:
         _READER.reset(token)
 
 
-def load_clip(path: str | Path, frame_map=None, units: str | float | None = None, up: str | None = None) -> Motion:
-    """:func:`load_motion` of one clip with the user's ``frame_map`` and BVH ``units``/``up`` (``None``:
-    those of :func:`reader_options`, else ``"auto"``; ASF/AMC files ignore them)."""
+def load_clip(path: str | Path, frame_map=None, units: str | float | None = None, up: str | None = None,
+              fps: float | None = None) -> Motion:
+    """:func:`load_motion` of one clip with the user's ``frame_map``, BVH ``units``/``up`` (ASF/AMC files
+    ignore them) and file ``fps`` (``None``: those of :func:`reader_options`, else ``"auto"`` and the file's rate)."""
     opts = dict(_READER.get())
-    opts.update({k: v for k, v in (("units", units), ("up", up)) if v is not None})
+    opts.update({k: v for k, v in (("units", units), ("up", up), ("fps", fps)) if v is not None})
     return load_motion(path, frame_map=frame_map, **opts)
 
 
 def load_resampled(clips: list[ClipInfo], fps: float, phases: bool = False,
                    speeds: tuple[float, ...] = (1.0,), frame_map=None, units: str | float | None = None,
-                   up: str | None = None) -> list[Motion]:
-    """Load clips (with the user's ``frame_map``, a TOML path or dict, if any; BVH ``units``/``up`` as in
-    :func:`load_clip`) and resample to ``fps``.
+                   up: str | None = None, file_fps: float | None = None) -> list[Motion]:
+    """Load clips (with the user's ``frame_map``, a TOML path or dict, if any; BVH ``units``/``up`` and the
+    files' rate ``file_fps`` as in :func:`load_clip`) and resample to ``fps``.
 
     With ``phases``, integer decimation keeps every phase (120 → 24 Hz gives 5 sequences per clip),
     a free 5x data augmentation with exact frames. ``speeds`` replays each clip faster (> 1) or
@@ -249,7 +257,7 @@ def load_resampled(clips: list[ClipInfo], fps: float, phases: bool = False,
         raise ValueError(f"speeds must be factors in [0.25, 4], got {speeds}")
     out = []
     for c in clips:
-        m = load_clip(c.path, frame_map, units, up)
+        m = load_clip(c.path, frame_map, units, up, file_fps)
         for speed in speeds:
             fast = m if speed == 1.0 else Motion(m.skeleton, m.fps * speed, m.states, m.source)
             tag = "" if speed == 1.0 else f"#speed{speed:g}"

@@ -119,8 +119,11 @@ def paired_margin(errors: dict[str, list[np.ndarray]], hframes: list[int], row: 
 
 
 def model_clips(ck: Checkpoint) -> list[str]:
-    """The files ``ck`` was trained or validated on (resolved paths; empty for older checkpoints)."""
-    return list(ck.info.get("train_files", [])) + list(ck.info.get("val_files", []))
+    """The files ``ck`` was trained or validated on: resolved paths, or, in checkpoints older than those
+    (the shipped model's), the bare file names, which :func:`~trajopt_nlp.dataset.check_disjoint` matches
+    by name."""
+    paths = list(ck.info.get("train_files", [])) + list(ck.info.get("val_files", []))
+    return paths or list(ck.info.get("train_clips", [])) + list(ck.info.get("val_clips", []))
 
 
 def evaluate_all(ck: Checkpoint, data_root: str | Path, observed_s: float = 1.0, predicted_s: float = 1.0,

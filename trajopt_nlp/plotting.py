@@ -234,8 +234,9 @@ def _plain_axes(ax) -> None:
     """Heights are worth reading; horizontal ticks only crowd a 3D skeleton picture."""
     ax.set_xticklabels([])
     ax.set_yticklabels([])
-    ax.set_zlabel("z [m]", fontsize=7, labelpad=-4)
-    ax.tick_params(labelsize=6, pad=-2)
+    ax.zaxis.set_rotate_label(False)  # else it is drawn along the axis, upside down from some views
+    ax.set_zlabel("z [m]", fontsize=7, labelpad=2, rotation=90)
+    ax.tick_params(labelsize=6, pad=0)
     for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
         axis.pane.set_alpha(0.0)
 
@@ -349,16 +350,22 @@ def _status_line(prediction) -> str:
             f"{100 * prediction.goal_error:.1f} cm, {1e3 * prediction.wall_time_s:.0f} ms")
     gs = prediction.extra.get("goal_set")
     if gs:
-        line += f"  —  goal {gs['index'] + 1} of {gs['candidates']} candidates, P = {gs['probability']:.2f}"
+        line += (f"  —  goal {gs['index']} of candidates 0–{gs['candidates'] - 1} (as printed and in the JSON), "
+                 f"P = {gs['probability']:.2f}")
     from trajopt_nlp.terms import term_summaries
 
     extra = term_summaries(prediction.extra)
     return line + ("\n" + ";\n".join(extra) if extra else "")
 
 
+#: The panels of the prediction PNG, as fractions of the horizon.
+PANEL_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
+
+
 def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, truth: np.ndarray | None = None,
-                      times: Sequence[float] = (0.25, 0.5, 0.75, 1.0), hand_frame: str = "right_wrist") -> Figure:
-    """The prediction as a row of 3D panels at ``times`` (s) after the last observed frame.
+                      times: Sequence[float] | None = None, hand_frame: str = "right_wrist") -> Figure:
+    """The prediction as a row of 3D panels at ``times`` (s) after the last observed frame (default: a quarter,
+    half, three quarters and all of the horizon, so the last panel is where the hand meets the goal).
 
     Each panel shows the observed second faded (:data:`OBSERVED_POSES` poses, older ones fainter),
     the ground truth grey (when known), the GRU blue, the goal-conditioned prediction green, the
@@ -366,6 +373,8 @@ def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, trut
     axes (:func:`set_equal_axes`), so heights and distances read true.
     """
     scene = _PredictionScene(skeleton, observed, prediction, truth, hand_frame)
+    if times is None:
+        times = [f * scene.steps / scene.fps for f in PANEL_FRACTIONS]
     idx = sorted({min(scene.steps, max(1, int(round(t * scene.fps)))) - 1 for t in times})
     k = len(idx)
     fig = Figure(figsize=(3.0 * k + 0.4, 5.2), dpi=110)
@@ -374,7 +383,7 @@ def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, trut
         scene.axes(ax, zoom=1.3)
         scene.draw_observed(ax)
         scene.draw_step(ax, i)
-        ax.set_title(f"t = +{(i + 1) / scene.fps:.2f} s", fontsize=9)
+        ax.set_title(f"t = +{(i + 1) / scene.fps:.2f} s", fontsize=9, y=1.1)
     scene.legend(fig)
     title = _status_line(prediction)
     fig.suptitle(title, fontsize=11)
@@ -384,7 +393,7 @@ def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, trut
 
 
 def plot_prediction(skeleton: Skeleton, observed: np.ndarray, prediction, truth: np.ndarray | None,
-                    out: str | Path, times: Sequence[float] = (0.25, 0.5, 0.75, 1.0),
+                    out: str | Path, times: Sequence[float] | None = None,
                     hand_frame: str = "right_wrist") -> Path:
     """Write :func:`prediction_figure` to the PNG ``out``; returns the path."""
     fig = prediction_figure(skeleton, observed, prediction, truth, times, hand_frame)

@@ -80,6 +80,12 @@ STOP_RULE_SOLVERS = (*GAUSS_NEWTON_SOLVERS, "torch-gauss-newton", "newton")
 MAX_BASE_SPEED = 2.0  # m/s
 #: :meth:`Predictor.plausible_reach`'s arm (m) for a skeleton without shoulder, elbow and wrist frames.
 FALLBACK_ARM_M = 0.6
+#: Plausible goal heights: from this far (m) below the lowest observed ankle (a hand on the floor) up to the
+#: rest pose's shoulder height above the ankles plus the arm plus a jump of this much (m) over that floor.
+FLOOR_SLACK_M = 0.1
+MAX_JUMP_M = 0.5
+#: A prediction whose ankles sink more than this (m) below the lowest observed ankle gets a warning.
+SINK_WARN_M = 0.10
 #: :meth:`Predictor.default_goal`: how far in front of the shoulder (fraction of the arm's length) and how
 #: high (degrees above the horizontal) the default goal lies. 0.8 keeps it in reach of the arm alone; a
 #: goal at full stretch is reached by lifting the whole body instead (the pelvis rose 10-20 cm).
@@ -319,11 +325,40 @@ class Predictor:
         reach = self.plausible_reach(win.skeleton, horizon_s, side)
         dist = float(np.linalg.norm(goal - hand))
         check = {"distance_m": dist, "plausible_m": reach, "hand_m": hand.tolist()}
-        if dist <= reach:
+        heights = self.plausible_heights(win.skeleton, win.states, side)
+        solved = np.array(goal, dtype=float)
+        if heights is not None:
+            check["plausible_heights_m"] = list(heights)
+            if not heights[0] <= goal[2] <= heights[1]:  # below the floor, or above any standing reach
+                solved[2] = min(max(solved[2], heights[0]), heights[1])
+        d = float(np.linalg.norm(solved - hand))
+        if d > reach:
+            solved = hand + (solved - hand) * (reach / d)
+        if np.array_equal(solved, goal):
             return goal, check
-        solved = hand + (goal - hand) * (reach / dist)
         check["solved_goal"] = solved.tolist()
         return solved, check
+
+    def plausible_heights(self, skeleton: Skeleton, states: np.ndarray, hand: str | None = None
+                          ) -> tuple[float, float] | None:
+        """(lowest, highest) plausible height (world z, m) of a hand goal over the observed ``states``: from
+        :data:`FLOOR_SLACK_M` below the lowest observed ankle (the floor, as far as the window shows it) up to
+        that floor plus the rest pose's shoulder height above the ankles, the arm (:meth:`arm_length`) and a
+        jump (:data:`MAX_JUMP_M`). ``None`` for a skeleton without ankle, shoulder and wrist frames."""
+        from trajopt_nlp.kinematics.frames import resolve_frames
+        from trajopt_nlp.kinematics.pinocchio_model import world_positions
+
+        skeleton = self.model_skeleton(skeleton)
+        side = hand or "right"
+        feet, shoulder = ("left_ankle", "right_ankle"), f"{side}_shoulder"
+        arm = self.arm_length(skeleton, hand)
+        if arm is None or not all(f in resolve_frames(skeleton).frames for f in (*feet, shoulder)):
+            return None
+        km, _ = self.kinematics(skeleton)
+        floor = float(km.frame_positions(np.asarray(states), list(feet))[..., 2].min())
+        rest = world_positions(skeleton, np.zeros((1, skeleton.layout().dim)), (shoulder, *feet))[0]
+        shoulder_height = float(abs(rest[0, 2] - rest[1:, 2].mean()))
+        return floor - FLOOR_SLACK_M, floor + shoulder_height + arm + MAX_JUMP_M
 
     def default_goal(self, observed: Motion | np.ndarray, skeleton: Skeleton | None = None,
                      hand: str = "right") -> np.ndarray:
@@ -694,11 +729,38 @@ class Predictor:
         if "solved_goal" in check:
             # reaching it needs an implausible motion even if the optimiser "solves" it (hard constraint)
             status = "goal_unreachable"
-            msg = (f"the goal is {check['distance_m']:.2f} m from the hand, more than a plausible "
-                   f"{check['plausible_m']:.2f} m in {horizon_s:g} s (arm span + {MAX_BASE_SPEED} m/s of walking); "
-                   f"best effort returned: solved for the point that far toward it, "
+            lo, hi = check.get("plausible_heights_m", (-np.inf, np.inf))
+            why = []
+            if not lo <= goal[2] <= hi:
+                why.append(f"the goal's height {goal[2]:.2f} m is outside the plausible {lo:.2f} to {hi:.2f} m "
+                           f"(from {FLOOR_SLACK_M} m below the lowest observed ankle to a standing reach plus a "
+                           f"{MAX_JUMP_M} m jump)")
+            if check["distance_m"] > check["plausible_m"]:
+                why.append(f"the goal is {check['distance_m']:.2f} m from the hand, more than a plausible "
+                           f"{check['plausible_m']:.2f} m in {horizon_s:g} s (arm span + {MAX_BASE_SPEED} m/s of "
+                           "walking)")
+            msg = ("; ".join(why) + f"; best effort returned: solved for the nearest plausible point, "
                    f"{np.round(check['solved_goal'], 3).tolist()}; the hand ends {err:.3f} m from the goal; "
                    f"solver: {res.status}, {res.message}")
+        extra = {"predict_s": predict_s, "goal_check": check, **win.extra, **res.extra}
+        sink = self._below_floor(check, kj)
+        if sink is not None:
+            extra["warnings"] = [*extra.get("warnings", []), sink]
+            log.warning("%s", sink)
         return Prediction(self.fps, states_w, win.gru_states, kj, win.gru_key_joints, goal, frame, res.delta, res.cost,
-                          err, res.iterations, res.wall_time_s, status, solver, msg,
-                          {"predict_s": predict_s, "goal_check": check, **win.extra, **res.extra})
+                          err, res.iterations, res.wall_time_s, status, solver, msg, extra)
+
+    @staticmethod
+    def _below_floor(check: dict, key_joints: dict[str, np.ndarray]) -> str | None:
+        """A warning where the predicted ankles sink more than :data:`SINK_WARN_M` below the lowest observed
+        one (the floor as the window shows it), else ``None``: the goal pulls the body, and nothing in the
+        goal-only problem knows the floor (a stage term would, at a stage term's cost)."""
+        heights = check.get("plausible_heights_m")
+        ankles = [key_joints[f][:, 2].min() for f in ("left_ankle", "right_ankle") if f in key_joints]
+        if heights is None or not ankles:
+            return None
+        sink = heights[0] + FLOOR_SLACK_M - float(min(ankles))
+        if sink <= SINK_WARN_M:
+            return None
+        return (f"an ankle of the prediction goes {100 * sink:.0f} cm below the lowest observed ankle (the floor as "
+                "the observed window shows it): the goal pulls the body down; check the plot")

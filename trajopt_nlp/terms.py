@@ -103,6 +103,7 @@ ACTIVE_ROWS = 16
 INEQUALITY_FORMS = ("penalty", "constraint")
 #: Training-range limits are widened by this fraction of the range on each side.
 LIMIT_SLACK = 0.1
+UNLIMITED_RAD = 100.0  # an ASF limit of -inf or inf: a bound no joint angle comes near (16 turns)
 DEFAULT_MAX_TILT_DEG = 20.0
 
 
@@ -537,8 +538,8 @@ class JointLimits(TermRequest):
             if b.dofs and len(b.dofs) < 3 and b.limits:
                 start = layout.block(b.name).slice.start
                 for i, dof in enumerate(b.dofs):
-                    if dof in b.limits:
-                        lo, hi = (float(v) for v in b.limits[dof])
+                    if dof in b.limits:  # an ASF side of -inf or inf (no limit there) stays far from any angle
+                        lo, hi = (float(np.clip(v, -UNLIMITED_RAD, UNLIMITED_RAD)) for v in b.limits[dof])
                         if start + i in bounds:
                             tlo, thi, _ = bounds[start + i]
                             bounds[start + i] = (min(lo, tlo), max(hi, thi), "asf+training")

@@ -52,6 +52,7 @@ from trajopt_nlp.dataset import (
     default_data_root,
     load_resampled,
     random_base_transform,
+    reader_options,
     sliding_windows,
     source_file,
     split_clips,
@@ -77,6 +78,9 @@ class TrainConfig:
     frame_map: str | None = None  # TOML frame map for skeletons no naming convention fits (kept in the checkpoint)
     units: str | float = "auto"  # BVH length unit (trajopt_nlp.data.bvh.read_bvh); ASF/AMC files ignore it
     up: str = "auto"  # BVH up axis: auto, y or z
+    file_fps: float | None = None  # the files' frame rate where they do not carry one (AMC); None: as they say
+    position_tolerance: float | None = None  # BVH: how far position channels may vary (m); None: the reader's
+    root_position: str = "auto"  # BVH: the root's channels added to its OFFSET, or absolute (read_bvh)
     val_fraction: float = 0.15
     fps: float = 24.0
     observed_frames: int = 24
@@ -266,9 +270,10 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
                                             list(cfg.val_files or ()) or None, actors=cfg.actors,
                                             classes=cfg.classes, val_fraction=cfg.val_fraction, seed=cfg.seed)
     length = cfg.observed_frames + cfg.predicted_frames
-    train_m = load_resampled(train_clips, cfg.fps, phases=True, speeds=tuple(cfg.speeds), frame_map=cfg.frame_map,
-                             units=cfg.units, up=cfg.up)
-    val_m = load_resampled(val_clips, cfg.fps, phases=False, frame_map=cfg.frame_map, units=cfg.units, up=cfg.up)
+    with _reading(cfg):
+        train_m = load_resampled(train_clips, cfg.fps, phases=True, speeds=tuple(cfg.speeds),
+                                 frame_map=cfg.frame_map)
+        val_m = load_resampled(val_clips, cfg.fps, phases=False, frame_map=cfg.frame_map)
     check_topology(train_m + val_m, "training and validation clips")
     train_w = sliding_windows(train_m, length)
     ref = cfg.observed_frames - 1
@@ -378,13 +383,19 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     if not files:
         info["data_licence"] = "HDM05, CC BY-SA 3.0 (Müller et al., Tech. Rep. CG-2007-2, Universität Bonn, 2007)"
     # the δ metric's process noise and the plausibility ranges, on the training clips (trajopt_nlp.stats)
-    stat_m = load_resampled(train_clips, cfg.fps, phases=True, frame_map=cfg.frame_map)
+    with _reading(cfg):  # read as the training read them (a BVH that needed --units or --up needs it here too)
+        stat_m = load_resampled(train_clips, cfg.fps, phases=True, frame_map=cfg.frame_map)
     noise, stats = training_statistics(model.eval(), stat_m,
                                        f"{len(train_clips)} training clips, every decimation phase")
     save_checkpoint(out, model, ref_skeleton, info, overwrite=overwrite, noise=noise, stats=stats)
     plot_curves({**history, "title": title}, out.with_suffix(".loss.png"))
     out.with_suffix(".history.json").write_text(json.dumps(info, indent=1))
     return info
+
+
+def _reading(cfg: TrainConfig):
+    """:func:`~trajopt_nlp.dataset.reader_options` of ``cfg``: how its clips are read."""
+    return reader_options(cfg.units, cfg.up, cfg.file_fps, cfg.position_tolerance, cfg.root_position)
 
 
 def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -462,7 +473,9 @@ def run(args: argparse.Namespace) -> int:
                       threads=args.threads, device=args.device,
                       train_files=tuple(args.train_files) if args.train_files else None,
                       val_files=tuple(args.val_files) if args.val_files else None,
-                      frame_map=str(args.frame_map) if args.frame_map else None, units=args.units, up=args.up)
+                      frame_map=str(args.frame_map) if args.frame_map else None, units=args.units, up=args.up,
+                      file_fps=args.file_fps, position_tolerance=args.position_tolerance,
+                      root_position=args.root_position)
     info = train(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     print(f"saved {args.out}: best validation loss {info['best_val']:.5g} at iteration {info['best_iter']} "
           f"({info['stop_reason']}, {info['minutes']:.1f} min)")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+import math
 from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
@@ -19,6 +21,9 @@ def load_motion(path: str | Path, *, asf: str | Path | None = None, fps: float |
     """Load a motion file, dispatching on its extension: ``.amc`` (Acclaim, with its ASF) or ``.bvh``.
 
     ``kwargs`` go to :func:`~trajopt_nlp.data.bvh.read_bvh` (``units``, ``up``, ``position_tolerance``).
+    ``fps``: the file's frame rate where it does not carry one (an AMC, see
+    :func:`~trajopt_nlp.data.asf_amc.read_amc`), or instead of a BVH's ``Frame Time`` (with a warning where
+    they differ). ``None``: what the file says.
     ``frame_map``: a TOML frame map's path or its dict (see :mod:`trajopt_nlp.kinematics.frames`); it
     becomes the skeleton's ``frame_map`` and is checked against its bones here.
     """
@@ -35,6 +40,13 @@ def load_motion(path: str | Path, *, asf: str | Path | None = None, fps: float |
         from trajopt_nlp.data.bvh import read_bvh
 
         motion = read_bvh(p, **kwargs)
+        if fps is not None:  # the user's rate over the file's Frame Time (some exporters write a wrong one)
+            if not (math.isfinite(fps) and fps > 0):
+                raise ValueError(f"fps must be a positive number of frames per second, got {fps!r}")
+            if abs(fps - motion.fps) > 1e-3 * motion.fps:
+                logging.getLogger(__name__).warning("%s: read at the %g Hz given, not at the file's Frame Time "
+                                                    "(%g Hz)", p, fps, motion.fps)
+            motion = Motion(motion.skeleton, float(fps), motion.states, motion.source)
     else:
         raise ValueError(f"unsupported motion format {ext!r} for {p} (supported: .amc with .asf, .bvh)")
     if frame_map is None:

@@ -8,6 +8,8 @@ order, and ``dof`` order. Files are read as Latin-1 (HDM05 headers are not UTF-8
 
 from __future__ import annotations
 
+import logging
+import math
 import re
 from functools import lru_cache
 from pathlib import Path
@@ -24,6 +26,10 @@ from trajopt_nlp.rotations import (
 
 INCH = 0.0254
 _ROT_DOFS = {"rx": "x", "ry": "y", "rz": "z"}
+_ASF_SECTIONS = (":version", ":name", ":units", ":documentation", ":root", ":bonedata", ":hierarchy", ":skin")
+#: The rate of an AMC that does not say (no ``:SAMPLES-PER-SECOND``, no HDM05 name, no ``fps=``): Acclaim's and
+#: CMU's capture rate.
+DEFAULT_AMC_FPS = 120.0
 
 
 class AsfSkeleton:
@@ -93,16 +99,17 @@ def _parse_asf(path: Path, lines: list[str]) -> AsfSkeleton:
     i = 0
     while i < len(lines):
         ln = i + 1
-        toks = lines[i].split()
+        toks = lines[i].split("#", 1)[0].split()  # a comment runs from '#' to the end of its line
         i += 1
-        if not toks or toks[0].startswith("#"):
+        if not toks:
             continue
         key = toks[0].lower()
         if key.startswith(":"):
-            section = key
-            if section not in (":version", ":name", ":units", ":documentation", ":root", ":bonedata",
-                               ":hierarchy", ":skin"):
+            if key not in _ASF_SECTIONS:
+                if section == ":documentation":  # free text, which may start with ':'
+                    continue
                 raise MotionFileError(str(path), ln, f"unknown ASF section {toks[0]!r}")
+            section = key
             continue
         if section == ":units":
             if key == "length":
@@ -175,8 +182,11 @@ def _parse_asf(path: Path, lines: list[str]) -> AsfSkeleton:
                     limits = [(float(a), float(b)) for a, b in pairs]
                 except ValueError as e:
                     raise MotionFileError(str(path), ln, f"bad limits {text!r}") from e
-                if not all(abs(v) <= MAX_ABS_VALUE for pair in limits for v in pair):
-                    raise MotionFileError(str(path), ln, f"non-finite limits {text!r}")
+                # (-inf inf) is the Acclaim spelling of "no limit" (its spec's example; 3ds Max writes it)
+                if any(math.isnan(v) or (math.isfinite(v) and abs(v) > MAX_ABS_VALUE) for pair in limits for v in pair):
+                    raise MotionFileError(str(path), ln, f"NaN limits or beyond +-{MAX_ABS_VALUE:g}: {text!r}")
+                if any(lo > hi for lo, hi in limits):
+                    raise MotionFileError(str(path), ln, f"a lower limit above its upper limit: {text!r}")
                 cur["limits"] = limits
         elif section == ":hierarchy":
             if key in ("begin", "end"):
@@ -234,7 +244,8 @@ def _parse_asf(path: Path, lines: list[str]) -> AsfSkeleton:
         c_src = _axis_matrix(ang, ax_order, to_rad, path, ax_line)
         dofs = tuple(_ROT_DOFS[x] for x in rb["dof"])
         limits = {_ROT_DOFS[x]: (lo * to_rad, hi * to_rad) for x, (lo, hi) in zip(rb["dof"], rb["limits"],
-                                                                                     strict=False)}
+                                                                                     strict=False)
+                  if math.isfinite(lo) or math.isfinite(hi)}  # (-inf inf): that DOF has no limit
         bones.append(Bone(
             name=name, parent=parent,
             offset=Y_UP_TO_Z_UP @ offset_src,
@@ -265,26 +276,89 @@ def find_asf(amc_path: Path) -> Path:
         "(CLI: --asf FILE.asf)")
 
 
+_HDM05_NAME = re.compile(r"^HDM_[A-Za-z]+_.+_(\d+)\.amc$", flags=re.IGNORECASE)
+log = logging.getLogger(__name__)
+_WARNED_RATE: set[Path] = set()  # folders whose AMC files were read at the default rate (warned once each)
+
+
 def _fps_from_name(path: Path) -> float | None:
-    m = re.search(r"_(\d+)\.amc$", path.name, flags=re.IGNORECASE)
+    """The rate in an HDM05 name (``HDM_dg_grabHighR_012_120.amc``); other names say nothing (CMU's
+    ``07_12.amc`` is subject 7, trial 12)."""
+    m = _HDM05_NAME.match(path.name)
     return float(m.group(1)) if m and 10 <= int(m.group(1)) <= 1000 else None
+
+
+class AmcHeader:
+    """What an AMC says about itself before its first frame: ``:SAMPLES-PER-SECOND n`` and
+    ``:DEGREES`` / ``:RADIANS`` (its angles' unit, which then wins over the ASF's ``angle``)."""
+
+    def __init__(self, path: Path, lines: list[str]) -> None:
+        self.fps: float | None = None
+        self.angle: str | None = None
+        self.angle_line: int | None = None
+        for ln, raw in enumerate(lines, 1):
+            toks = raw.split()
+            if not toks or toks[0].startswith("#"):
+                continue
+            if not toks[0].startswith(":"):
+                break  # the first frame
+            key = toks[0].lower()
+            if key in (":degrees", ":radians"):
+                self.angle, self.angle_line = key[1:4], ln
+            elif key == ":samples-per-second":
+                fps = _floats(toks[1:2], path, ln, 1)[0]
+                if not 0 < fps <= 100000:
+                    raise MotionFileError(str(path), ln, f"samples per second must be in (0, 100000], got {fps:g}")
+                self.fps = fps
+
+
+def _amc_fps(path: Path, fps: float | None, header: AmcHeader) -> float:
+    """``fps`` if given, else the file's ``:SAMPLES-PER-SECOND``, an HDM05 name's, or 120 Hz with a warning."""
+    if fps is not None:
+        if not (math.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be a positive number of frames per second, got {fps!r}")
+        if header.fps is not None and abs(fps - header.fps) > 1e-6 * header.fps:
+            log.warning("%s: read at the %g Hz given, not the file's :SAMPLES-PER-SECOND %g", path, fps, header.fps)
+        return float(fps)
+    if header.fps is not None:
+        return header.fps
+    named = _fps_from_name(path)
+    if named is not None:
+        return named
+    if path.parent not in _WARNED_RATE:  # once per folder: a CMU subject has dozens of such files
+        _WARNED_RATE.add(path.parent)
+        log.warning("%s: an AMC file does not carry its frame rate; read at %g Hz, Acclaim's and CMU's rate, as "
+                    "is every such file of its folder (give the rate with fps=..., CLI --file-fps, or a "
+                    ":SAMPLES-PER-SECOND line)", path, DEFAULT_AMC_FPS)
+    return DEFAULT_AMC_FPS
 
 
 def read_amc(path: str | Path, asf: str | Path | None = None, fps: float | None = None) -> Motion:
     """Read an AMC motion with its ASF skeleton into a :class:`Motion` (Z up, metres, radians).
 
-    ``fps`` defaults to the ``_120`` suffix of HDM05 names, else 120 (the Acclaim default).
+    ``fps``: the AMC's frame rate; by default its ``:SAMPLES-PER-SECOND`` line, else the ``_120`` suffix
+    of HDM05 names, else 120 Hz (the Acclaim and CMU rate) with a warning. Angles are in the unit of the
+    AMC's ``:DEGREES`` / ``:RADIANS`` line where it has one, else the ASF's ``angle``. Frame numbers may
+    start anywhere (a clip cut from a longer take) but must then count up by one.
     """
     path = Path(path)
     check_file(path, "AMC")
     asf_path = Path(asf) if asf is not None else find_asf(path)
     sk = read_asf(asf_path)
-    fps = float(fps or _fps_from_name(path) or 120.0)
+    lines = read_lines(path)
+    header = AmcHeader(path, lines)
+    fps = _amc_fps(path, fps, header)
+    if header.angle is not None:
+        to_rad = np.pi / 180.0 if header.angle == "deg" else 1.0
+        if to_rad != sk.to_radians:
+            log.warning("%s: angles read in %s (the AMC's line %d), not in the ASF's %s", path,
+                        "degrees" if header.angle == "deg" else "radians", header.angle_line,
+                        "degrees" if sk.to_radians != 1.0 else "radians")
+            sk = AsfSkeleton(sk.skeleton, sk.root_order, sk.root_axis, sk.dof_names, sk.to_metres, to_rad)
     bones_with_dof = [b for b in sk.skeleton.bones if b.dofs]
     needed = {"root": len(sk.root_order), **{b.name: len(b.dofs) for b in bones_with_dof}}
     known = {"root"} | set(sk.skeleton.bone_names)
 
-    lines = read_lines(path)
     fast = _parse_amc_fast(lines, needed, known)
     if fast is not None:
         return _frames_to_motion(sk, fast, fps, str(path))
@@ -306,6 +380,7 @@ def read_amc(path: str | Path, asf: str | Path | None = None, fps: float | None 
 
     # hot loop (HDM05: ~70k frames, 2M lines): plain Python, no numpy call per line
     big = MAX_ABS_VALUE
+    first: int | None = None  # the first frame's number
     for ln, raw in enumerate(lines, 1):
         toks = raw.split()
         if not toks:
@@ -315,8 +390,13 @@ def read_amc(path: str | Path, asf: str | Path | None = None, fps: float | None 
             continue
         if len(toks) == 1 and name.isdigit():
             close(cur, cur_line)
-            if name.lstrip("0") != str(len(frames) + 1):  # no int(): '\xb2'.isdigit(), 5000 digits
-                raise MotionFileError(spath, ln, f"frame number {name}, expected {len(frames) + 1}")
+            if first is None:  # any start (a clip cut from a longer take), then one more each frame
+                if not (name.isascii() and len(name) <= 12):  # no int() of '\xb2' (isdigit) or of 5000 digits
+                    raise MotionFileError(spath, ln, f"bad frame number {name!r}")
+                first = int(name)
+            expected = str(first + len(frames))
+            if (name.lstrip("0") or "0") != expected:
+                raise MotionFileError(spath, ln, f"frame number {name}, expected {expected}")
             cur, cur_line = {}, ln
             continue
         if cur is None:
@@ -356,8 +436,9 @@ def _parse_amc_fast(lines: list[str], needed: dict[str, int], known: set[str]) -
     while start < len(lines) and (not lines[start].split() or lines[start].lstrip()[0] in "#:"):
         start += 1
     data = [ln for ln in lines[start:] if ln and not ln.isspace()]
-    if not data or data[0].strip() != "1":
+    if not data or not (data[0].strip().isascii() and data[0].strip().isdigit() and len(data[0].strip()) <= 12):
         return None
+    first = int(data[0].strip())
     width = 1  # lines per frame, from the first frame
     while width < len(data) and not data[width].strip().isdigit():
         width += 1
@@ -367,7 +448,7 @@ def _parse_amc_fast(lines: list[str], needed: dict[str, int], known: set[str]) -
         return None
     n_frames = len(data) // width
     grid = np.asarray(data, dtype=object).reshape(n_frames, width)
-    if " ".join(grid[:, 0]).split() != [str(i) for i in range(1, n_frames + 1)]:
+    if " ".join(grid[:, 0]).split() != [str(i) for i in range(first, first + n_frames)]:
         return None
     out: dict[str, np.ndarray] = {}
     for j, name in enumerate(names, start=1):

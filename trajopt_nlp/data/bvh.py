@@ -450,9 +450,39 @@ def _spread(x: np.ndarray) -> tuple[float, int]:
     return float(d[k]), k
 
 
+#: How the root's position channels combine with its OFFSET (``read_bvh(root_position=...)``).
+ROOT_POSITIONS = ("auto", "offset+channels", "channels")
+#: ``root_position="auto"`` reads the root's channels as absolute positions (Blender's exporter and importer)
+#: when its OFFSET rises more than this (m) and the channels' median height is nearer to it than to zero.
+ABSOLUTE_ROOT_MIN_M = 0.2
+
+
+def root_position_rule(bvh: BvhFile, scale: float, axes: np.ndarray, root_position: str = "auto") -> str:
+    """``"offset+channels"`` (the BVH definition: the channels move the root from its OFFSET) or ``"channels"``
+    (the channels are the root's position, as Blender writes a root whose OFFSET is the rest hip)."""
+    if root_position not in ROOT_POSITIONS:
+        raise ValueError(f"root_position must be one of {ROOT_POSITIONS}, got {root_position!r}")
+    if root_position != "auto":
+        return root_position
+    root = bvh.joints[0]
+    up = int(np.argmax(np.abs(axes[2])))  # the file axis that becomes world z
+    col = dict(zip(root.channels, bvh.channel_columns()[0], strict=True)).get("xyz"[up].upper() + "position")
+    off = float(root.offset[up])
+    if col is None or abs(off) * scale <= ABSOLUTE_ROOT_MIN_M:
+        return "offset+channels"
+    med = float(np.median(bvh.values[:, col]))
+    if abs(med - off) < abs(med):
+        log.warning("%s: the root's position channels are read as absolute positions (their median height %g is "
+                    "near its OFFSET %g, as Blender writes them), not added to its OFFSET; pass "
+                    "root_position='offset+channels' (CLI --root-position) for the other reading", bvh.path, med, off)
+        return "channels"
+    return "offset+channels"
+
+
 def _to_motion(bvh: BvhFile, scale: float, axes: np.ndarray, frames: slice = slice(None),
-               position_tolerance: float = POSITION_TOLERANCE_M) -> Motion:
-    """Convert a parsed file to a Z-up, metric :class:`Motion`: ``scale`` m per unit, file -> world ``axes``."""
+               position_tolerance: float = POSITION_TOLERANCE_M, root_position: str = "offset+channels") -> Motion:
+    """Convert a parsed file to a Z-up, metric :class:`Motion`: ``scale`` m per unit, file -> world ``axes``;
+    ``root_position`` as :func:`root_position_rule` decided it."""
     values = bvh.values[frames]
     n = values.shape[0]
     joints = bvh.joints
@@ -469,7 +499,9 @@ def _to_motion(bvh: BvhFile, scale: float, axes: np.ndarray, frames: slice = sli
                 rcols.append(k)
                 raxes.append(axis)
         for a, k in pcols:
-            if idx == 0:
+            if idx == 0 and root_position == "channels":
+                t[:, a] = values[:, k]  # the root's position itself (Blender)
+            elif idx == 0:
                 t[:, a] += values[:, k]  # the root: added to its OFFSET (the BVH definition)
             else:
                 t[:, a] = values[:, k]  # joints: the channel is the translation (MotionBuilder)
@@ -538,7 +570,7 @@ def _to_motion(bvh: BvhFile, scale: float, axes: np.ndarray, frames: slice = sli
 
 
 def read_bvh(path: str | Path, units: str | float = "auto", *, up: str = "auto",
-             position_tolerance: float = POSITION_TOLERANCE_M) -> Motion:
+             position_tolerance: float = POSITION_TOLERANCE_M, root_position: str = "auto") -> Motion:
     """Read a BVH file into a :class:`Motion` (Z up, metres, radians).
 
     ``units``: ``"auto"`` (guess from the rest-pose size, see the module docstring), a name of
@@ -551,8 +583,9 @@ def read_bvh(path: str | Path, units: str | float = "auto", *, up: str = "auto",
     if not (math.isfinite(position_tolerance) and position_tolerance >= 0):
         raise ValueError(f"position_tolerance must be a non-negative number of metres, got {position_tolerance!r}")
     bvh = parse_bvh(path)
-    return _to_motion(bvh, resolve_units(bvh, units), UP_AXES[resolve_up(bvh, up)],
-                      position_tolerance=position_tolerance)
+    scale, axes = resolve_units(bvh, units), UP_AXES[resolve_up(bvh, up)]
+    return _to_motion(bvh, scale, axes, position_tolerance=position_tolerance,
+                      root_position=root_position_rule(bvh, scale, axes, root_position))
 
 
 _BAD_NAME = re.compile(r"[\s{}]")
@@ -569,10 +602,10 @@ def write_bvh(path: str | Path, motion: Motion, *, channels: str = "rotation", u
     (0-DOF bones get zero angles). ``channels="position+rotation"`` gives every joint 6 channels,
     its positions constant at its offset (the MotionBuilder layout). ``units``: a name of
     :data:`UNIT_SCALES` or metres per unit; ``up``: ``"y"`` or ``"z"``; ``names``: new names for
-    bones, ``{bone: joint name}`` (the others keep theirs). A bone's tip is written as an ``End
-    Site`` where it is not the start of its only child (also inside a joint with children, which
-    :func:`read_bvh` reads). Euler angles are unwrapped over time (continuous curves, same rotations).
-    Returns the path.
+    bones, ``{bone: joint name}`` (the others keep theirs, with any white space written as ``_``). A
+    bone's tip is written as an ``End Site`` where it is not the start of its only child (also inside a
+    joint with children, which :func:`read_bvh` reads). Euler angles are unwrapped over time (continuous
+    curves, same rotations). Returns the path.
     """
     from scipy.spatial.transform import Rotation
 
@@ -592,6 +625,12 @@ def write_bvh(path: str | Path, motion: Motion, *, channels: str = "rotation", u
     if unknown:
         raise ValueError(f"names: no bones {unknown} in skeleton {sk.name!r}")
     out_name = {b.name: names.get(b.name, b.name) for b in sk.bones}
+    spaced = {b: re.sub(r"\s+", "_", n) for b, n in out_name.items() if b not in names and re.search(r"\s", n)}
+    if spaced:  # read from a file that had them (3ds Max Biped's "Bip01 R Hand"); other tools split names there
+        log.warning("%s: bone names with spaces written with underscores (%s); pass names= to choose others", path,
+                    ", ".join(f"{b!r} -> {n!r}" for b, n in list(spaced.items())[:3]) + (", ..." if len(spaced) > 3
+                                                                                         else ""))
+        out_name.update(spaced)
     all_names = [root_name, *out_name.values()]
     bad = [x for x in all_names if not x or _BAD_NAME.search(x)]
     if bad or len(set(all_names)) != len(all_names):
@@ -646,5 +685,5 @@ def write_bvh(path: str | Path, motion: Motion, *, channels: str = "rotation", u
     lines += [" ".join(fmt(x) for x in row) for row in data.tolist()]
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text("\n".join(lines) + "\n", encoding="latin-1")
+    p.write_text("\n".join(lines) + "\n", encoding="utf-8")
     return p

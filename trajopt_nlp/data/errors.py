@@ -46,9 +46,10 @@ BOMS = ((b"\xef\xbb\xbf", "utf-8"), (b"\xff\xfe", "utf-16-le"), (b"\xfe\xff", "u
 def read_lines(path: str | Path) -> list[str]:
     """The lines of a text file as the readers number them (``MotionFileError.line``).
 
-    Decoded as Latin-1, so any byte string reads (mocap headers are often not UTF-8), except after a
-    byte-order mark (UTF-8 or UTF-16, as Windows tools write): the mark is dropped and the text decoded
-    in its encoding (Latin-1 again if it is not valid there). Only ``\\n``, ``\\r\\n`` and ``\\r``
+    Decoded as UTF-8 where the bytes are valid UTF-8 (joint names in any script), else as Latin-1, so any
+    byte string reads (mocap headers are often not UTF-8); after a byte-order mark (UTF-8 or UTF-16, as
+    Windows tools write) the mark is dropped and the text decoded in its encoding (Latin-1 again if it is
+    not valid there). Only ``\\n``, ``\\r\\n`` and ``\\r``
     end a line, as in an editor: ``str.splitlines`` would also break at form feeds,
     ``\\x1c``-``\\x1e`` and ``\\x85`` (a cp1252 ellipsis) and shift every later line number. A file
     with nothing but white space raises :class:`MotionFileError` ("empty file").
@@ -67,8 +68,11 @@ def decode_lines(data: bytes, path: str | Path | None = None) -> list[str]:
             except UnicodeDecodeError:
                 text = None
             break
-    if text is None:
-        text = data.decode("latin-1")
+    if text is None:  # no byte-order mark: UTF-8 where the bytes are UTF-8 (ASCII is), else Latin-1 (HDM05's headers)
+        try:
+            text = data.decode("utf-8")
+        except UnicodeDecodeError:
+            text = data.decode("latin-1")
     if path is not None and not text.strip():
         raise MotionFileError(str(path), None, "empty file" if not text else "empty file (only white space)")
     lines = text.replace("\r\n", "\n").replace("\r", "\n").split("\n")

@@ -59,6 +59,7 @@ conventions, so ``"RightHand"`` finds ``mixamorig:RightHand``) or a one-key tabl
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
@@ -216,6 +217,46 @@ FRAME_SCHEMES: dict[str, dict[str, FrameRef]] = {
 }
 
 
+def _limb_scheme(sides: tuple[str, str], wrist: str, elbow: str, shoulder: str, knee: str, ankle: str,
+                 hand: FrameRef | None = None, head: FrameRef = ("tip", "Head")) -> dict[str, FrameRef]:
+    """A convention whose limb bones are named by a pattern with ``{}`` for the side (``sides``: how it spells
+    right and left): each bone starts at the joint it names (the wrist bone at the wrist, ...)."""
+    table: dict[str, FrameRef] = {"base": ("joint", ROOT_JOINT), "head": head}
+    for side, spelt in zip(("right", "left"), sides, strict=True):
+        for sem, pattern in (("wrist", wrist), ("elbow", elbow), ("shoulder", shoulder), ("knee", knee),
+                             ("ankle", ankle)):
+            table[f"{side}_{sem}"] = ("bone", pattern.format(spelt))
+        if hand is not None:
+            table[f"{side}_hand"] = (hand[0], hand[1].format(spelt))
+    return table
+
+
+# Conventions of other capture systems and tools, matched after a prefix every bone shares is dropped
+# (``Skeleton1_``, ``Bip01 ``, ``DEF-``, ...) and without case or separators (:func:`match_key`).
+FRAME_SCHEMES.update({
+    # OptiTrack Motive: Hip, Ab, Chest, RShoulder (clavicle), RUArm, RFArm, RHand, RThigh, RShin, RFoot, RToe.
+    "optitrack": _limb_scheme(("R", "L"), "{}Hand", "{}FArm", "{}UArm", "{}Shin", "{}Foot", hand=("tip", "{}Hand")),
+    # 3ds Max Biped: Bip01 R Clavicle, R UpperArm, R Forearm, R Hand, R Thigh, R Calf, R Foot.
+    "biped": _limb_scheme(("R", "L"), "{} Hand", "{} Forearm", "{} UpperArm", "{} Calf", "{} Foot"),
+    # Xsens MVN: RightShoulder is the clavicle; RightUpperArm, RightForeArm, RightHand, RightUpperLeg,
+    # RightLowerLeg, RightFoot.
+    "xsens": _limb_scheme(("Right", "Left"), "{}Hand", "{}ForeArm", "{}UpperArm", "{}LowerLeg", "{}Foot",
+                          hand=("tip", "{}Hand")),
+    # Rokoko Studio: RightShoulder (clavicle), RightArm, RightForeArm, RightHand, RightThigh, RightShin, RightFoot.
+    "rokoko": _limb_scheme(("Right", "Left"), "{}Hand", "{}ForeArm", "{}Arm", "{}Shin", "{}Foot",
+                           hand=("tip", "{}Hand")),
+    # Kinect (v2 joint names): ShoulderRight, ElbowRight, WristRight, HandRight, KneeRight, AnkleRight.
+    "kinect": _limb_scheme(("Right", "Left"), "Wrist{}", "Elbow{}", "Shoulder{}", "Knee{}", "Ankle{}",
+                           hand=("bone", "Hand{}")),
+    # SMPL / SMPL-X: R_Collar, R_Shoulder, R_Elbow, R_Wrist, R_Hand, R_Knee, R_Ankle.
+    "smpl": _limb_scheme(("R", "L"), "{}_Wrist", "{}_Elbow", "{}_Shoulder", "{}_Knee", "{}_Ankle",
+                         hand=("bone", "{}_Hand")),
+    # Blender Rigify (and its DEF- deform bones): upper_arm.R, forearm.R, hand.R, thigh.R, shin.R, foot.R.
+    "rigify": _limb_scheme(("R", "L"), "hand.{}", "forearm.{}", "upper_arm.{}", "shin.{}", "foot.{}",
+                           hand=("tip", "hand.{}"), head=("tip", "head")),
+})
+
+
 def _check_schemes() -> None:
     for scheme, table in FRAME_SCHEMES.items():
         for sem, (kind, _) in table.items():
@@ -283,14 +324,54 @@ class FrameResolution:
                 "a bone's end), and pass it as frame_map= to load_motion or --frame-map on the command line")
 
 
+_SEPARATORS = "_:- ."
+
+
+def shared_prefix(names: Iterable[str]) -> str:
+    """The prefix every name shares up to a separator (``Skeleton1_``, ``Bip01 ``, ``DEF-``), or before a
+    capital in every name (``mixamorigHips``), else ``""``: a capture system's namespace for one actor."""
+    names = [canonical_name(n) for n in names]
+    if len(names) < 3:
+        return ""
+    p = os.path.commonprefix(names)
+    cut = max(p.rfind(c) for c in _SEPARATORS)
+    if cut >= 0:
+        return p[:cut + 1]
+    if p and p[-1].islower() and all(len(n) > len(p) and n[len(p)].isupper() for n in names):
+        return p
+    return ""
+
+
+def match_key(name: str, prefix: str = "") -> str:
+    """A name without the shared ``prefix``, case and separators: ``Skeleton1_RHand``, ``Bip01 R Hand`` and
+    ``R_Hand`` all read ``rhand``; ``hand.R`` and ``Hand_R`` read ``handr``; ``rightHand`` reads ``righthand``."""
+    c = canonical_name(name)
+    if prefix and c.startswith(prefix):
+        c = c[len(prefix):]
+    return re.sub(r"[^0-9a-z]", "", c.lower())
+
+
 def _index(available: Iterable[FrameRef]) -> dict[str, dict[str, str | None]]:
-    """kind -> {exact and canonical name: the model's name}; a canonical name two names share maps to None."""
+    """kind -> {exact, canonical and :func:`match_key` name: the model's name}; a key two names share maps to
+    None (ambiguous: never matched). Exact names win over canonical ones, canonical ones over keys."""
     idx: dict[str, dict[str, str | None]] = {k: {} for k in FRAME_KINDS}
     exact: set[FrameRef] = set(available)
+    prefix = shared_prefix(name for kind, name in exact if kind == "bone")
+
+    def add(table: dict[str, str | None], key: str, name: str) -> None:
+        table[key] = None if key in table and table[key] != name else name
+
+    keys: dict[str, dict[str, str | None]] = {k: {} for k in FRAME_KINDS}
+    for kind, name in exact:
+        add(keys[kind], "\0" + match_key(name, prefix if kind != "joint" else ""), name)
+    canon: dict[str, dict[str, str | None]] = {k: {} for k in FRAME_KINDS}
     for kind, name in exact:
         c = canonical_name(name)
         if c != name and (kind, c) not in exact:
-            idx[kind][c] = None if c in idx[kind] and idx[kind][c] != name else name
+            add(canon[kind], c, name)
+    for kind in FRAME_KINDS:
+        idx[kind].update(keys[kind])
+        idx[kind].update(canon[kind])
     for kind, name in exact:
         idx[kind][name] = name
     return idx
@@ -299,8 +380,10 @@ def _index(available: Iterable[FrameRef]) -> dict[str, dict[str, str | None]]:
 def _lookup(idx: dict[str, dict[str, str | None]], ref: FrameRef) -> FrameRef | None:
     kind, name = ref
     got = idx[kind].get(name)
-    if got is None:
+    if got is None and name not in idx[kind]:
         got = idx[kind].get(canonical_name(name))
+    if got is None and canonical_name(name) not in idx[kind]:
+        got = idx[kind].get("\0" + match_key(name))
     return None if got is None else (kind, got)
 
 
