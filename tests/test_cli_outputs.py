@@ -138,3 +138,20 @@ def test_evaluate_refuses_the_shipped_models_own_training_files(user_clip: Path,
     shutil.copy(user_clip, d / "HDM_dg_grabHighR_012_120.amc")  # a training clip of the shipped model, by name
     assert main(["evaluate", "--set", "all", "--data", str(d), "--test-files", "*.amc"]) == EXIT_USAGE
     assert "also training or validation files" in capsys.readouterr().err
+
+
+def test_predict_help_states_the_defaults_it_uses(capsys) -> None:
+    """The numbers in --help are the code's: λ, τ, the default solver, every solver's name."""
+    import re
+
+    from trajopt_nlp.goal_inference import DEFAULT_TAU
+    from trajopt_nlp.predictor import ALL_SOLVERS, DEFAULT_LAMBDA, DEFAULT_SOLVER
+    from trajopt_nlp.terms import LIMIT_SLACK
+
+    with pytest.raises(SystemExit):
+        main(["predict", "--help"])
+    text = "".join(capsys.readouterr().out.split())  # argparse wraps lines at spaces and hyphens
+    assert float(re.search(r"default:thepredictor's,(\S+?)\)", text)[1]) == DEFAULT_LAMBDA
+    assert float(re.search(r"exp\(-V/τ\)\(default:([0-9.]+),", text)[1]) == pytest.approx(DEFAULT_TAU, rel=1e-3)
+    assert f"(default:{DEFAULT_SOLVER};" in text and all(s in text for s in ALL_SOLVERS)
+    assert f"widenedby{100 * LIMIT_SLACK:g}%ofitswidth" in text

@@ -136,7 +136,8 @@ def test_goal_set_prefers_the_goal_the_motion_is_heading_for(pred) -> None:
     # the plot's title says which candidate it shows and how probable it is
     from trajopt_nlp.plotting import _status_line
 
-    assert f"goal 1 of candidates 0–2 (as printed and in the JSON), P = {gs.probabilities[1]:.2f}" in _status_line(gs.best)
+    title = _status_line(gs.best)
+    assert f"goal 1 of candidates 0–2 (as printed and in the JSON), P = {gs.probabilities[1]:.2f}" in title
 
 
 @pytest.mark.data

@@ -147,7 +147,7 @@ def test_checkpoint_round_trip_and_mismatch(tmp_path):
     with pytest.raises(CheckpointError):
         save_checkpoint(tmp_path / "bad.pt", MotionGRU(GRUConfig(d + 1, 8)), sk)
     (tmp_path / "corrupt.pt").write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match="not a readable checkpoint"):
+    with pytest.raises(CheckpointError, match="that torch.load can read safely"):
         load_checkpoint(tmp_path / "corrupt.pt")
     with pytest.raises(FileNotFoundError):
         load_checkpoint(tmp_path / "missing.pt")

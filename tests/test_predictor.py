@@ -329,18 +329,18 @@ def test_a_goal_at_an_implausible_height_is_unreachable(pred: Predictor, uncondi
     floor = min(km["left_ankle"][:, 2].min(), km["right_ankle"][:, 2].min())
     assert lo == pytest.approx(floor - FLOOR_SLACK_M)
     assert hi - floor > pred.arm_length(sk, "right") + MAX_JUMP_M + 1.0  # a shoulder above the ankles, at least 1 m
-    hand = unconditioned.key_joints["right_wrist"][-1]
+    hand = unconditioned.key_joints["right_wrist"][-1]  # (1 s: the plausible distance grows with the horizon)
     z = lo - 1.0 if where == "under the floor" else hi + 1.0
     goal = np.array([hand[0], hand[1], z])
-    assert np.linalg.norm(goal - hand) < pred.plausible_reach(sk, HORIZON_S, "right")  # near enough: height alone
-    p = pred.predict(obs, goal=goal, horizon_s=HORIZON_S)
+    assert np.linalg.norm(goal - hand) < pred.plausible_reach(sk, 1.0, "right")  # near enough: height alone
+    p = pred.predict(obs, goal=goal, horizon_s=1.0)
     assert p.status == "goal_unreachable" and "height" in p.message, p.message
     solved = np.asarray(p.extra["goal_check"]["solved_goal"])
     assert solved[2] == pytest.approx(lo if where == "under the floor" else hi)
     np.testing.assert_allclose(solved[:2], goal[:2])
     assert p.goal_error == pytest.approx(np.linalg.norm(fk_end(p.states, "right_wrist") - goal), rel=1e-9)
     inside = np.array([hand[0], hand[1], 0.5 * (lo + hi)])
-    assert "solved_goal" not in pred.predict(obs, goal=inside, horizon_s=HORIZON_S).extra["goal_check"]
+    assert "solved_goal" not in pred.predict(obs, goal=inside, horizon_s=1.0).extra["goal_check"]
 
 
 def test_ankles_under_the_observed_floor_are_warned_about() -> None:

@@ -141,8 +141,10 @@ def load_checkpoint(path: str | Path | None = None) -> Checkpoint:
         raise FileNotFoundError(f"checkpoint not found: {path}")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:  # torch raises many types for corrupt files
-        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
+    except Exception as e:  # torch raises many types for corrupt files; its text may advise weights_only=False,
+        # which would run the file's code: give the kind of error only
+        raise CheckpointError(f"{path}: not a {FORMAT} checkpoint that torch.load can read safely "
+                              f"({type(e).__name__}); give a .pt written by 'trajopt-nlp train'") from e
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
         raise CheckpointError(f"{path}: not a {FORMAT} checkpoint")
     try:

@@ -241,24 +241,31 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                    help="several candidate goals (three numbers each): predicts for each and infers which one the "
                         "person reaches for (goal_probabilities in the JSON); the PNG shows the most probable")
     p.add_argument("--tau", type=float, default=None,
-                   help="temperature of the goal posterior P ∝ exp(-V/τ) (default: chosen on the train actors)")
+                   help="temperature of the goal posterior P ∝ exp(-V/τ) (default: 3.16, chosen on the train "
+                        "actors)")
     p.add_argument("--no-goal", action="store_true", help="only the unconditioned GRU prediction")
     p.add_argument("--obstacle", nargs="+", action="append", default=None, metavar="KIND",
                    help=f"an obstacle every body point keeps --margin from, world metres: {obstacle_help()}; "
                         "repeatable")
     p.add_argument("--margin", type=float, default=None, help="obstacle margin in metres (default 0.05)")
     p.add_argument("--joint-limits", action="store_true",
-                   help="keep every joint within its limits: the skeleton's ASF limits (1-/2-DOF bones), else the "
-                        "training range stored in the model, widened to contain the observed pose")
+                   help="keep every joint within its limits: the union of the skeleton's ASF limits (1-/2-DOF "
+                        "bones) and the training range stored in the model (widened by 10 %% of its width), "
+                        "widened to contain the last observed pose")
     p.add_argument("--upright", type=float, default=None, metavar="DEG",
                    help="keep what the reaching hand holds upright: its direction that points up at the last "
                         "observed frame stays within DEG degrees of the vertical")
     p.add_argument("--hand", choices=("right", "left"), default="right", help="whose wrist reaches (default: right)")
-    p.add_argument("--solver", default=None,
-                   help="default: gauss-newton-anderson; with obstacles newton (penalty, augmented Lagrangian); "
-                        "ipopt or fatrop take obstacles as hard constraints")
-    p.add_argument("--lam", type=float, default=None, help="goal weight λ (default: the predictor's)")
-    p.add_argument("--constraint", choices=("penalty", "hard"), default="penalty")
+    from trajopt_nlp.solvers import SOLVERS
+
+    p.add_argument("--solver", default=None, metavar="SOLVER",
+                   help=f"one of {', '.join(SOLVERS)}, torch-lbfgs, torch-gauss-newton (default: "
+                        "gauss-newton-anderson; with obstacles, --joint-limits or --upright newton, an augmented "
+                        "Lagrangian; ipopt or fatrop take those as hard constraints)")
+    p.add_argument("--lam", type=float, default=None, help="goal weight λ of V (default: the predictor's, 1e5)")
+    p.add_argument("--constraint", choices=("penalty", "hard"), default="penalty",
+                   help="penalty (default): the goal term λ‖φ(s_T) − p*‖² in V; hard: min ‖δ‖² subject to "
+                        "reaching the goal exactly")
     p.add_argument("--metric", default=None,
                    help="metric of ‖δ‖²: identity, diagonal or learned (default: the predictor's, chosen on the "
                         "train actors' reaches)")
@@ -266,7 +273,7 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--precision", choices=("auto", "double"), default="auto",
                    help="auto (default): the Gauss-Newton solve of the goal term takes float32 weight products, "
                         "everything else float64; double: float64 everywhere")
-    p.add_argument("--horizon", type=float, default=1.0, help="seconds to predict")
+    p.add_argument("--horizon", type=float, default=1.0, help="seconds to predict (default: 1)")
     p.add_argument("--out", type=_image_path, default=None,
                    help=f"PNG (or .pdf, .svg, ...) to write (default, when no other output is asked for: "
                         f"{DEFAULT_PREDICT_PNG} in the current folder, or the first free prediction-N.png: an existing "
@@ -521,6 +528,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     try:
         return int(args._run(args) or 0)
+    except BrokenPipeError:  # e.g. `trajopt-nlp predict ... | head`: the reader left, nothing to report
+        sys.stderr.close()
+        return 0
     except USER_ERRORS as e:
         msg = " ".join(str(e).split()) or type(e).__name__
         print(f"trajopt-nlp {args.command}: error: {msg}", file=sys.stderr)

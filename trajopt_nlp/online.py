@@ -48,15 +48,23 @@ logging.getLogger("trajopt_nlp.predictor").addFilter(_OncePerStream())
 class OnlinePredictor:
     """Re-predict on every new frame (model fps), with warm starts; see the module docstring.
 
-    ``goal``, ``hand``, ``horizon_s`` and every other keyword of :meth:`Predictor.predict` apply to
-    each update; :meth:`set_goal` changes the goal (the next update starts cold). Until the window is
-    full, the predictor's warning about too few observed frames is logged once per stream.
+    Frames are world-frame states [D] (the model's state layout) at the model's fps, e.g. the rows of
+    ``motion.resample(pred.fps).states``. ``skeleton``: the person's (``motion.skeleton``), for the kinematics
+    and the goal; without it the model's mean skeleton is used (warned). ``warm``: start each update from the
+    previous solution shifted by one step (default), else cold. ``goal``, ``hand``, ``horizon_s`` and every
+    other keyword of :meth:`Predictor.predict` apply to each update; :meth:`set_goal` changes the goal (the
+    next update starts cold). Until the window is full, the predictor's warning about too few observed
+    frames is logged once per stream.
     """
 
     def __init__(self, predictor: Predictor, goal: np.ndarray | tuple[float, float, float] | None = None,
                  skeleton: Skeleton | None = None, warm: bool = True, **predict_kw) -> None:
         if "warm_start" in predict_kw or "observed" in predict_kw:
             raise ValueError("the online predictor sets observed and warm_start itself")
+        if skeleton is None:
+            logging.getLogger(__name__).warning(
+                "OnlinePredictor without a skeleton: frames are bare states, so the model's mean skeleton is used "
+                "for the kinematics, not the person's own bone lengths; pass skeleton=motion.skeleton")
         self.pred, self.skeleton, self.warm = predictor, skeleton or predictor.skeleton, warm
         self.predict_kw = predict_kw
         self.frames: deque[np.ndarray] = deque(maxlen=predictor.model.cfg.observed_frames)
@@ -65,6 +73,7 @@ class OnlinePredictor:
         self._warned = False  # the short-window warning was logged for this stream
 
     def set_goal(self, goal: np.ndarray | tuple[float, float, float] | None) -> None:
+        """A new goal (world metres; ``None``: the unconditioned GRU only) from the next update on, solved cold."""
         self.goal = None if goal is None else np.asarray(goal, dtype=float)
         self.last = None
 

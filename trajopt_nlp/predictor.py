@@ -95,7 +95,19 @@ REACH_ELEVATION_DEG = 20.0
 
 @dataclass
 class Prediction:
-    """A predicted trajectory (world frame) and how it was obtained."""
+    """A predicted trajectory (world frame: the observed clip's, metres, Z up) and how it was obtained.
+
+    ``states`` / ``gru_states`` [T, D]: the goal-conditioned and the unconditioned GRU prediction, one row per
+    step of the model's ``fps`` after the last observed frame (``times`` in s); ``key_joints`` /
+    ``gru_key_joints``: their key frames (``right_wrist``, ``left_knee``, ...) as [T, 3] positions. ``goal``:
+    the goal (m) and ``hand_frame`` the frame that reaches it. ``delta`` [T, D]: the corrections δ, in the
+    network's normalised units. ``cost``: V = ‖δ‖²_M + λ‖r‖² at the solution. ``goal_error``: the distance (m)
+    of the hand from the goal at the last step. ``iterations``, ``wall_time_s`` (the solver's only;
+    ``extra["predict_s"]`` is the whole call), ``solver``. ``status``: ``solved``, ``goal_not_reached``,
+    ``constraint_violated``, ``max_iter``, ``solver_failed``, ``goal_unreachable`` or, without a goal,
+    ``unconditioned``; ``message`` says why. ``extra``: ``warnings``, ``goal_check`` (the plausibility
+    check of the goal), each stage term's report under its name, the solver's history and counts.
+    """
 
     fps: float
     states: np.ndarray  # [T, D] goal-conditioned (or the GRU's, without a goal)
@@ -116,10 +128,12 @@ class Prediction:
 
     @property
     def times(self) -> np.ndarray:
+        """Seconds after the last observed frame of each predicted step: 1/fps, 2/fps, ..."""
         return np.arange(1, len(self.states) + 1) / self.fps
 
     @property
     def success(self) -> bool:
+        """Solved (or an unconditioned prediction, which has nothing to solve)."""
         return self.status in ("solved", "unconditioned")
 
     def to_dict(self) -> dict:
@@ -144,8 +158,8 @@ class Prediction:
             lines += [f"solver: {self.solver}, {self.iterations} iterations, {1e3 * self.wall_time_s:.1f} ms",
                       f"goal ({self.hand_frame}): {np.round(self.goal, 3).tolist()} m",
                       f"predicted {self.hand_frame} at {self.times[-1]:.2f} s: {np.round(end, 3).tolist()} m",
-                      f"goal error: {self.goal_error:.4f} m, V = {self.cost:.4g}, |delta|^2 = "
-                      f"{float(np.sum(self.delta ** 2)):.4g}"]
+                      f"goal error: {self.goal_error:.4f} m, V = {self.cost:.4g}, |delta|^2 (unweighted, network "
+                      f"units; V weighs it by the δ metric) = {float(np.sum(self.delta ** 2)):.4g}"]
             gru_end = self.gru_key_joints[self.hand_frame][-1]
             lines.append(f"unconditioned GRU {self.hand_frame} error: {np.linalg.norm(gru_end - self.goal):.4f} m")
         return "\n".join(lines)
@@ -210,6 +224,8 @@ class Predictor:
         self._adopted: dict[int, tuple[Skeleton, Skeleton]] = {}  # id(skeleton) -> (it, it with the model's map)
         self._arms: dict[tuple, tuple[Skeleton, float | None]] = {}  # (id(skeleton), hand) -> (it, arm length)
         self._checked: dict[int, Skeleton] = {}  # id(skeleton) -> it, once it passed check_skeleton
+        self._warned_mean_skeleton = False  # bare states without a skeleton were warned about once
+        self._warned_short: set[int] = set()  # window lengths whose "only N observed frames" was logged
         self._gru: dict[int, BufferedFunction] = {}  # steps -> the decoder's rollout, numeric
 
     @classmethod
@@ -343,7 +359,7 @@ class Predictor:
                           ) -> tuple[float, float] | None:
         """(lowest, highest) plausible height (world z, m) of a hand goal over the observed ``states``: from
         :data:`FLOOR_SLACK_M` below the lowest observed ankle (the floor, as far as the window shows it) up to
-        that floor plus the rest pose's shoulder height above the ankles, the arm (:meth:`arm_length`) and a
+        that floor plus the rest pose's shoulder distance from the ankles, the arm (:meth:`arm_length`) and a
         jump (:data:`MAX_JUMP_M`). ``None`` for a skeleton without ankle, shoulder and wrist frames."""
         from trajopt_nlp.kinematics.frames import resolve_frames
         from trajopt_nlp.kinematics.pinocchio_model import world_positions
@@ -357,7 +373,7 @@ class Predictor:
         km, _ = self.kinematics(skeleton)
         floor = float(km.frame_positions(np.asarray(states), list(feet))[..., 2].min())
         rest = world_positions(skeleton, np.zeros((1, skeleton.layout().dim)), (shoulder, *feet))[0]
-        shoulder_height = float(abs(rest[0, 2] - rest[1:, 2].mean()))
+        shoulder_height = float(np.linalg.norm(rest[0] - rest[1:].mean(axis=0)))  # any rest pose's orientation
         return floor - FLOOR_SLACK_M, floor + shoulder_height + arm + MAX_JUMP_M
 
     def default_goal(self, observed: Motion | np.ndarray, skeleton: Skeleton | None = None,
@@ -383,6 +399,10 @@ class Predictor:
         arm = float(np.linalg.norm(elbow - shoulder) + np.linalg.norm(wrist - elbow))
         forward = np.cross(left - right, [0.0, 0.0, 1.0])  # left x up = forward (right-handed, Z up)
         forward[2] = 0.0
+        if np.linalg.norm(forward) < 0.05:  # shoulders on one point, or one above the other: no facing
+            raise ValueError(f"no default goal for skeleton {skeleton.name!r}: its right and left shoulder frames "
+                             f"are {np.linalg.norm(left - right):.3f} m apart horizontally, so the body's facing is "
+                             "unknown (are they mapped to the right bones? see --frame-map); give the goal explicitly")
         forward /= np.linalg.norm(forward)
         e = np.radians(REACH_ELEVATION_DEG)
         return shoulder + REACH_FRACTION * arm * (np.cos(e) * forward + np.array([0.0, 0.0, np.sin(e)]))
@@ -396,6 +416,11 @@ class Predictor:
             states, skeleton = observed.states, observed.skeleton
         else:
             states = np.asarray(observed, dtype=float)
+            if skeleton is None and not self._warned_mean_skeleton:
+                self._warned_mean_skeleton = True
+                log.warning("observed states without a skeleton: the model's mean skeleton is used for the "
+                            "kinematics, not the person's own bone lengths; pass skeleton=motion.skeleton (or a "
+                            "Motion); said once per Predictor")
             skeleton = skeleton or self.ck.skeleton
             self._check_skeleton(skeleton)
         skeleton = self.model_skeleton(skeleton)
@@ -446,7 +471,15 @@ class Predictor:
         """Predict ``horizon_s`` seconds after ``observed``; with a ``goal``, reach it with the hand.
 
         ``observed`` is a :class:`Motion` (resampled to the model's fps if needed) or a state array
-        [t, D] on ``skeleton`` (default: the checkpoint's). The last ``observed_frames`` are used.
+        [t, D] on ``skeleton`` (default: the checkpoint's mean skeleton, warned once). The last
+        ``observed_frames`` are used. ``goal``: a point (x, y, z) in the observed clip's world frame, metres;
+        ``None``: the unconditioned GRU only. ``hand``: ``"right"`` or ``"left"``, whose wrist reaches it
+        (``frame``: any other semantic frame instead). ``solver``: one of :data:`ALL_SOLVERS` (default
+        :data:`DEFAULT_SOLVER`, or :data:`DEFAULT_OBSTACLE_SOLVER` with stage terms). ``lam``: the goal weight λ
+        of V = ‖δ‖²_M + λ‖φ(s_T) − p*‖². ``constraint``: ``"penalty"`` (that V) or ``"hard"`` (min ‖δ‖²_M subject
+        to reaching the goal). ``formulation``: ``"single"`` or ``"multiple"`` shooting, or ``"ocp"`` (default:
+        the solver's own). ``tol``: the first-order tolerance of strict stops; ``goal_tol`` (m): the distance
+        under which the goal counts as reached (the status).
         ``metric`` and ``ramp`` set the δ metric (:mod:`trajopt_nlp.metric`; defaults:
         :attr:`default_metric`, :data:`DEFAULT_RAMP`). ``stop`` is the Gauss–Newton stopping rule
         (:data:`trajopt_nlp.solvers.STOPS`): ``"practical"`` (default) ends when no key joint moves
@@ -458,7 +491,8 @@ class Predictor:
         the others (default solver then: :data:`DEFAULT_OBSTACLE_SOLVER`). ``joint_limits``: keep every
         joint within :meth:`joint_limits` (the same way). ``terms``: any further stage terms
         (:class:`~trajopt_nlp.terms.TermRequest`, e.g. :class:`~trajopt_nlp.terms.Upright`), the same way;
-        each reports under its name in :attr:`Prediction.extra`.
+        each reports under its name in :attr:`Prediction.extra`. Returns a :class:`Prediction`; check its
+        ``status``. Bad input (NaN, wrong shapes, another skeleton, an unknown solver) raises ``ValueError``.
         """
         t_start = time.perf_counter()
         if goal is None and (obstacles or joint_limits or terms):
@@ -473,7 +507,12 @@ class Predictor:
         res = task.solver.solve(self._parameters(win, task), self._warm_start(task, warm_start))
         pred = self._prediction(win, res, task.goal, task.spec.frame, task.name, horizon_s, goal_tol,
                                 time.perf_counter() - t_start, task.check)  # world frame, the one status rule
-        pred.extra.update(self._term_reports(win, task, pred))
+        reports = self._term_reports(win, task, pred)
+        pred.extra.update(reports)
+        if reports and pred.status != "solved":  # say how each term ended, in its own words and units
+            from trajopt_nlp.terms import term_summaries
+
+            pred.message = "; ".join([*term_summaries(reports), pred.message])
         return pred
 
     def prepare(self, observed: Motion | np.ndarray, goal: tuple[float, float, float] | np.ndarray,
@@ -658,6 +697,8 @@ class Predictor:
     def _windows(self, observed: list, skeleton: Skeleton | None, horizon_s: float) -> list[_Window]:
         """Validate each observed window, map it to its canonical frame, run the encoder on all of them at
         once, and the GRU's own prediction (the exported decoder at δ = 0) of each."""
+        if not np.isfinite(horizon_s):
+            raise ValueError(f"horizon_s must be a number of seconds, got {horizon_s}")
         steps = int(round(horizon_s * self.fps))
         if steps < 1:
             raise ValueError(f"horizon_s={horizon_s} is shorter than one frame at {self.fps} Hz")
@@ -671,7 +712,9 @@ class Predictor:
         if n_obs < n_model:
             warns.append(f"only {n_obs} observed frames ({n_obs / self.fps:.2f} s) where the model was trained on "
                          f"{n_model} ({n_model / self.fps:.2f} s): the prediction may be poor; observe more")
-            log.warning("%s", warns[-1])
+            if n_obs not in self._warned_short:  # logged once per length (a goal set, an evaluation: many solves);
+                self._warned_short.add(n_obs)  # every prediction still has it in its warnings
+                log.warning("%s (logged once per Predictor and length)", warns[-1])
         bases = [BaseFrame.of_state(st[-1], self.model.cfg.canonical) for st, _ in checked]
         canon = np.stack([b.to_canonical(st) for b, (st, _) in zip(bases, checked, strict=True)])
         with torch.no_grad():
@@ -723,9 +766,8 @@ class Predictor:
         if status == "goal_not_reached":
             msg = f"best effort: the hand ends {err:.3f} m from the goal (tolerance {goal_tol} m); " + msg
         if res.min_clearance is not None and res.min_clearance < -CLEARANCE_TOL:
-            msg = (f"a stage term (an obstacle margin, a joint limit, ...) is violated by {-res.min_clearance:.3g} "
-                   "(m, rad or its own unit); "
-                   + msg)
+            msg = (f"a stage term is violated by {-res.min_clearance:.3g} in its scaled unit (m of an obstacle "
+                   "margin, rad of a joint limit, the upright term's scaled cosine); " + msg)
         if "solved_goal" in check:
             # reaching it needs an implausible motion even if the optimiser "solves" it (hard constraint)
             status = "goal_unreachable"

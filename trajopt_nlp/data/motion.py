@@ -27,7 +27,7 @@ class Motion:
             raise ValueError(f"Motion {self.source!r}: states must be [N, {d}], got {self.states.shape}")
         if not np.all(np.isfinite(self.states)):
             raise ValueError(f"Motion {self.source!r}: states contain NaN or inf")
-        if not self.fps > 0:
+        if not (np.isfinite(self.fps) and self.fps > 0):
             raise ValueError(f"Motion {self.source!r}: fps must be positive, got {self.fps}")
 
     @property
@@ -66,8 +66,8 @@ class Motion:
 
         Integer decimation (e.g. 120 → 24 Hz) hits original frames exactly.
         """
-        if fps <= 0:
-            raise ValueError(f"fps must be positive, got {fps}")
+        if not (np.isfinite(fps) and fps > 0):
+            raise ValueError(f"fps must be a positive number, got {fps}")
         return Motion(self.skeleton, fps, resample_states(self.layout, self.states, self.fps, fps), self.source)
 
 
