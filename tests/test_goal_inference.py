@@ -179,3 +179,17 @@ def test_laplace_log_dets_are_those_of_the_hand_jacobian_at_the_optimum(pred) ->
     jac = np.stack([(r(x + h * e) - r(x - h * e)) / (2 * h) for e in np.eye(x.size)], axis=1)
     assert len(dets) == 2 and np.all(np.isfinite(dets)) and min(dets) > 0
     assert dets[0] == pytest.approx(np.linalg.slogdet(np.eye(3) + DEFAULT_LAMBDA * jac @ jac.T)[1], rel=1e-5)
+
+
+def test_a_goal_set_on_a_short_window_warns_once(pred, caplog) -> None:
+    """One window, solved for each candidate: the too-few-frames warning is logged once, and every candidate's
+    prediction carries it."""
+    import logging
+
+    short = window()[-5:]
+    own = pred.predict(short, horizon_s=T / FPS).key_joints["right_wrist"][-1]
+    with caplog.at_level(logging.WARNING, logger="trajopt_nlp.predictor"):
+        caplog.clear()
+        gs = predict_goal_set(pred, short, np.stack([own, own + 0.05, own - 0.05]), horizon_s=T / FPS)
+    assert sum("observed frames" in r.getMessage() for r in caplog.records) == 1
+    assert all(any("observed frames" in w for w in p.extra["warnings"]) for p in gs.predictions)

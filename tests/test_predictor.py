@@ -46,6 +46,7 @@ from trajopt_nlp.predictor import (
     DEFAULT_RAMP,
     DEFAULT_SOLVER,
     STOP_RULE_SOLVERS,
+    Prediction,
     Predictor,
 )
 from trajopt_nlp.solvers import make_solver
@@ -677,14 +678,18 @@ def test_threads_sharing_a_predictor_get_their_own_predictions(ckpt_path, solver
     obs = window()
     base = fast.predict(obs, horizon_s=HORIZON_S).key_joints["right_wrist"][-1]
     goals = [base + SHIFT_W * (0.5 + 0.25 * i) for i in range(4)]
-    alone = [fast.predict(obs, goal=g, horizon_s=HORIZON_S, solver=solver).states for g in goals]
+
+    def both(p: Prediction) -> np.ndarray:  # the states and the key joints (the numeric FK, its pin.Data per thread)
+        return np.concatenate([p.states.ravel(), *(v.ravel() for v in p.key_joints.values())])
+
+    alone = [both(fast.predict(obs, goal=g, horizon_s=HORIZON_S, solver=solver)) for g in goals]
     interval = sys.getswitchinterval()
     sys.setswitchinterval(1e-6)  # switch threads as often as possible, inside a call's copies too
     got: dict[tuple[int, int], np.ndarray] = {}
 
     def work(i: int) -> None:
         for rep in range(3):
-            got[(i, rep)] = fast.predict(obs, goal=goals[i], horizon_s=HORIZON_S, solver=solver).states
+            got[(i, rep)] = both(fast.predict(obs, goal=goals[i], horizon_s=HORIZON_S, solver=solver))
 
     try:
         threads = [threading.Thread(target=work, args=(i,)) for i in range(len(goals))]

@@ -214,8 +214,10 @@ def _add_evaluate_reading(p: argparse.ArgumentParser) -> None:
 def _run_evaluate_reading(args: argparse.Namespace) -> int:
     """:func:`_run_evaluate` with ``--units``/``--up`` applied to every clip it loads."""
     from trajopt_nlp.dataset import reader_options
+    from trajopt_nlp.predictor import short_window_warned_once
 
-    with reader_options(args.units, args.up, args.file_fps, args.position_tolerance, args.root_position):
+    with reader_options(args.units, args.up, args.file_fps, args.position_tolerance, args.root_position), \
+            short_window_warned_once():
         return _run_evaluate(args)
 
 

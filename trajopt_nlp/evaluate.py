@@ -198,13 +198,16 @@ def markdown_table(res: dict, title: str) -> str:
 
 
 def write_results(res: dict, json_path: str | Path | None, md_path: str | Path | None, title: str) -> None:
+    """The results as JSON and markdown (either may be ``None``), each path printed once written."""
     if json_path:
         Path(json_path).parent.mkdir(parents=True, exist_ok=True)
         Path(json_path).write_text(json.dumps(res, indent=1))
+        print(f"wrote {json_path}")
     if md_path:
         Path(md_path).parent.mkdir(parents=True, exist_ok=True)
         md = markdown_reaching(res, title) if res.get("set") == "reaching" else markdown_table(res, title)
         Path(md_path).write_text(md)
+        print(f"wrote {md_path}")
 
 
 # ----------------------------------------------------------------------------- reaching set

@@ -8,7 +8,11 @@ and the subject's symbolic hand kinematics, solves it, and maps everything back 
 from __future__ import annotations
 
 import logging
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import NamedTuple
@@ -91,6 +95,22 @@ SINK_WARN_M = 0.10
 #: goal at full stretch is reached by lifting the whole body instead (the pelvis rose 10-20 cm).
 REACH_FRACTION = 0.8
 REACH_ELEVATION_DEG = 20.0
+
+
+#: Inside :func:`short_window_warned_once`: whether this block's "only N observed frames" was logged already.
+_SHORT_WINDOW_ONCE: ContextVar[list[bool] | None] = ContextVar("trajopt_nlp_short_window_once", default=None)
+
+
+@contextmanager
+def short_window_warned_once() -> Iterator[None]:
+    """Within the block, the predictor logs its warning about too few observed frames once, not once per
+    prediction (a goal set solves one window per candidate, an evaluation hundreds of windows); each
+    prediction still carries it in ``extra["warnings"]``."""
+    token = _SHORT_WINDOW_ONCE.set([False])
+    try:
+        yield
+    finally:
+        _SHORT_WINDOW_ONCE.reset(token)
 
 
 @dataclass
@@ -225,7 +245,9 @@ class Predictor:
         self._arms: dict[tuple, tuple[Skeleton, float | None]] = {}  # (id(skeleton), hand) -> (it, arm length)
         self._checked: dict[int, Skeleton] = {}  # id(skeleton) -> it, once it passed check_skeleton
         self._warned_mean_skeleton = False  # bare states without a skeleton were warned about once
-        self._warned_short: set[int] = set()  # window lengths whose "only N observed frames" was logged
+        # builds each cache entry once: threads sharing this Predictor must share one solver per problem (each
+        # solver serialises its own calls; two built under a race would run one problem's solves in parallel)
+        self._build = threading.RLock()
         self._gru: dict[int, BufferedFunction] = {}  # steps -> the decoder's rollout, numeric
 
     @classmethod
@@ -252,11 +274,12 @@ class Predictor:
         (:meth:`model_skeleton`), after checking it against the checkpoint's."""
         skeleton = self.model_skeleton(skeleton)
         key = id(skeleton)
-        if key not in self._kin:
-            self._check_skeleton(skeleton, skeleton.source or f"skeleton {skeleton.name!r}")
-            km = kinematic_model(skeleton)  # the one world_positions reports with
-            self._kin[key] = (skeleton, km, SymbolicKinematics(km))
-        return self._kin[key][1], self._kin[key][2]
+        with self._build:
+            if key not in self._kin:
+                self._check_skeleton(skeleton, skeleton.source or f"skeleton {skeleton.name!r}")
+                km = kinematic_model(skeleton)  # the one world_positions reports with
+                self._kin[key] = (skeleton, km, SymbolicKinematics(km))
+            return self._kin[key][1], self._kin[key][2]
 
     def metric(self, name: str, ramp: float = 0.0) -> DeltaMetric:
         """The δ metric called ``name`` (``identity``, ``diagonal``, ``learned``) for this checkpoint."""
@@ -267,34 +290,42 @@ class Predictor:
 
     def problem(self, skeleton: Skeleton, spec: ProblemSpec) -> GoalNLP:
         key = (id(skeleton), spec)
-        if key not in self._nlp:
-            _, sym = self.kinematics(skeleton)
-            self._nlp[key] = GoalNLP(self.decoder.step, sym, self.model.mean.numpy(), self.model.std.numpy(), spec,
-                                     rollout=self.decoder.rollout(spec.horizon) if spec.formulation == "single"
-                                     else None, metric=self.metric(spec.metric, spec.ramp),
-                                     first_order_rollout=self.decoder.first_order_rollout(spec.horizon, spec.precision)
-                                     if spec.formulation == "single" and self.decoder.has_fused(spec.precision)
-                                     else None)
-        return self._nlp[key]
+        with self._build:
+            if key not in self._nlp:
+                _, sym = self.kinematics(skeleton)
+                fused = spec.formulation == "single" and self.decoder.has_fused(spec.precision)
+                self._nlp[key] = GoalNLP(
+                    self.decoder.step, sym, self.model.mean.numpy(), self.model.std.numpy(), spec,
+                    rollout=self.decoder.rollout(spec.horizon) if spec.formulation == "single" else None,
+                    metric=self.metric(spec.metric, spec.ramp),
+                    first_order_rollout=(self.decoder.first_order_rollout(spec.horizon, spec.precision) if fused
+                                         else None))
+            return self._nlp[key]
 
     def solver(self, skeleton: Skeleton, spec: ProblemSpec, name: str, tol: float, stop: str = "strict"):
         """The (cached) solver ``name``; ``stop`` is the Gauss–Newton stopping rule (others stop strictly)."""
         stop = stop if name in STOP_RULE_SOLVERS else "strict"
         key = (id(skeleton), spec, name, tol, stop)
-        if key not in self._solvers:
-            if name == "torch-lbfgs":
-                from trajopt_nlp.torch_baseline import TorchLBFGS
+        with self._build:
+            if key in self._solvers:
+                return self._solvers[key]
+            return self._new_solver(key, skeleton, spec, name, tol, stop)
 
-                self._solvers[key] = TorchLBFGS(self.model, skeleton, spec.frame, spec.horizon, tol,
-                                                metric=self.metric(spec.metric, spec.ramp))
-            elif name == "torch-gauss-newton":
-                from trajopt_nlp.torch_baseline import TorchGaussNewton
+    def _new_solver(self, key: tuple, skeleton: Skeleton, spec: ProblemSpec, name: str, tol: float, stop: str):
+        """Build and cache the solver of :meth:`solver` (under its lock)."""
+        if name == "torch-lbfgs":
+            from trajopt_nlp.torch_baseline import TorchLBFGS
 
-                self._solvers[key] = TorchGaussNewton(self.model, skeleton, spec.frame, spec.horizon, tol,
-                                                      metric=self.metric(spec.metric, spec.ramp), stop=stop)
-            else:
-                kw = {"stop": stop} if name in STOP_RULE_SOLVERS else {}
-                self._solvers[key] = make_solver(self.problem(skeleton, spec), name, tol, **kw)
+            self._solvers[key] = TorchLBFGS(self.model, skeleton, spec.frame, spec.horizon, tol,
+                                            metric=self.metric(spec.metric, spec.ramp))
+        elif name == "torch-gauss-newton":
+            from trajopt_nlp.torch_baseline import TorchGaussNewton
+
+            self._solvers[key] = TorchGaussNewton(self.model, skeleton, spec.frame, spec.horizon, tol,
+                                                  metric=self.metric(spec.metric, spec.ramp), stop=stop)
+        else:
+            kw = {"stop": stop} if name in STOP_RULE_SOLVERS else {}
+            self._solvers[key] = make_solver(self.problem(skeleton, spec), name, tol, **kw)
         return self._solvers[key]
 
     def arm_length(self, skeleton: Skeleton, hand: str | None = None) -> float | None:
@@ -667,11 +698,13 @@ class Predictor:
         # batched CasADi evaluation of 4-8 windows, measured, saved a quarter of an iterate but no solve time (it
         # has no last-step trial); without it, the default solver's algorithm batched in torch (matrix-matrix)
         sequential = self.decoder.fused
-        if key not in self._solvers:
-            self._solvers[key] = (make_solver(nlp, DEFAULT_SOLVER, tol, stop=stop, max_iter=max_iter) if sequential
-                                  else TorchGaussNewton(self.model, wins[0].skeleton, frame, spec.horizon, tol,
-                                                        max_iter, self.metric(spec.metric, spec.ramp), stop,
-                                                        BATCH_ANDERSON))
+        with self._build:
+            if key not in self._solvers:
+                self._solvers[key] = (make_solver(nlp, DEFAULT_SOLVER, tol, stop=stop, max_iter=max_iter)
+                                      if sequential else
+                                      TorchGaussNewton(self.model, wins[0].skeleton, frame, spec.horizon, tol,
+                                                       max_iter, self.metric(spec.metric, spec.ramp), stop,
+                                                       BATCH_ANDERSON))
         plaus = [self._plausible_goal(w, g, frame, horizon_s) for w, (g, _) in zip(wins, checked, strict=True)]
         goals_c = np.stack([w.base.point_to_canonical(t) for w, (t, _) in zip(wins, plaus, strict=True)])
         params = np.stack([GoalParameters(w.h0, w.x0, w.offset, g, lam).vector()
@@ -712,9 +745,11 @@ class Predictor:
         if n_obs < n_model:
             warns.append(f"only {n_obs} observed frames ({n_obs / self.fps:.2f} s) where the model was trained on "
                          f"{n_model} ({n_model / self.fps:.2f} s): the prediction may be poor; observe more")
-            if n_obs not in self._warned_short:  # logged once per length (a goal set, an evaluation: many solves);
-                self._warned_short.add(n_obs)  # every prediction still has it in its warnings
-                log.warning("%s (logged once per Predictor and length)", warns[-1])
+            once = _SHORT_WINDOW_ONCE.get()  # inside short_window_warned_once(): logged the first time only
+            if once is None or not once[0]:  # (every prediction still has it in its warnings)
+                log.warning("%s", warns[-1])
+            if once is not None:
+                once[0] = True
         bases = [BaseFrame.of_state(st[-1], self.model.cfg.canonical) for st, _ in checked]
         canon = np.stack([b.to_canonical(st) for b, (st, _) in zip(bases, checked, strict=True)])
         with torch.no_grad():

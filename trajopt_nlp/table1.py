@@ -225,10 +225,10 @@ def run_reaching(args: argparse.Namespace) -> int:
         res = reaching_table(ck, data, solver=solver, figure=args.figure, ablations=ablations,
                              goal_inference=goal_inf)
         title = "Table I on HDM05: right-hand reaches of the test actors (mm, tr)"
-    write_results(res, args.json, args.markdown, title)
     print(markdown_reaching(res, title))
-    if args.json:
-        print(f"wrote {args.json}")
+    write_results(res, args.json, args.markdown, title)
+    if args.figure:
+        print(f"wrote {args.figure}")
     return 0
 
 

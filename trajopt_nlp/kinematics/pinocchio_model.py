@@ -28,6 +28,7 @@ wrist, not at a hand tip), so a semantic name never means a different point.
 from __future__ import annotations
 
 import importlib.metadata
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -137,7 +138,7 @@ class KinematicModel:
         self.semantic = dict(semantic or {})  # semantic name -> its reference, e.g. ("bone", "rwrist")
         self.frame_scheme = frame_scheme  # the FRAME_SCHEMES entry the semantic frames come from
         self.resolution = resolution  # how the semantic frames were resolved (for error messages)
-        self._data = model.createData()
+        self._per_thread = threading.local()  # one pin.Data per thread: Pinocchio writes the FK into it
         self._frame_ids: dict[str, int] = {}
         for i, f in enumerate(model.frames):
             self._frame_ids.setdefault(f.name, i)  # first frame of a name, like pin.getFrameId
@@ -366,8 +367,17 @@ class KinematicModel:
 
     # ----------------------------------------------------------------- numeric kinematics (oracle)
     def create_data(self) -> pin.Data:
-        """A fresh ``pin.Data`` (the methods below share one internal Data: not thread-safe)."""
+        """A fresh ``pin.Data``."""
         return self.model.createData()
+
+    @property
+    def _data(self) -> pin.Data:
+        """This thread's ``pin.Data`` for the methods below (threads sharing a model, e.g. through a shared
+        :class:`~trajopt_nlp.predictor.Predictor`, would otherwise read each other's half-written FK)."""
+        data = getattr(self._per_thread, "data", None)
+        if data is None:
+            data = self._per_thread.data = self.model.createData()
+        return data
 
     def frame_placements(
         self, s: np.ndarray, frames: list[str] | tuple[str, ...], data: pin.Data | None = None
