@@ -326,6 +326,32 @@ def test_utf8_joint_names_without_a_byte_order_mark(clip, tmp_path):
     assert "Gauche_é" in read_bvh(latin).skeleton.bone_names
 
 
+def test_a_body_far_from_its_reference_root_and_a_root_that_turns_the_axes(clip, tmp_path):
+    """A ``Reference`` root whose child's OFFSET puts the rest body 2.8 m away (the actor's place in the capture
+    volume) is not a 3 m person: units and up come from the body (the rest pose measured 3 m: units refused). A
+    root rotation that turns a Z-up rest pose into Y-up motion is refused with the reason, not read lying down."""
+    names = CONVENTIONS["motionbuilder"][0]
+    plain = write_bvh(tmp_path / "plain.bvh", clip, units="cm", names=names)
+    m0 = read_bvh(plain)
+    frames = tuple(resolve_frames(m0.skeleton).frames)
+    p0 = semantic_positions(m0.skeleton, m0.states, frames)
+    far = _under_reference(plain.read_text(), "0 0 0 0 0 0")
+    far = re.sub(r"(JOINT Hips\s*\{\s*OFFSET) \S+ \S+ \S+", r"\1 0 0 -282", far, count=1)
+    path = tmp_path / "far.bvh"
+    path.write_text(far)
+    m = read_bvh(path)  # units="auto", up="auto"
+    # (the Hips' position channels hold its translation, so the body moves as in the file without the offset)
+    np.testing.assert_allclose(semantic_positions(m.skeleton, m.states, frames), p0, atol=TOL)
+    turned = _under_reference(write_bvh(tmp_path / "z.bvh", clip, units="cm", up="z", names=names).read_text(),
+                              "0 0 0 0 -90 0")  # Zrotation Xrotation Yrotation: -90 deg about X, Z up -> Y up
+    path = tmp_path / "turned.bvh"
+    path.write_text(turned)
+    with pytest.raises(ValueError, match="rest pose stands along Z but most of the frames along Y"):
+        read_bvh(path)
+    m = read_bvh(path, up="y")
+    np.testing.assert_allclose(semantic_positions(m.skeleton, m.states, frames), p0, atol=1e-5)
+
+
 def test_60hz_and_non_integer_rates_resample_to_the_model_fps(clip120, tmp_path):
     model_fps = 24.0
     truth = clip120.resample(model_fps)  # 120 -> 24: every 5th original frame

@@ -356,12 +356,19 @@ def parse_bvh(path: str | Path) -> BvhFile:
 
 
 def _rest_points(bvh: BvhFile) -> np.ndarray:
-    """Rest-pose joint and End Site positions [P, 3] (file units and axes), root at its offset."""
+    """Rest-pose joint and End Site positions [P, 3] (file units and axes) of the body: from the first joint
+    with several children (or an End Site) down, so a scene or ``Reference`` root above the hips, however far
+    its child's OFFSET puts the body (the actor's place in the capture volume), does not count as its size."""
     pos: list[np.ndarray] = []
     pts = []
-    for j in bvh.joints:
+    body = 0
+    while len(bvh.joints[body].children) == 1 and bvh.joints[body].end_site is None:
+        body = bvh.joints[body].children[0]
+    for idx, j in enumerate(bvh.joints):
         p = (np.zeros(3) if j.parent is None else pos[j.parent]) + j.offset
         pos.append(p)
+        if idx < body:  # (joints are listed depth first: the chain above the body comes first)
+            continue
         pts.append(p)
         if j.end_site is not None:
             pts.append(p + j.end_site)
@@ -373,13 +380,18 @@ def _rest_size(bvh: BvhFile) -> float:
     return float(np.ptp(_rest_points(bvh), axis=0).max())
 
 
-def _first_frame_points(bvh: BvhFile) -> np.ndarray:
-    """Joint and tip positions [P, 3] of the first frame, in file units and axes."""
+def _frame_points(bvh: BvhFile, frames: slice = slice(0, 1)) -> np.ndarray:
+    """Joint and tip positions [N, P, 3] of ``frames``, in file units and axes."""
     from trajopt_nlp.kinematics.skeleton_fk import skeleton_fk
 
-    motion = _to_motion(bvh, 1.0, UP_AXES["z"], frames=slice(0, 1))
+    motion = _to_motion(bvh, 1.0, UP_AXES["z"], frames=frames, probe=True)
     joints, tips = skeleton_fk(motion.skeleton, motion.states)
-    return np.concatenate([*joints.values(), *tips.values()], axis=0)
+    return np.stack([*joints.values(), *tips.values()], axis=1)
+
+
+def _first_frame_points(bvh: BvhFile) -> np.ndarray:
+    """Joint and tip positions [P, 3] of the first frame, in file units and axes."""
+    return _frame_points(bvh)[0]
 
 
 def unit_scale(units: str | float) -> float:
@@ -433,7 +445,16 @@ def resolve_up(bvh: BvhFile, up: str = "auto") -> str:
     if key != "auto":
         raise ValueError(f"up must be 'auto', 'y' or 'z', got {up!r}")
     rest = _rest_points(bvh)
-    found = _up_from_points(rest) or _up_from_points(_first_frame_points(bvh))
+    found = _up_from_points(rest)
+    n = bvh.values.shape[0]
+    sampled = _frame_points(bvh, slice(0, n, max(1, n // UP_CHECK_FRAMES)))  # a few frames, the first one included
+    votes = [v for v in (_up_from_points(p) for p in sampled) if v is not None]
+    if found is not None and votes and sum(v != found for v in votes) > len(votes) / 2:
+        other = next(v for v in votes if v != found)
+        raise ValueError(f"{bvh.path}: cannot tell the up axis: the rest pose stands along {found.upper()} but most "
+                         f"of the frames along {other.upper()} (an axis conversion in the root's rotation, or a "
+                         f"person lying down); pass up='y' or 'z' (CLI: --up y or --up z)")
+    found = found or (_up_from_points(sampled[0]) if len(sampled) else None)
     if found is None:
         ext = np.ptp(rest, axis=0)
         raise ValueError(f"{bvh.path}: cannot tell the up axis: the rest pose spans {ext[1]:.4g} along Y and "
@@ -441,6 +462,10 @@ def resolve_up(bvh: BvhFile, up: str = "auto") -> str:
                          "(CLI: --up y or --up z)")
     log.info("%s: reading with %s up", bvh.path, found.upper())
     return found
+
+
+#: :func:`resolve_up` checks the rest pose's up axis against this many frames spread over the clip.
+UP_CHECK_FRAMES = 5
 
 
 def _spread(x: np.ndarray) -> tuple[float, int]:
@@ -480,9 +505,11 @@ def root_position_rule(bvh: BvhFile, scale: float, axes: np.ndarray, root_positi
 
 
 def _to_motion(bvh: BvhFile, scale: float, axes: np.ndarray, frames: slice = slice(None),
-               position_tolerance: float = POSITION_TOLERANCE_M, root_position: str = "offset+channels") -> Motion:
+               position_tolerance: float = POSITION_TOLERANCE_M, root_position: str = "offset+channels",
+               probe: bool = False) -> Motion:
     """Convert a parsed file to a Z-up, metric :class:`Motion`: ``scale`` m per unit, file -> world ``axes``;
-    ``root_position`` as :func:`root_position_rule` decided it."""
+    ``root_position`` as :func:`root_position_rule` decided it. ``probe``: a look at a few frames before the
+    units are known (:func:`resolve_up`): varying position channels are averaged without a word."""
     values = bvh.values[frames]
     n = values.shape[0]
     joints = bvh.joints
@@ -537,14 +564,14 @@ def _to_motion(bvh: BvhFile, scale: float, axes: np.ndarray, frames: slice = sli
             const[idx] = np.asarray(j.offset, dtype=float)
             continue
         dev, k = _spread(t)
-        if dev * scale > position_tolerance:
+        if dev * scale > position_tolerance and not probe:
             raise MotionFileError(
                 bvh.path, j.channels_line or j.line,
                 f"joint {j.name!r}: its position channels move it by up to {dev * scale * 1000:.1f} mm from their "
                 f"mean (frame {k}), more than position_tolerance={position_tolerance:g} m; bones are rigid in this "
                 "model, so only a constant translation (or small noise) can be read. Fix the export, or pass a "
                 "larger position_tolerance to accept the mean")
-        if dev * scale > SAME_M:
+        if dev * scale > SAME_M and not probe:
             log.warning("%s: joint %r: position channels vary by up to %.3g mm around their mean (frame %d); "
                         "using the mean as its offset", bvh.path, j.name, dev * scale * 1000, k)
         const[idx] = t.mean(axis=0)
