@@ -88,6 +88,7 @@ FALLBACK_ARM_M = 0.6
 #: rest pose's shoulder height above the ankles plus the arm plus a jump of this much (m) over that floor.
 FLOOR_SLACK_M = 0.1
 MAX_JUMP_M = 0.5
+ANKLE_FRAMES = ("left_ankle", "right_ankle")
 #: A prediction whose ankles sink more than this (m) below the lowest observed ankle gets a warning.
 SINK_WARN_M = 0.10
 #: :meth:`Predictor.default_goal`: how far in front of the shoulder (fraction of the arm's length) and how
@@ -392,20 +393,31 @@ class Predictor:
         :data:`FLOOR_SLACK_M` below the lowest observed ankle (the floor, as far as the window shows it) up to
         that floor plus the rest pose's shoulder distance from the ankles, the arm (:meth:`arm_length`) and a
         jump (:data:`MAX_JUMP_M`). ``None`` for a skeleton without ankle, shoulder and wrist frames."""
+        skeleton = self.model_skeleton(skeleton)
+        reach = self._standing_reach(skeleton, hand)
+        if reach is None:
+            return None
+        km, _ = self.kinematics(skeleton)
+        floor = float(km.frame_positions(np.asarray(states), list(ANKLE_FRAMES))[..., 2].min())
+        return floor - FLOOR_SLACK_M, floor + reach + MAX_JUMP_M
+
+    def _standing_reach(self, skeleton: Skeleton, hand: str | None) -> float | None:
+        """The rest pose's distance from the ankles to the ``hand``'s shoulder plus the arm (cached per skeleton,
+        like :meth:`arm_length`); ``None`` without those frames."""
         from trajopt_nlp.kinematics.frames import resolve_frames
         from trajopt_nlp.kinematics.pinocchio_model import world_positions
 
-        skeleton = self.model_skeleton(skeleton)
-        side = hand or "right"
-        feet, shoulder = ("left_ankle", "right_ankle"), f"{side}_shoulder"
+        key = ("standing", id(skeleton), hand)
+        if key in self._arms and self._arms[key][0] is skeleton:
+            return self._arms[key][1]
+        shoulder = f"{hand or 'right'}_shoulder"
         arm = self.arm_length(skeleton, hand)
-        if arm is None or not all(f in resolve_frames(skeleton).frames for f in (*feet, shoulder)):
-            return None
-        km, _ = self.kinematics(skeleton)
-        floor = float(km.frame_positions(np.asarray(states), list(feet))[..., 2].min())
-        rest = world_positions(skeleton, np.zeros((1, skeleton.layout().dim)), (shoulder, *feet))[0]
-        shoulder_height = float(np.linalg.norm(rest[0] - rest[1:].mean(axis=0)))  # any rest pose's orientation
-        return floor - FLOOR_SLACK_M, floor + shoulder_height + arm + MAX_JUMP_M
+        reach = None
+        if arm is not None and all(f in resolve_frames(skeleton).frames for f in (*ANKLE_FRAMES, shoulder)):
+            rest = world_positions(skeleton, np.zeros((1, skeleton.layout().dim)), (shoulder, *ANKLE_FRAMES))[0]
+            reach = float(np.linalg.norm(rest[0] - rest[1:].mean(axis=0))) + arm  # any rest pose's orientation
+        self._arms[key] = (skeleton, reach)
+        return reach
 
     def default_goal(self, observed: Motion | np.ndarray, skeleton: Skeleton | None = None,
                      hand: str = "right") -> np.ndarray:
@@ -833,7 +845,7 @@ class Predictor:
         one (the floor as the window shows it), else ``None``: the goal pulls the body, and nothing in the
         goal-only problem knows the floor (a stage term would, at a stage term's cost)."""
         heights = check.get("plausible_heights_m")
-        ankles = [key_joints[f][:, 2].min() for f in ("left_ankle", "right_ankle") if f in key_joints]
+        ankles = [key_joints[f][:, 2].min() for f in ANKLE_FRAMES if f in key_joints]
         if heights is None or not ankles:
             return None
         sink = heights[0] + FLOOR_SLACK_M - float(min(ankles))
