@@ -44,7 +44,7 @@ def run() -> dict:
         rows.append({"clip": w.path.name, "class": w.motion_class, "status": res.status,
                      "ours_m": floor - lowest(res.key_joints), "gru_m": floor - lowest(res.gru_key_joints),
                      "truth_m": floor - lowest(pred.key_joint_positions(w.skeleton, w.truth)),
-                     "warned": any("below the lowest observed ankle" in x for x in res.extra.get("warnings", []))})
+                     "warned": any("below the floor (the lowest ankle" in x for x in res.extra.get("warnings", []))})
     summary = {}
     for key in ("ours_m", "gru_m", "truth_m"):
         v = np.array([r[key] for r in rows])

@@ -71,6 +71,10 @@ def test_a_cmu_trial_number_is_not_a_frame_rate(source, original, caplog) -> Non
     assert read_amc(path, asf=d / "07.asf", fps=60.0).fps == 60.0
     hdm = _write(d, "HDM_bd_grabHighR_001_60.amc", amc_lines)
     assert read_amc(hdm, asf=d / "07.asf").fps == 60.0
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="trajopt_nlp.data.asf_amc"):
+        assert read_amc(hdm, asf=d / "07.asf", fps=120.0).fps == 120.0
+    assert "not the 60 Hz its name says" in caplog.text
     with pytest.raises(ValueError, match="positive"):
         read_amc(path, asf=d / "07.asf", fps=float("nan"))
 
@@ -83,7 +87,7 @@ def test_samples_per_second_header_sets_the_rate(source, original, caplog) -> No
     np.testing.assert_array_equal(m.states, original.states)  # the same frames, another clock
     with caplog.at_level(logging.WARNING, logger="trajopt_nlp.data.asf_amc"):
         assert read_amc(path, asf=d / "07.asf", fps=30.0).fps == 30.0
-    assert "not the file's :SAMPLES-PER-SECOND 60" in caplog.text
+    assert "not the 60 Hz its :SAMPLES-PER-SECOND line says" in caplog.text
     bad = _write(d, "bad_rate.amc", [":SAMPLES-PER-SECOND 0", *amc_lines[1:]])
     with pytest.raises(MotionFileError, match="samples per second") as e:
         read_amc(bad, asf=d / "07.asf")

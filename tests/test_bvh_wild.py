@@ -346,7 +346,7 @@ def test_a_body_far_from_its_reference_root_and_a_root_that_turns_the_axes(clip,
                               "0 0 0 0 -90 0")  # Zrotation Xrotation Yrotation: -90 deg about X, Z up -> Y up
     path = tmp_path / "turned.bvh"
     path.write_text(turned)
-    with pytest.raises(ValueError, match="rest pose stands along Z but most of the frames along Y"):
+    with pytest.raises(ValueError, match="rest pose stands along Z but every frame looked at along Y"):
         read_bvh(path)
     m = read_bvh(path, up="y")
     np.testing.assert_allclose(semantic_positions(m.skeleton, m.states, frames), p0, atol=1e-5)
@@ -436,3 +436,13 @@ def test_cli_show_takes_a_frame_map(clip, tmp_path, capsys):
     assert "NoSuchBone" in err and "jnt_00" in err
     args = build_parser().parse_args(["predict", str(bvh), "--frame-map", str(frame_map)])
     assert args.frame_map == frame_map
+
+
+def test_a_frame_map_may_spell_the_shared_prefix_any_way(clip, tmp_path):
+    names = {b: n for b, n in CONVENTIONS["optitrack"][0].items()}
+    path = write_bvh(tmp_path / "motive.bvh", clip, names=names, root_name="Skeleton1_Hip")
+    for spelling in ("Skeleton1_RHand", "RHand", "rhand", "skeleton1_rhand", "Skeleton1-RHand", "SKELETON1_RHAND"):
+        m = load_motion(path, frame_map={"frames": {"right_wrist": spelling}})
+        assert resolve_frames(m.skeleton).frames["right_wrist"] == ("bone", "Skeleton1_RHand"), spelling
+    with pytest.raises(ValueError, match="no such bone"):
+        load_motion(path, frame_map={"frames": {"right_wrist": "Skeleton2_RHand"}})

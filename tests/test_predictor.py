@@ -320,15 +320,19 @@ def test_unreachable_goal_with_the_hard_constraint_is_flagged(pred: Predictor, u
 @pytest.mark.parametrize("where", ["under the floor", "above any standing reach"])
 def test_a_goal_at_an_implausible_height_is_unreachable(pred: Predictor, unconditioned, obs: np.ndarray,
                                                         where: str) -> None:
-    """Within the plausible distance of the hand, but 1 m under the lowest observed ankle or 1 m above a standing
-    reach plus a jump: ``goal_unreachable``, solved for the nearest plausible height, the error to the real goal."""
+    """Within the plausible distance of the hand, but 1 m under the plausible lowest (below the floor) or 1 m above
+    a standing reach plus a jump: ``goal_unreachable``, solved for the nearest plausible height, the error to the
+    real goal."""
     from trajopt_nlp.predictor import FLOOR_SLACK_M, MAX_JUMP_M
 
     sk = pred.skeleton
-    lo, hi = pred.plausible_heights(sk, obs, "right")
+    gru = pred.predict(obs, horizon_s=1.0).gru_key_joints  # the floor is the lowest ankle observed or predicted
+    lo, hi = pred.plausible_heights(sk, obs, "right", gru)
     km = pred.key_joint_positions(sk, obs)
-    floor = min(km["left_ankle"][:, 2].min(), km["right_ankle"][:, 2].min())
-    assert lo == pytest.approx(floor - FLOOR_SLACK_M)
+    floor = min(km[f][:, 2].min() for f in ("left_ankle", "right_ankle"))
+    assert lo == pytest.approx(min(floor, *(gru[f][:, 2].min() for f in ("left_ankle", "right_ankle")))
+                               - FLOOR_SLACK_M)
+    assert pred.plausible_heights(sk, obs, "right")[0] == pytest.approx(floor - FLOOR_SLACK_M)
     assert hi - floor > pred.arm_length(sk, "right") + MAX_JUMP_M + 1.0  # a shoulder above the ankles, at least 1 m
     hand = unconditioned.key_joints["right_wrist"][-1]  # (1 s: the plausible distance grows with the horizon)
     z = lo - 1.0 if where == "under the floor" else hi + 1.0
@@ -633,36 +637,35 @@ def test_predict_batch_with_the_kernel_solves_each_window_by_the_default(ckpt_pa
         [(b.iterations, b.status) for b in capped]
 
 
-def test_the_online_warning_filter_only_touches_its_own_stream() -> None:
-    """A stream that already warned, running in another thread, never hides this thread's warning."""
+def test_warnings_once_only_touches_its_own_block(caplog) -> None:
+    """A block that already warned (a stream, a goal set), running in another thread, never hides this thread's
+    warning; inside the block each kind is logged once."""
     import threading
-    from types import SimpleNamespace
 
-    from trajopt_nlp import online
+    from trajopt_nlp.predictor import _log_warning, each_warning_once
 
-    filt = online._OncePerStream()
-    rec = logging.LogRecord("trajopt_nlp.predictor", logging.WARNING, "", 0, "only 3 observed frames", None, None)
-    warned = SimpleNamespace(_warned=True)
     ready, done = threading.Event(), threading.Event()
 
     def other() -> None:
-        online._STREAM.set(warned)
-        ready.set()
-        done.wait()
+        with each_warning_once({"short window"}):
+            ready.set()
+            done.wait()
 
     t = threading.Thread(target=other)
     t.start()
     ready.wait()
-    try:
-        assert filt.filter(rec)  # no stream runs in this thread
-    finally:
-        done.set()
-        t.join()
-    token = online._STREAM.set(warned)
-    try:
-        assert not filt.filter(rec)  # the stream's second short window
-    finally:
-        online._STREAM.reset(token)
+    with caplog.at_level(logging.WARNING, logger="trajopt_nlp.predictor"):
+        try:
+            _log_warning("short window", "only 3 observed frames")  # no block in this thread: logged
+        finally:
+            done.set()
+            t.join()
+        with each_warning_once():
+            for _ in range(3):
+                _log_warning("short window", "only 3 observed frames")
+                _log_warning("below the floor", "an ankle goes 12 cm below the floor")
+    messages = [r.getMessage() for r in caplog.records]
+    assert messages.count("only 3 observed frames") == 2 and messages.count("an ankle goes 12 cm below the floor") == 1
 
 
 @pytest.mark.parametrize("solver", [None, "ipopt"])

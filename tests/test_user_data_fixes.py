@@ -243,6 +243,29 @@ def test_units_and_up_from_the_cli(files, custom_model: Path, tmp_path: Path, ca
     assert (seen["cfg"].units, seen["cfg"].up) == ("cm", "z")
 
 
+def test_predict_bvh_export_reads_back_on_the_model_of_a_z_up_file(files, tmp_path: Path, capsys, caplog) -> None:
+    """``predict FILE.bvh --bvh OUT.bvh`` writes in FILE's unit, up axis and root name: the model that read FILE
+    reads OUT (it compares rest frames, and Y-up and Z-up exports differ there: OUT in cm Y-up was refused). And
+    forcing the other up axis on a clear file is warned about (the person would lie on the floor)."""
+    import logging
+
+    from trajopt_nlp.data.bvh import export_convention, parse_bvh
+
+    zmodel = tiny_checkpoint(load_motion(files["z"]), tmp_path / "z.pt")
+    out = tmp_path / "pred.bvh"
+    assert main(["predict", str(files["z"]), "--model", str(zmodel), "--json", str(tmp_path / "p.json"),
+                 "--bvh", str(out), "--horizon", "0.5"]) in (0, 1), capsys.readouterr().err
+    assert "Z up like the input" in capsys.readouterr().out
+    sk = load_motion(files["z"]).skeleton
+    style = export_convention(out, sk.bone_names)
+    assert style["up"] == "z" and style["root_name"] == parse_bvh(files["z"]).joints[0].name
+    assert main(["predict", str(out), "--model", str(zmodel), "--json", str(tmp_path / "q.json"),
+                 "--horizon", "0.5"]) in (0, 1), capsys.readouterr().err
+    with caplog.at_level(logging.WARNING, logger="trajopt_nlp.data.bvh"):
+        load_motion(files["z"], up="y")
+    assert "the person will lie on the floor" in caplog.text
+
+
 def test_train_refuses_an_existing_checkpoint_in_one_line(tmp_path: Path, capsys) -> None:
     out = tmp_path / "old.pt"
     out.write_bytes(b"x")

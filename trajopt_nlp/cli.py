@@ -214,10 +214,10 @@ def _add_evaluate_reading(p: argparse.ArgumentParser) -> None:
 def _run_evaluate_reading(args: argparse.Namespace) -> int:
     """:func:`_run_evaluate` with ``--units``/``--up`` applied to every clip it loads."""
     from trajopt_nlp.dataset import reader_options
-    from trajopt_nlp.predictor import short_window_warned_once
+    from trajopt_nlp.predictor import each_warning_once
 
     with reader_options(args.units, args.up, args.file_fps, args.position_tolerance, args.root_position), \
-            short_window_warned_once():
+            each_warning_once():
         return _run_evaluate(args)
 
 
@@ -284,8 +284,9 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                    help="also write an animated GIF: the observed, then the predicted frames")
     p.add_argument("--json", type=Path, default=None, help="write the prediction as JSON")
     p.add_argument("--bvh", type=_path_with_suffix(".bvh"), default=None,
-                   help="also write the observed frames followed by the prediction as a BVH file (cm, Y up, the "
-                        "model's fps), for Blender, MotionBuilder and the like")
+                   help="also write the observed frames followed by the prediction as a BVH file (the model's fps; "
+                        "a BVH input's unit, up axis and root name, so its model reads it back; else cm, Y up), for "
+                        "Blender, MotionBuilder and the like")
     add_reader_arguments(p)
     _add_frame_map(p)
 
@@ -447,12 +448,16 @@ def _run_predict(args: argparse.Namespace) -> int:
         print(f"wrote {args.gif}")
     if args.bvh:
         from trajopt_nlp.data import Motion
-        from trajopt_nlp.data.bvh import write_bvh
+        from trajopt_nlp.data.bvh import export_convention, write_bvh
 
         args.bvh.parent.mkdir(parents=True, exist_ok=True)
+        # a BVH input's unit, up axis and root name: the model that read it reads the export back
+        style = (export_convention(args.file, skeleton.bone_names, args.units, args.up)
+                 if args.file is not None and args.file.suffix.lower() == ".bvh" else {})
         write_bvh(args.bvh, Motion(skeleton, fps, np.concatenate([observed, result.states]),
-                                   f"{source}, then {len(result.states)} predicted frames"))
-        print(f"wrote {args.bvh} ({len(observed)} observed + {len(result.states)} predicted frames at {fps:g} Hz)")
+                                   f"{source}, then {len(result.states)} predicted frames"), **style)
+        print(f"wrote {args.bvh} ({len(observed)} observed + {len(result.states)} predicted frames at {fps:g} Hz"
+              + (f", {style['up'].upper()} up like the input)" if style else ", cm, Y up)"))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         out = result.to_dict() if goal_set is None else goal_set.to_dict()

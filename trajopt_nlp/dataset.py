@@ -16,8 +16,8 @@ topology (bones, parents, DOF, rest frames) differs from the first clip's (bone 
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator
-from contextlib import contextmanager
+from collections.abc import Iterator, Mapping
+from contextlib import AbstractContextManager, contextmanager
 from contextvars import ContextVar
 from dataclasses import dataclass
 from pathlib import Path
@@ -232,6 +232,14 @@ def reader_options(units: str | float = "auto", up: str = "auto", fps: float | N
         yield
     finally:
         _READER.reset(token)
+
+
+def training_reader_options(config) -> AbstractContextManager[None]:
+    """:func:`reader_options` of a training config (a ``TrainConfig`` or its dict, as a checkpoint stores it under
+    ``train_config``): its clips read again as the training read them."""
+    get = config.get if isinstance(config, Mapping) else (lambda k, d=None: getattr(config, k, d))
+    return reader_options(get("units", "auto"), get("up", "auto"), get("file_fps"), get("position_tolerance"),
+                          get("root_position"))
 
 
 def load_clip(path: str | Path, frame_map=None, units: str | float | None = None, up: str | None = None,

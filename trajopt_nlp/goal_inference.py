@@ -147,9 +147,9 @@ def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAUL
     if not np.all(np.isfinite(goals)):
         raise ValueError("goals contain NaN or inf")
     t0 = time.perf_counter()
-    from trajopt_nlp.predictor import short_window_warned_once
+    from trajopt_nlp.predictor import each_warning_once
 
-    with short_window_warned_once():  # one window, solved for every candidate
+    with each_warning_once():  # one window, solved for every candidate
         preds = [predictor.predict(observed, goal=g, **predict_kw) for g in goals]
     costs = np.array([p.cost for p in preds], dtype=float)
     statuses = [p.status for p in preds]

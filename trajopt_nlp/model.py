@@ -31,6 +31,15 @@ from trajopt_nlp.canonical import MODES, BaseFrame
 RESIDUALS = ("position", "velocity", "damped")
 
 
+def check_model_fps(fps: float) -> float:
+    """A model's frame rate must be a whole multiple of 8 Hz (8, 16, 24, 32, 40, ...), so that the evaluation's
+    125 ms horizons fall on frames; any file rate is resampled to it."""
+    if not (fps > 0 and round(fps) % 8 == 0 and abs(fps - round(fps)) <= 1e-9):
+        raise ValueError(f"the model's fps must be a positive multiple of 8 (8, 16, 24, 32, 40, ...) so that 125 ms "
+                         f"horizons fall on frames, got {fps:g}; the files' own rate may be anything (resampled)")
+    return float(fps)
+
+
 @dataclass
 class GRUConfig:
     """Model and data configuration; saved inside every checkpoint."""
@@ -52,9 +61,7 @@ class GRUConfig:
     def __post_init__(self) -> None:
         if self.state_dim < 1 or self.hidden_size < 1 or self.num_layers < 1:
             raise ValueError(f"bad GRU config {self}")
-        if self.fps <= 0 or round(self.fps) % 8 != 0 or abs(self.fps - round(self.fps)) > 1e-9:
-            raise ValueError(
-                f"fps must be a positive multiple of 8 so that 125 ms horizons fall on frames, got {self.fps}")
+        check_model_fps(self.fps)
         if self.residual not in RESIDUALS:
             raise ValueError(f"residual must be one of {RESIDUALS}, got {self.residual!r}")
         if not 0.0 <= self.dropout < 1.0:

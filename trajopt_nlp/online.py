@@ -11,38 +11,17 @@ from __future__ import annotations
 
 import logging
 from collections import deque
-from contextvars import ContextVar
 
 import numpy as np
 
 from trajopt_nlp.data import Skeleton
-from trajopt_nlp.predictor import Prediction, Predictor
+from trajopt_nlp.predictor import Prediction, Predictor, each_warning_once
 
 
 def shift_delta(delta: np.ndarray) -> np.ndarray:
     """δ [T, D] one step later: rows 1..T-1 move up, the last row is repeated."""
     delta = np.asarray(delta, dtype=float)
     return np.concatenate([delta[1:], delta[-1:]])
-
-
-#: The stream whose update is running in this thread (or task), if any: the filter below reads it, so
-#: other threads' and plain predictions' warnings are never touched.
-_STREAM: ContextVar[OnlinePredictor | None] = ContextVar("trajopt_nlp_online_stream", default=None)
-
-
-class _OncePerStream(logging.Filter):
-    """Drops the predictor's "only N observed frames" warning after the first one of a stream (the
-    stream's first frames all have fewer than the model's; each prediction still has it in ``warnings``)."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        stream = _STREAM.get()
-        if stream is None or not record.getMessage().startswith("only "):
-            return True
-        first, stream._warned = not stream._warned, True
-        return first
-
-
-logging.getLogger("trajopt_nlp.predictor").addFilter(_OncePerStream())
 
 
 class OnlinePredictor:
@@ -53,8 +32,8 @@ class OnlinePredictor:
     and the goal; without it the model's mean skeleton is used (warned). ``warm``: start each update from the
     previous solution shifted by one step (default), else cold. ``goal``, ``hand``, ``horizon_s`` and every
     other keyword of :meth:`Predictor.predict` apply to each update; :meth:`set_goal` changes the goal (the
-    next update starts cold). Until the window is full, the predictor's warning about too few observed
-    frames is logged once per stream.
+    next update starts cold). The predictor's warnings (too few observed frames until the window is full,
+    ankles below the floor) are logged once per stream; each prediction carries them.
     """
 
     def __init__(self, predictor: Predictor, goal: np.ndarray | tuple[float, float, float] | None = None,
@@ -70,7 +49,7 @@ class OnlinePredictor:
         self.frames: deque[np.ndarray] = deque(maxlen=predictor.model.cfg.observed_frames)
         self.goal = None if goal is None else np.asarray(goal, dtype=float)
         self.last: Prediction | None = None
-        self._warned = False  # the short-window warning was logged for this stream
+        self._warned: set[str] = set()  # the kinds of the predictor's warnings this stream has logged
 
     def set_goal(self, goal: np.ndarray | tuple[float, float, float] | None) -> None:
         """A new goal (world metres; ``None``: the unconditioned GRU only) from the next update on, solved cold."""
@@ -88,10 +67,7 @@ class OnlinePredictor:
         warm = None
         if self.warm and self.goal is not None and self.last is not None and self.last.delta is not None:
             warm = shift_delta(self.last.delta)
-        token = _STREAM.set(self)
-        try:
+        with each_warning_once(self._warned):  # once per stream, not per frame
             self.last = self.pred.predict(np.stack(self.frames), goal=self.goal, skeleton=self.skeleton,
                                           warm_start=warm, **self.predict_kw)
-        finally:
-            _STREAM.reset(token)
         return self.last

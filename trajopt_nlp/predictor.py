@@ -84,12 +84,14 @@ STOP_RULE_SOLVERS = (*GAUSS_NEWTON_SOLVERS, "torch-gauss-newton", "newton")
 MAX_BASE_SPEED = 2.0  # m/s
 #: :meth:`Predictor.plausible_reach`'s arm (m) for a skeleton without shoulder, elbow and wrist frames.
 FALLBACK_ARM_M = 0.6
-#: Plausible goal heights: from this far (m) below the lowest observed ankle (a hand on the floor) up to the
-#: rest pose's shoulder height above the ankles plus the arm plus a jump of this much (m) over that floor.
-FLOOR_SLACK_M = 0.1
+#: Plausible goal heights: from this far (m) below the floor (the lowest ankle observed or in the GRU's own
+#: prediction: a hand on the floor, a step or a shelf below the feet) up to the rest pose's shoulder distance from
+#: the ankles plus the arm plus a jump of this much (m) over that floor.
+FLOOR_SLACK_M = 0.4
 MAX_JUMP_M = 0.5
 ANKLE_FRAMES = ("left_ankle", "right_ankle")
-#: A prediction whose ankles sink more than this (m) below the lowest observed ankle gets a warning.
+#: A prediction whose ankles sink more than this (m) below the floor (the lowest ankle observed or predicted by the
+#: GRU alone, which lands a jump) gets a warning.
 SINK_WARN_M = 0.10
 #: :meth:`Predictor.default_goal`: how far in front of the shoulder (fraction of the arm's length) and how
 #: high (degrees above the horizontal) the default goal lies. 0.8 keeps it in reach of the arm alone; a
@@ -98,20 +100,30 @@ REACH_FRACTION = 0.8
 REACH_ELEVATION_DEG = 20.0
 
 
-#: Inside :func:`short_window_warned_once`: whether this block's "only N observed frames" was logged already.
-_SHORT_WINDOW_ONCE: ContextVar[list[bool] | None] = ContextVar("trajopt_nlp_short_window_once", default=None)
+#: Inside :func:`each_warning_once`: the kinds of warning this block has logged already.
+_WARNED: ContextVar[set[str] | None] = ContextVar("trajopt_nlp_warned", default=None)
 
 
 @contextmanager
-def short_window_warned_once() -> Iterator[None]:
-    """Within the block, the predictor logs its warning about too few observed frames once, not once per
-    prediction (a goal set solves one window per candidate, an evaluation hundreds of windows); each
-    prediction still carries it in ``extra["warnings"]``."""
-    token = _SHORT_WINDOW_ONCE.set([False])
+def each_warning_once(warned: set[str] | None = None) -> Iterator[None]:
+    """Within the block, the predictor logs each kind of its warnings (too few observed frames, ankles below the
+    floor) once, not once per prediction (a goal set solves one window per candidate, an evaluation hundreds,
+    a stream one per frame); each prediction still carries them in ``extra["warnings"]``. ``warned``: the set
+    to record them in (a stream passes its own, to keep it over its updates)."""
+    token = _WARNED.set(set() if warned is None else warned)
     try:
         yield
     finally:
-        _SHORT_WINDOW_ONCE.reset(token)
+        _WARNED.reset(token)
+
+
+def _log_warning(kind: str, message: str) -> None:
+    """Log ``message``, unless :func:`each_warning_once` has seen its ``kind`` in this block."""
+    warned = _WARNED.get()
+    if warned is None or kind not in warned:
+        log.warning("%s", message)
+    if warned is not None:
+        warned.add(kind)
 
 
 @dataclass
@@ -373,7 +385,7 @@ class Predictor:
         reach = self.plausible_reach(win.skeleton, horizon_s, side)
         dist = float(np.linalg.norm(goal - hand))
         check = {"distance_m": dist, "plausible_m": reach, "hand_m": hand.tolist()}
-        heights = self.plausible_heights(win.skeleton, win.states, side)
+        heights = self.plausible_heights(win.skeleton, win.states, side, win.gru_key_joints)
         solved = np.array(goal, dtype=float)
         if heights is not None:
             check["plausible_heights_m"] = list(heights)
@@ -387,18 +399,30 @@ class Predictor:
         check["solved_goal"] = solved.tolist()
         return solved, check
 
-    def plausible_heights(self, skeleton: Skeleton, states: np.ndarray, hand: str | None = None
-                          ) -> tuple[float, float] | None:
-        """(lowest, highest) plausible height (world z, m) of a hand goal over the observed ``states``: from
-        :data:`FLOOR_SLACK_M` below the lowest observed ankle (the floor, as far as the window shows it) up to
-        that floor plus the rest pose's shoulder distance from the ankles, the arm (:meth:`arm_length`) and a
-        jump (:data:`MAX_JUMP_M`). ``None`` for a skeleton without ankle, shoulder and wrist frames."""
+    def floor_height(self, skeleton: Skeleton, states: np.ndarray, predicted: dict[str, np.ndarray] | None = None
+                     ) -> float | None:
+        """The floor as a window shows it (world z, m): the lowest ankle of the observed ``states`` and of the
+        ``predicted`` key joints (the GRU's own prediction, which lands a jump the window is in the air for);
+        ``None`` for a skeleton without ankle frames."""
+        skeleton = self.model_skeleton(skeleton)
+        km, _ = self.kinematics(skeleton)
+        if not all(km.has_frame(f) for f in ANKLE_FRAMES):
+            return None
+        lows = [float(km.frame_positions(np.asarray(states), list(ANKLE_FRAMES))[..., 2].min())]
+        lows += [float(predicted[f][:, 2].min()) for f in ANKLE_FRAMES if predicted and f in predicted]
+        return min(lows)
+
+    def plausible_heights(self, skeleton: Skeleton, states: np.ndarray, hand: str | None = None,
+                          predicted: dict[str, np.ndarray] | None = None) -> tuple[float, float] | None:
+        """(lowest, highest) plausible height (world z, m) of a hand goal: from :data:`FLOOR_SLACK_M` below the
+        floor (:meth:`floor_height` of the observed ``states`` and the ``predicted`` key joints) up to that floor
+        plus the rest pose's shoulder distance from the ankles, the arm (:meth:`arm_length`) and a jump
+        (:data:`MAX_JUMP_M`). ``None`` for a skeleton without ankle, shoulder and wrist frames."""
         skeleton = self.model_skeleton(skeleton)
         reach = self._standing_reach(skeleton, hand)
-        if reach is None:
+        floor = self.floor_height(skeleton, states, predicted)
+        if reach is None or floor is None:
             return None
-        km, _ = self.kinematics(skeleton)
-        floor = float(km.frame_positions(np.asarray(states), list(ANKLE_FRAMES))[..., 2].min())
         return floor - FLOOR_SLACK_M, floor + reach + MAX_JUMP_M
 
     def _standing_reach(self, skeleton: Skeleton, hand: str | None) -> float | None:
@@ -757,11 +781,7 @@ class Predictor:
         if n_obs < n_model:
             warns.append(f"only {n_obs} observed frames ({n_obs / self.fps:.2f} s) where the model was trained on "
                          f"{n_model} ({n_model / self.fps:.2f} s): the prediction may be poor; observe more")
-            once = _SHORT_WINDOW_ONCE.get()  # inside short_window_warned_once(): logged the first time only
-            if once is None or not once[0]:  # (every prediction still has it in its warnings)
-                log.warning("%s", warns[-1])
-            if once is not None:
-                once[0] = True
+            _log_warning("short window", warns[-1])
         bases = [BaseFrame.of_state(st[-1], self.model.cfg.canonical) for st, _ in checked]
         canon = np.stack([b.to_canonical(st) for b, (st, _) in zip(bases, checked, strict=True)])
         with torch.no_grad():
@@ -822,7 +842,8 @@ class Predictor:
             why = []
             if not lo <= goal[2] <= hi:
                 why.append(f"the goal's height {goal[2]:.2f} m is outside the plausible {lo:.2f} to {hi:.2f} m "
-                           f"(from {FLOOR_SLACK_M} m below the lowest observed ankle to a standing reach plus a "
+                           f"(from {FLOOR_SLACK_M} m below the floor, the lowest ankle observed or predicted by "
+                           f"the GRU, to a standing reach plus a "
                            f"{MAX_JUMP_M} m jump)")
             if check["distance_m"] > check["plausible_m"]:
                 why.append(f"the goal is {check['distance_m']:.2f} m from the hand, more than a plausible "
@@ -835,15 +856,15 @@ class Predictor:
         sink = self._below_floor(check, kj)
         if sink is not None:
             extra["warnings"] = [*extra.get("warnings", []), sink]
-            log.warning("%s", sink)
+            _log_warning("below the floor", sink)
         return Prediction(self.fps, states_w, win.gru_states, kj, win.gru_key_joints, goal, frame, res.delta, res.cost,
                           err, res.iterations, res.wall_time_s, status, solver, msg, extra)
 
     @staticmethod
     def _below_floor(check: dict, key_joints: dict[str, np.ndarray]) -> str | None:
-        """A warning where the predicted ankles sink more than :data:`SINK_WARN_M` below the lowest observed
-        one (the floor as the window shows it), else ``None``: the goal pulls the body, and nothing in the
-        goal-only problem knows the floor (a stage term would, at a stage term's cost)."""
+        """A warning where the predicted ankles sink more than :data:`SINK_WARN_M` below the floor (the lowest
+        ankle observed or predicted by the GRU alone, :meth:`floor_height`), else ``None``: the goal pulls the
+        body, and nothing in the goal-only problem knows the floor (a stage term would, at a stage term's cost)."""
         heights = check.get("plausible_heights_m")
         ankles = [key_joints[f][:, 2].min() for f in ANKLE_FRAMES if f in key_joints]
         if heights is None or not ankles:
@@ -851,5 +872,5 @@ class Predictor:
         sink = heights[0] + FLOOR_SLACK_M - float(min(ankles))
         if sink <= SINK_WARN_M:
             return None
-        return (f"an ankle of the prediction goes {100 * sink:.0f} cm below the lowest observed ankle (the floor as "
-                "the observed window shows it): the goal pulls the body down; check the plot")
+        return (f"an ankle of the prediction goes {100 * sink:.0f} cm below the floor (the lowest ankle observed or "
+                "predicted by the GRU alone): the goal pulls the body down; check the plot")

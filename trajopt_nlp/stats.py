@@ -27,6 +27,7 @@ from trajopt_nlp.dataset import (
     load_resampled,
     refuse_test_actors,
     sliding_windows,
+    training_reader_options,
 )
 from trajopt_nlp.metric import ProcessNoise, estimate_process_noise
 from trajopt_nlp.plausibility import PlausibilityStats
@@ -116,7 +117,8 @@ def main(argv: list[str] | None = None) -> int:
         clips = checkpoint_training_clips(ck.info, args.data)
     except (FileNotFoundError, ValueError) as e:
         raise SystemExit(f"{args.model}: {e}") from None
-    motions = load_resampled(clips, ck.fps, phases=True, frame_map=ck.skeleton.frame_map)
+    with training_reader_options(ck.info.get("train_config", {})):  # as the training read them
+        motions = load_resampled(clips, ck.fps, phases=True, frame_map=ck.skeleton.frame_map)
     noise, stats = training_statistics(ck.model, motions, f"{len(clips)} training clips of {args.model.name}, "
                                                           "every decimation phase")
     path = save_checkpoint(args.out, ck.model, ck.skeleton, ck.info, overwrite=args.overwrite, noise=noise,

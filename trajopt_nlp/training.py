@@ -52,15 +52,15 @@ from trajopt_nlp.dataset import (
     default_data_root,
     load_resampled,
     random_base_transform,
-    reader_options,
     sliding_windows,
     source_file,
     split_clips,
     training_clips,
+    training_reader_options,
 )
 from trajopt_nlp.kinematics.frames import KEY_FRAMES, resolve_frames
 from trajopt_nlp.kinematics.torch_fk import TorchSkeletonFK
-from trajopt_nlp.model import RESIDUALS, GRUConfig, MotionGRU, wrapped_error
+from trajopt_nlp.model import RESIDUALS, GRUConfig, MotionGRU, check_model_fps, wrapped_error
 from trajopt_nlp.stats import training_statistics
 
 STEP_WEIGHTINGS = ("uniform", "zerovel", "baseline")
@@ -124,6 +124,14 @@ def resolve_device(name: str) -> torch.device:
         raise ValueError("--device cuda: torch sees no CUDA GPU (torch.cuda.is_available() is False; torch "
                          f"{torch.__version__}, built for CUDA {torch.version.cuda}); use --device cpu or auto")
     return torch.device(name)
+
+
+def _geometry_key(skeleton: Skeleton) -> bytes:
+    """The bone offsets and tips of ``skeleton`` (to the µm): equal for every clip of one person, whatever the
+    file is called."""
+    parts = [np.ravel(b.offset) for b in skeleton.bones]
+    parts += [np.ravel(b.end_offset) for b in skeleton.bones if b.end_offset is not None]
+    return np.round(np.concatenate(parts), 6).tobytes()
 
 
 def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:
@@ -259,6 +267,7 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     out = Path(out)
     if out.exists() and not overwrite:
         raise FileExistsError(f"{out} exists; pass --overwrite to replace it")
+    check_model_fps(cfg.fps)  # before the clips are loaded
     device = resolve_device(cfg.device)
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.threads)
@@ -270,7 +279,7 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
                                             list(cfg.val_files or ()) or None, actors=cfg.actors,
                                             classes=cfg.classes, val_fraction=cfg.val_fraction, seed=cfg.seed)
     length = cfg.observed_frames + cfg.predicted_frames
-    with _reading(cfg):
+    with training_reader_options(cfg):
         train_m = load_resampled(train_clips, cfg.fps, phases=True, speeds=tuple(cfg.speeds),
                                  frame_map=cfg.frame_map)
         val_m = load_resampled(val_clips, cfg.fps, phases=False, frame_map=cfg.frame_map)
@@ -280,9 +289,9 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     val_w = canonicalize_windows(random_base_transform(sliding_windows(val_m, length),
                                                        np.random.default_rng(cfg.seed + 1), cfg.max_shift),
                                  ref, cfg.canonical)
-    skeletons = {}
+    skeletons = {}  # one per body geometry: per HDM05 actor, per subject of a BVH folder (file names may repeat)
     for m in train_m:
-        skeletons.setdefault(m.skeleton.name, m.skeleton)
+        skeletons.setdefault(_geometry_key(m.skeleton), m.skeleton)
     ref_skeleton = mean_skeleton(list(skeletons.values()), "train_mean" if files else "hdm05_train_mean")
     frames = resolve_frames(ref_skeleton)
     missing = [f for f in KEY_FRAMES if f not in frames.frames]
@@ -343,7 +352,8 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
             history["lr"].append(opt.param_groups[0]["lr"])
             history["minutes"].append(minutes)
             running = []
-            bar.set_postfix(train=f"{history['train'][-1]:.4g}", val=f"{val:.4g}", lr=f"{history['lr'][-1]:.2g}")
+            bar.set_postfix(train=f"{history['train'][-1]:.4g}", val=f"{val:.4g}", lr=f"{history['lr'][-1]:.2g}",
+                            budget=f"{minutes:.1f}/{cfg.max_minutes:g} min")  # the ETA counts --max-iters
             if val < best[0]:
                 best = (val, {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}, it)
                 bad_evals, lr_bad = 0, 0
@@ -383,7 +393,7 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     if not files:
         info["data_licence"] = "HDM05, CC BY-SA 3.0 (Müller et al., Tech. Rep. CG-2007-2, Universität Bonn, 2007)"
     # the δ metric's process noise and the plausibility ranges, on the training clips (trajopt_nlp.stats)
-    with _reading(cfg):  # read as the training read them (a BVH that needed --units or --up needs it here too)
+    with training_reader_options(cfg):  # as the training read them (a BVH that needed --units needs it here too)
         stat_m = load_resampled(train_clips, cfg.fps, phases=True, frame_map=cfg.frame_map)
     noise, stats = training_statistics(model.eval(), stat_m,
                                        f"{len(train_clips)} training clips, every decimation phase")
@@ -393,9 +403,12 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     return info
 
 
-def _reading(cfg: TrainConfig):
-    """:func:`~trajopt_nlp.dataset.reader_options` of ``cfg``: how its clips are read."""
-    return reader_options(cfg.units, cfg.up, cfg.file_fps, cfg.position_tolerance, cfg.root_position)
+def _model_fps(text: str) -> float:
+    """``--fps``: checked when parsed, before any clip is loaded."""
+    try:
+        return check_model_fps(float(text))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from e
 
 
 def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentParser:
@@ -422,14 +435,22 @@ def build_parser(p: argparse.ArgumentParser | None = None) -> argparse.ArgumentP
     add_reader_arguments(p)
     p.add_argument("--hidden-size", type=int, default=d.hidden_size)
     p.add_argument("--num-layers", type=int, default=d.num_layers)
-    p.add_argument("--fps", type=float, default=d.fps)
-    p.add_argument("--observed-frames", type=int, default=d.observed_frames)
-    p.add_argument("--predicted-frames", type=int, default=d.predicted_frames)
-    p.add_argument("--batch-size", type=int, default=d.batch_size)
-    p.add_argument("--lr", type=float, default=d.lr)
-    p.add_argument("--grad-clip", type=float, default=d.grad_clip)
-    p.add_argument("--max-iters", type=int, default=d.max_iters)
-    p.add_argument("--max-minutes", type=float, default=d.max_minutes)
+    p.add_argument("--fps", type=_model_fps, default=d.fps,
+                   help=f"the model's frame rate, a multiple of 8 Hz (default {d.fps:g}); clips of any rate are "
+                        "resampled to it")
+    p.add_argument("--observed-frames", type=int, default=d.observed_frames,
+                   help=f"frames the model observes, at --fps (default {d.observed_frames}: 1 s at 24 Hz; give 32 "
+                        "for 1 s at 32 Hz)")
+    p.add_argument("--predicted-frames", type=int, default=d.predicted_frames,
+                   help=f"frames it learns to predict, at --fps (default {d.predicted_frames})")
+    p.add_argument("--batch-size", type=int, default=d.batch_size, help=f"windows per step (default {d.batch_size})")
+    p.add_argument("--lr", type=float, default=d.lr, help=f"Adam's learning rate (default {d.lr:g})")
+    p.add_argument("--grad-clip", type=float, default=d.grad_clip, help=f"gradient norm clip (default {d.grad_clip:g})")
+    p.add_argument("--max-iters", type=int, default=d.max_iters,
+                   help=f"training steps at most (default {d.max_iters}; the progress bar counts them)")
+    p.add_argument("--max-minutes", type=float, default=d.max_minutes,
+                   help=f"wall-clock budget in minutes, loading the clips included (default {d.max_minutes:g}); "
+                        "training stops at whichever of --max-iters and this comes first")
     p.add_argument("--eval-every", type=int, default=d.eval_every)
     p.add_argument("--patience", type=int, default=d.patience)
     p.add_argument("--classes", nargs="*", default=None, help="motion classes (default: all)")

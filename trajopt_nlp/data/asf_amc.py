@@ -317,8 +317,10 @@ def _amc_fps(path: Path, fps: float | None, header: AmcHeader) -> float:
     if fps is not None:
         if not (math.isfinite(fps) and fps > 0):
             raise ValueError(f"fps must be a positive number of frames per second, got {fps!r}")
-        if header.fps is not None and abs(fps - header.fps) > 1e-6 * header.fps:
-            log.warning("%s: read at the %g Hz given, not the file's :SAMPLES-PER-SECOND %g", path, fps, header.fps)
+        said = header.fps if header.fps is not None else _fps_from_name(path)
+        if said is not None and abs(fps - said) > 1e-6 * said:
+            log.warning("%s: read at the %g Hz given, not the %g Hz its %s says", path, fps, said,
+                        ":SAMPLES-PER-SECOND line" if header.fps is not None else "name")
         return float(fps)
     if header.fps is not None:
         return header.fps

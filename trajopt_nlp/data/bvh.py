@@ -57,6 +57,7 @@ import logging
 import math
 import re
 import warnings
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
@@ -440,20 +441,25 @@ def _up_from_points(pts: np.ndarray) -> str | None:
 def resolve_up(bvh: BvhFile, up: str = "auto") -> str:
     """``"y"`` or ``"z"``: the given one, or ``"auto"`` decided from the rest pose, then the first frame."""
     key = up.lower() if isinstance(up, str) else up
-    if key in UP_AXES:
-        return key
-    if key != "auto":
+    if key not in UP_AXES and key != "auto":
         raise ValueError(f"up must be 'auto', 'y' or 'z', got {up!r}")
     rest = _rest_points(bvh)
     found = _up_from_points(rest)
     n = bvh.values.shape[0]
     sampled = _frame_points(bvh, slice(0, n, max(1, n // UP_CHECK_FRAMES)))  # a few frames, the first one included
     votes = [v for v in (_up_from_points(p) for p in sampled) if v is not None]
-    if found is not None and votes and sum(v != found for v in votes) > len(votes) / 2:
-        other = next(v for v in votes if v != found)
-        raise ValueError(f"{bvh.path}: cannot tell the up axis: the rest pose stands along {found.upper()} but most "
-                         f"of the frames along {other.upper()} (an axis conversion in the root's rotation, or a "
-                         f"person lying down); pass up='y' or 'z' (CLI: --up y or --up z)")
+    if key in UP_AXES:
+        if found is not None and found != key and votes and all(v == found for v in votes):
+            log.warning("%s: read with %s up as asked, but the rest pose and every frame looked at stand along %s: "
+                        "the person will lie on the floor (a model trained on other exports compares rest frames; "
+                        "re-export in its convention rather than forcing --up)", bvh.path, key.upper(), found.upper())
+        return key
+    if found is not None and votes and all(v != found for v in votes):  # a person lying down part of the clip
+        # votes with the frames where they stand; every frame against the rest pose is an axis conversion in
+        # the root's rotation, or a person lying the whole clip: only the user can tell
+        raise ValueError(f"{bvh.path}: cannot tell the up axis: the rest pose stands along {found.upper()} but "
+                         f"every frame looked at along {votes[0].upper()} (an axis conversion in the root's "
+                         "rotation, or a person lying down throughout); pass up='y' or 'z' (CLI: --up y or --up z)")
     found = found or (_up_from_points(sampled[0]) if len(sampled) else None)
     if found is None:
         ext = np.ptp(rest, axis=0)
@@ -464,7 +470,8 @@ def resolve_up(bvh: BvhFile, up: str = "auto") -> str:
     return found
 
 
-#: :func:`resolve_up` checks the rest pose's up axis against this many frames spread over the clip.
+#: :func:`resolve_up` checks the rest pose's up axis against this many frames spread over the clip (and refuses a
+#: file where every one disagrees).
 UP_CHECK_FRAMES = 5
 
 
@@ -477,29 +484,42 @@ def _spread(x: np.ndarray) -> tuple[float, int]:
 
 #: How the root's position channels combine with its OFFSET (``read_bvh(root_position=...)``).
 ROOT_POSITIONS = ("auto", "offset+channels", "channels")
-#: ``root_position="auto"`` reads the root's channels as absolute positions (Blender's exporter and importer)
-#: when its OFFSET rises more than this (m) and the channels' median height is nearer to it than to zero.
+#: ``root_position="auto"`` considers the absolute reading (Blender's) only for a root OFFSET raised more than this
+#: (m) along the up axis ...
 ABSOLUTE_ROOT_MIN_M = 0.2
+#: ... and takes it when, added to the OFFSET, the channels float the body's lowest point (over the clip) more than
+#: half the OFFSET above the floor, while as absolute positions they put it within this (m) of the floor (z = 0).
+FLOOR_BAND_M = 0.15
+#: Frames :func:`root_position_rule` looks at, spread over the clip.
+ROOT_CHECK_FRAMES = 200
 
 
 def root_position_rule(bvh: BvhFile, scale: float, axes: np.ndarray, root_position: str = "auto") -> str:
     """``"offset+channels"`` (the BVH definition: the channels move the root from its OFFSET) or ``"channels"``
-    (the channels are the root's position, as Blender writes a root whose OFFSET is the rest hip)."""
+    (the channels are the root's position, as Blender's exporter and importer treat a root whose OFFSET is the
+    rest hip). ``"auto"``: the BVH definition, unless the root's OFFSET is raised and only the absolute reading
+    puts the body's lowest point at the floor (capture volumes put it at zero): read the BVH way, a Blender
+    export floats by the hip height; read the Blender way, a BVH-definition file sinks by it."""
     if root_position not in ROOT_POSITIONS:
         raise ValueError(f"root_position must be one of {ROOT_POSITIONS}, got {root_position!r}")
     if root_position != "auto":
         return root_position
     root = bvh.joints[0]
     up = int(np.argmax(np.abs(axes[2])))  # the file axis that becomes world z
-    col = dict(zip(root.channels, bvh.channel_columns()[0], strict=True)).get("xyz"[up].upper() + "position")
-    off = float(root.offset[up])
-    if col is None or abs(off) * scale <= ABSOLUTE_ROOT_MIN_M:
+    sign = float(np.sign(axes[2, up]))
+    has_vertical = "xyz"[up].upper() + "position" in root.channels
+    off = sign * float(root.offset[up])
+    if not has_vertical or off * scale <= ABSOLUTE_ROOT_MIN_M:
         return "offset+channels"
-    med = float(np.median(bvh.values[:, col]))
-    if abs(med - off) < abs(med):
-        log.warning("%s: the root's position channels are read as absolute positions (their median height %g is "
-                    "near its OFFSET %g, as Blender writes them), not added to its OFFSET; pass "
-                    "root_position='offset+channels' (CLI --root-position) for the other reading", bvh.path, med, off)
+    n = bvh.values.shape[0]
+    pts = _frame_points(bvh, slice(0, n, max(1, n // ROOT_CHECK_FRAMES)))  # the BVH reading, file units
+    lowest = sign * float(pts[..., up].min()) * scale
+    lowest_absolute = lowest - off * scale
+    if lowest > 0.5 * off * scale and abs(lowest_absolute) <= FLOOR_BAND_M:
+        log.warning("%s: the root's position channels are read as absolute positions, as Blender writes them: "
+                    "added to its OFFSET (%.2f m up) the body would float, its lowest point %.2f m above the floor "
+                    "(%.2f m read as absolute); pass root_position='offset+channels' (CLI --root-position) for the "
+                    "other reading", bvh.path, off * scale, lowest, lowest_absolute)
         return "channels"
     return "offset+channels"
 
@@ -613,6 +633,22 @@ def read_bvh(path: str | Path, units: str | float = "auto", *, up: str = "auto",
     scale, axes = resolve_units(bvh, units), UP_AXES[resolve_up(bvh, up)]
     return _to_motion(bvh, scale, axes, position_tolerance=position_tolerance,
                       root_position=root_position_rule(bvh, scale, axes, root_position))
+
+
+def export_convention(path: str | Path, bones: Iterable[str], units: str | float = "auto", up: str = "auto") -> dict:
+    """:func:`write_bvh`'s ``units``, ``up`` and ``root_name`` that write a motion the way the BVH file ``path``
+    is written (its unit and up axis as :func:`read_bvh` reads them; its base joint, the deepest joint above
+    the skeleton's ``bones``), so a prediction exported from it reads back on the same skeleton: a model
+    compares rest frames, and those depend on the up axis."""
+    bvh = parse_bvh(path)
+    bones = set(bones)
+    root = bvh.joints[0].name
+    j = 0
+    while bvh.joints[j].name not in bones and len(bvh.joints[j].children) == 1:
+        j = bvh.joints[j].children[0]
+        if bvh.joints[j].name not in bones:
+            root = bvh.joints[j].name
+    return {"units": resolve_units(bvh, units), "up": resolve_up(bvh, up), "root_name": re.sub(r"\s+", "_", root)}
 
 
 _BAD_NAME = re.compile(r"[\s{}]")
