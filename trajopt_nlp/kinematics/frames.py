@@ -63,6 +63,7 @@ import os
 import re
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -280,6 +281,7 @@ class MissingFrameError(KeyError, ValueError):
 _SIDE_SUFFIX = re.compile(r"\.([LR])$")
 
 
+@lru_cache(maxsize=4096)
 def canonical_name(name: str) -> str:
     """A bone name as the conventions spell it: ``namespace:`` prefixes dropped, ``.L``/``.R`` -> ``_L``/``_R``.
 
@@ -342,6 +344,7 @@ def shared_prefix(names: Iterable[str]) -> str:
     return ""
 
 
+@lru_cache(maxsize=8192)
 def match_key(name: str, prefix: str = "") -> str:
     """A name without the shared ``prefix``, case and separators: ``Skeleton1_RHand``, ``Bip01 R Hand`` and
     ``R_Hand`` all read ``rhand``; ``hand.R`` and ``Hand_R`` read ``handr``; ``rightHand`` reads ``righthand``."""
