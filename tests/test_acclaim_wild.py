@@ -178,3 +178,15 @@ def test_file_fps_reaches_every_reader(source, original, tmp_path) -> None:
     bvh = write_bvh(tmp_path / "clip.bvh", original)
     assert load_motion(bvh).fps == pytest.approx(120.0)
     assert load_motion(bvh, fps=60.0).fps == 60.0
+
+
+def test_marker_and_scene_formats_get_a_way_forward(tmp_path) -> None:
+    """A .c3d (marker positions) or .fbx is not read; the error says what to export instead."""
+    for ext in (".c3d", ".trc", ".fbx"):
+        path = tmp_path / f"take{ext}"
+        path.write_bytes(b"\0" * 16)
+        with pytest.raises(ValueError, match="supported: .amc with .asf, .bvh.*export BVH"):
+            load_motion(path)
+    (tmp_path / "take.xyz").write_bytes(b"\0")
+    with pytest.raises(ValueError, match=r"supported: \.amc with \.asf, \.bvh\)$"):
+        load_motion(tmp_path / "take.xyz")

@@ -48,7 +48,11 @@ def load_motion(path: str | Path, *, asf: str | Path | None = None, fps: float |
                                                     "(%g Hz)", p, fps, motion.fps)
             motion = Motion(motion.skeleton, float(fps), motion.states, motion.source)
     else:
-        raise ValueError(f"unsupported motion format {ext!r} for {p} (supported: .amc with .asf, .bvh)")
+        hint = {".c3d": "marker positions", ".trc": "marker positions", ".fbx": "a scene", ".npz": "an array file",
+                ".csv": "a table"}.get(ext)
+        raise ValueError(f"unsupported motion format {ext!r} for {p} (supported: .amc with .asf, .bvh)"
+                         + (f"; it holds {hint}: solve or retarget it to a skeleton and export BVH (your capture "
+                            "software, MotionBuilder or Blender write it)" if hint else ""))
     if frame_map is None:
         return motion
     return with_frame_map(motion, frame_map)
