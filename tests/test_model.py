@@ -33,8 +33,14 @@ def test_shapes_and_config_validation():
     obs = torch.randn(3, 7, 10, dtype=torch.float64)
     assert m(obs, 5).shape == (3, 5, 10)
     assert m.encode(m.normalize(obs)).shape == (2, 3, 16)
-    with pytest.raises(ValueError, match="multiple of 8"):
-        GRUConfig(10, fps=25)
+    for fps in (25, 30, float("inf"), float("nan"), 0):
+        with pytest.raises(ValueError, match="multiple of 8"):
+            GRUConfig(10, fps=fps)
+    from trajopt_nlp.training import build_parser
+
+    with pytest.raises(SystemExit):  # refused when parsed, before any clip is loaded; inf too (was OverflowError)
+        build_parser().parse_args(["--fps", "inf", "--out", "m.pt"])
+    assert build_parser().parse_args(["--fps", "32", "--out", "m.pt"]).fps == 32.0
     with pytest.raises(ValueError, match="observed must be"):
         m(torch.randn(3, 7, 9, dtype=torch.float64), 5)
     with pytest.raises(ValueError, match="delta must be"):

@@ -660,10 +660,11 @@ def test_warnings_once_only_touches_its_own_block(caplog) -> None:
         finally:
             done.set()
             t.join()
-        with each_warning_once():
+        with each_warning_once():  # an evaluation's block, and a goal set's inside it per window
             for _ in range(3):
-                _log_warning("short window", "only 3 observed frames")
-                _log_warning("below the floor", "an ankle goes 12 cm below the floor")
+                with each_warning_once():
+                    _log_warning("short window", "only 3 observed frames")
+                    _log_warning("below the floor", "an ankle goes 12 cm below the floor")
     messages = [r.getMessage() for r in caplog.records]
     assert messages.count("only 3 observed frames") == 2 and messages.count("an ankle goes 12 cm below the floor") == 1
 

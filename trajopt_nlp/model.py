@@ -20,6 +20,7 @@ detached, so gradients reach δ through every later step (trajectory optimisatio
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -34,10 +35,10 @@ RESIDUALS = ("position", "velocity", "damped")
 def check_model_fps(fps: float) -> float:
     """A model's frame rate must be a whole multiple of 8 Hz (8, 16, 24, 32, 40, ...), so that the evaluation's
     125 ms horizons fall on frames; any file rate is resampled to it."""
-    if not (fps > 0 and round(fps) % 8 == 0 and abs(fps - round(fps)) <= 1e-9):
+    if not (math.isfinite(fps) and fps > 0 and round(fps) % 8 == 0 and abs(fps - round(fps)) <= 1e-9):
         raise ValueError(f"the model's fps must be a positive multiple of 8 (8, 16, 24, 32, 40, ...) so that 125 ms "
                          f"horizons fall on frames, got {fps:g}; the files' own rate may be anything (resampled)")
-    return float(fps)
+    return float(round(fps))
 
 
 @dataclass

@@ -110,7 +110,8 @@ def each_warning_once(warned: set[str] | None = None) -> Iterator[None]:
     floor) once, not once per prediction (a goal set solves one window per candidate, an evaluation hundreds,
     a stream one per frame); each prediction still carries them in ``extra["warnings"]``. ``warned``: the set
     to record them in (a stream passes its own, to keep it over its updates)."""
-    token = _WARNED.set(set() if warned is None else warned)
+    outer = _WARNED.get()  # inside an evaluation's block, a goal set's block keeps the evaluation's "once"
+    token = _WARNED.set(warned if warned is not None else outer if outer is not None else set())
     try:
         yield
     finally:

@@ -131,7 +131,7 @@ def _geometry_key(skeleton: Skeleton) -> bytes:
     file is called."""
     parts = [np.ravel(b.offset) for b in skeleton.bones]
     parts += [np.ravel(b.end_offset) for b in skeleton.bones if b.end_offset is not None]
-    return np.round(np.concatenate(parts), 6).tobytes()
+    return (np.round(np.concatenate(parts), 6) + 0.0).tobytes()  # (+ 0.0: -0.0 and 0.0 are one length)
 
 
 def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:

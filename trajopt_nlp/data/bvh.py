@@ -513,7 +513,7 @@ def root_position_rule(bvh: BvhFile, scale: float, axes: np.ndarray, root_positi
         return "offset+channels"
     n = bvh.values.shape[0]
     pts = _frame_points(bvh, slice(0, n, max(1, n // ROOT_CHECK_FRAMES)))  # the BVH reading, file units
-    lowest = sign * float(pts[..., up].min()) * scale
+    lowest = float((sign * pts[..., up]).min()) * scale  # the world's lowest (sign: which way the file's axis points)
     lowest_absolute = lowest - off * scale
     if lowest > 0.5 * off * scale and abs(lowest_absolute) <= FLOOR_BAND_M:
         log.warning("%s: the root's position channels are read as absolute positions, as Blender writes them: "
