@@ -103,8 +103,8 @@ def add_reader_arguments(p: argparse.ArgumentParser) -> None:
                         "file is refused (default 0.02)")
     p.add_argument("--root-position", choices=("auto", "offset+channels", "channels"), default="auto",
                    help="BVH: the root's position channels added to its OFFSET (the BVH definition), or its "
-                        "absolute position (Blender's exporter); auto: absolute where the channels' height is "
-                        "near a raised OFFSET")
+                        "absolute position (Blender's exporter); auto: absolute where the OFFSET is raised and "
+                        "only that reading puts the body's lowest point at the floor, with a warning")
 
 
 def _bvh_options(args: argparse.Namespace) -> dict:
