@@ -158,6 +158,15 @@ def test_a_shifted_window_that_cannot_shift_is_not_counted_twice() -> None:
     dropped = _window(early, end - int(round(SHIFT_S * m.fps)), FPS, "-0.25s", "shifted")
     np.testing.assert_array_equal(dropped.observed, got[0].observed)
     assert dropped.n_pred < got[0].n_pred
+    # a window that could predict less than the first horizon (125 ms) is no window: it would count at no horizon
+    from trajopt_nlp.evaluate import HORIZONS_MS
+    from trajopt_nlp.reaching import MIN_OBSERVED_S, MIN_PREDICTED_S
+
+    assert MIN_PREDICTED_S == HORIZONS_MS[0] / 1000
+    r = int(round(m.fps / FPS))
+    first_obs_end = int(np.ceil(MIN_OBSERVED_S * FPS - 1e-9)) * r  # the earliest last observed frame (source)
+    assert _window(early, first_obs_end + 2 * r, FPS, "none", "arrival") is None  # 2 frames: 83 ms
+    assert _window(early, first_obs_end + 3 * r, FPS, "none", "arrival").n_pred == 3  # 125 ms
     # a reach late enough to shift keeps both windows, with different observed frames
     late = next(r for r in reaches(require_data("hdm05"), ("bd",)) if r.arrival.arrival_s > MIN_END_S + 0.3)
     pair = reaching_windows(require_data("hdm05"), FPS, shifted=True, reach_list=[late])

@@ -124,6 +124,9 @@ MIN_END_S = 1.25  # = MIN_OBSERVED_S + PREDICTED_S
 PREDICTED_S = 1.0
 OBSERVED_S = 1.0
 MIN_OBSERVED_S = 0.25
+#: A window predicts at least this long, the first evaluation horizon (``evaluate.HORIZONS_MS[0]``): a shorter
+#: prediction counts at no horizon, yet it would count in the number of windows and in goal inference.
+MIN_PREDICTED_S = 0.125
 SHIFT_S = 0.25
 MIN_WINDOWS = 25
 PEAK_SPEED = 0.8  # m/s: general rule, a movement is a reach if its speed peak reaches this
@@ -356,7 +359,7 @@ class ReachWindow:
 
 
 def _window(reach: Reach, end: int, fps: float, shift: str, end_rule: str) -> ReachWindow | None:
-    """The window ending at source frame ``end`` (None if less than 1 predicted frame fits)."""
+    """The window ending at source frame ``end`` (None where less than :data:`MIN_PREDICTED_S` fits)."""
     m = reach.motion
     ratio = m.fps / fps
     r = int(round(ratio))
@@ -372,7 +375,7 @@ def _window(reach: Reach, end: int, fps: float, shift: str, end_rule: str) -> Re
         end_s = e / fps
     min_last_obs = int(np.ceil(MIN_OBSERVED_S * fps - 1e-9))  # first/last observed frames >= 0.25 s apart
     n_pred = min(int(round(PREDICTED_S * fps)), e - min_last_obs)
-    if n_pred < 1:
+    if n_pred < max(1, int(round(MIN_PREDICTED_S * fps))):
         return None
     last_obs = e - n_pred
     first_obs = max(0, last_obs - int(round(OBSERVED_S * fps)) + 1)
