@@ -327,12 +327,13 @@ def test_a_goal_at_an_implausible_height_is_unreachable(pred: Predictor, uncondi
 
     sk = pred.skeleton
     gru = pred.predict(obs, horizon_s=1.0).gru_key_joints  # the floor is the lowest ankle observed or predicted
-    lo, hi = pred.plausible_heights(sk, obs, "right", gru)
     km = pred.key_joint_positions(sk, obs)
     floor = min(km[f][:, 2].min() for f in ("left_ankle", "right_ankle"))
-    assert lo == pytest.approx(min(floor, *(gru[f][:, 2].min() for f in ("left_ankle", "right_ankle")))
-                               - FLOOR_SLACK_M)
-    assert pred.plausible_heights(sk, obs, "right")[0] == pytest.approx(floor - FLOOR_SLACK_M)
+    assert pred.floor_height(sk, obs) == pytest.approx(floor)
+    floor = min(floor, *(gru[f][:, 2].min() for f in ("left_ankle", "right_ankle")))
+    assert pred.floor_height(sk, obs, gru) == pytest.approx(floor)
+    lo, hi = pred.plausible_heights(sk, floor, "right")
+    assert lo == pytest.approx(floor - FLOOR_SLACK_M)
     assert hi - floor > pred.arm_length(sk, "right") + MAX_JUMP_M + 1.0  # a shoulder above the ankles, at least 1 m
     hand = unconditioned.key_joints["right_wrist"][-1]  # (1 s: the plausible distance grows with the horizon)
     z = lo - 1.0 if where == "under the floor" else hi + 1.0
@@ -349,9 +350,9 @@ def test_a_goal_at_an_implausible_height_is_unreachable(pred: Predictor, uncondi
 
 
 def test_ankles_under_the_observed_floor_are_warned_about() -> None:
-    from trajopt_nlp.predictor import FLOOR_SLACK_M, SINK_WARN_M
+    from trajopt_nlp.predictor import SINK_WARN_M
 
-    check = {"plausible_heights_m": [0.08 - FLOOR_SLACK_M, 2.3]}  # the lowest observed ankle at 8 cm
+    check = {"floor_m": 0.08}  # the lowest ankle observed (or predicted by the GRU) at 8 cm
     ankles = lambda z: {"left_ankle": np.array([[0, 0, 0.1], [0, 0, z]]), "right_ankle": np.full((2, 3), 0.09)}  # noqa: E731
     assert Predictor._below_floor(check, ankles(0.08 - SINK_WARN_M + 1e-3)) is None
     msg = Predictor._below_floor(check, ankles(0.08 - 0.15))
@@ -635,6 +636,22 @@ def test_predict_batch_with_the_kernel_solves_each_window_by_the_default(ckpt_pa
     capped = fast.predict_batch(obs, goals, horizon_s=HORIZON_S, max_iter=1)
     assert all(b.iterations <= 1 and b.status in ("max_iter", "goal_not_reached") for b in capped), \
         [(b.iterations, b.status) for b in capped]
+
+
+def test_bare_states_without_a_skeleton_are_warned_about_once(ckpt_path, caplog) -> None:
+    """Frames are bare states: without ``skeleton=`` the model's mean skeleton is used, and the predictor says so
+    once (a stream, which passes its frames as states, included)."""
+    from trajopt_nlp.online import OnlinePredictor
+
+    fresh = Predictor.load(ckpt_path)
+    frames = clip_states()[START:START + 4]
+    with caplog.at_level(logging.WARNING, logger="trajopt_nlp.predictor"):
+        stream = OnlinePredictor(fresh, horizon_s=HORIZON_S)
+        for f in frames:
+            stream.update(f)
+        fresh.predict(frames, horizon_s=HORIZON_S)
+        fresh.predict(frames, horizon_s=HORIZON_S, skeleton=fresh.skeleton)
+    assert sum("without a skeleton" in r.getMessage() for r in caplog.records) == 1
 
 
 def test_warnings_once_only_touches_its_own_block(caplog) -> None:

@@ -51,14 +51,14 @@ def _frame_list(text: str) -> list[int]:
     return frames
 
 
-def _positive_float(text: str) -> float:
+def _frame_rate(text: str) -> float:
+    """``--file-fps``: :func:`~trajopt_nlp.data.motion.check_fps`, checked when parsed."""
+    from trajopt_nlp.data.motion import check_fps
+
     try:
-        v = float(text)
+        return check_fps(float(text), "--file-fps")
     except ValueError as e:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from e
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return v
+        raise argparse.ArgumentTypeError(str(e)) from e
 
 
 #: What matplotlib writes by the name's suffix (a name without one would get ".png" appended, elsewhere).
@@ -94,7 +94,7 @@ def add_reader_arguments(p: argparse.ArgumentParser) -> None:
                         "rest pose's size; ASF/AMC files give their own)")
     p.add_argument("--up", choices=("auto", "y", "z"), default="auto",
                    help="BVH up axis (default: auto, from the rest pose, else the first frame)")
-    p.add_argument("--file-fps", type=_positive_float, default=None, metavar="HZ",
+    p.add_argument("--file-fps", type=_frame_rate, default=None, metavar="HZ",
                    help="frame rate of the motion files, for AMC files that do not carry one (default: their "
                         ":SAMPLES-PER-SECOND line, an HDM05 name's _120, else 120 Hz with a warning); for BVH "
                         "files it replaces their Frame Time")

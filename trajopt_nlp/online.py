@@ -9,7 +9,6 @@ so the warm start is a guess, and the solver still stops by its own rule.
 
 from __future__ import annotations
 
-import logging
 from collections import deque
 
 import numpy as np
@@ -40,11 +39,8 @@ class OnlinePredictor:
                  skeleton: Skeleton | None = None, warm: bool = True, **predict_kw) -> None:
         if "warm_start" in predict_kw or "observed" in predict_kw:
             raise ValueError("the online predictor sets observed and warm_start itself")
-        if skeleton is None:
-            logging.getLogger(__name__).warning(
-                "OnlinePredictor without a skeleton: frames are bare states, so the model's mean skeleton is used "
-                "for the kinematics, not the person's own bone lengths; pass skeleton=motion.skeleton")
-        self.pred, self.skeleton, self.warm = predictor, skeleton or predictor.skeleton, warm
+        # without a skeleton the predictor uses the model's mean one, and says so (once per Predictor)
+        self.pred, self.skeleton, self.warm = predictor, skeleton, warm
         self.predict_kw = predict_kw
         self.frames: deque[np.ndarray] = deque(maxlen=predictor.model.cfg.observed_frames)
         self.goal = None if goal is None else np.asarray(goal, dtype=float)

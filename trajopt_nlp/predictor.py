@@ -386,8 +386,11 @@ class Predictor:
         reach = self.plausible_reach(win.skeleton, horizon_s, side)
         dist = float(np.linalg.norm(goal - hand))
         check = {"distance_m": dist, "plausible_m": reach, "hand_m": hand.tolist()}
-        heights = self.plausible_heights(win.skeleton, win.states, side, win.gru_key_joints)
+        floor = self.floor_height(win.skeleton, win.states, win.gru_key_joints)
+        heights = None if floor is None else self.plausible_heights(win.skeleton, floor, side)
         solved = np.array(goal, dtype=float)
+        if floor is not None:
+            check["floor_m"] = floor  # (also for the warning on sinking ankles)
         if heights is not None:
             check["plausible_heights_m"] = list(heights)
             if not heights[0] <= goal[2] <= heights[1]:  # below the floor, or above any standing reach
@@ -413,16 +416,14 @@ class Predictor:
         lows += [float(predicted[f][:, 2].min()) for f in ANKLE_FRAMES if predicted and f in predicted]
         return min(lows)
 
-    def plausible_heights(self, skeleton: Skeleton, states: np.ndarray, hand: str | None = None,
-                          predicted: dict[str, np.ndarray] | None = None) -> tuple[float, float] | None:
-        """(lowest, highest) plausible height (world z, m) of a hand goal: from :data:`FLOOR_SLACK_M` below the
-        floor (:meth:`floor_height` of the observed ``states`` and the ``predicted`` key joints) up to that floor
-        plus the rest pose's shoulder distance from the ankles, the arm (:meth:`arm_length`) and a jump
-        (:data:`MAX_JUMP_M`). ``None`` for a skeleton without ankle, shoulder and wrist frames."""
-        skeleton = self.model_skeleton(skeleton)
-        reach = self._standing_reach(skeleton, hand)
-        floor = self.floor_height(skeleton, states, predicted)
-        if reach is None or floor is None:
+    def plausible_heights(self, skeleton: Skeleton, floor: float, hand: str | None = None
+                          ) -> tuple[float, float] | None:
+        """(lowest, highest) plausible height (world z, m) of a hand goal over a ``floor`` (:meth:`floor_height`):
+        from :data:`FLOOR_SLACK_M` below it up to it plus the rest pose's shoulder distance from the ankles, the
+        arm (:meth:`arm_length`) and a jump (:data:`MAX_JUMP_M`). ``None`` for a skeleton without ankle,
+        shoulder and wrist frames."""
+        reach = self._standing_reach(self.model_skeleton(skeleton), hand)
+        if reach is None:
             return None
         return floor - FLOOR_SLACK_M, floor + reach + MAX_JUMP_M
 
@@ -866,11 +867,11 @@ class Predictor:
         """A warning where the predicted ankles sink more than :data:`SINK_WARN_M` below the floor (the lowest
         ankle observed or predicted by the GRU alone, :meth:`floor_height`), else ``None``: the goal pulls the
         body, and nothing in the goal-only problem knows the floor (a stage term would, at a stage term's cost)."""
-        heights = check.get("plausible_heights_m")
+        floor = check.get("floor_m")
         ankles = [key_joints[f][:, 2].min() for f in ANKLE_FRAMES if f in key_joints]
-        if heights is None or not ankles:
+        if floor is None or not ankles:
             return None
-        sink = heights[0] + FLOOR_SLACK_M - float(min(ankles))
+        sink = floor - float(min(ankles))
         if sink <= SINK_WARN_M:
             return None
         return (f"an ankle of the prediction goes {100 * sink:.0f} cm below the floor (the lowest ankle observed or "

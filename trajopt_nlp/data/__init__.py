@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 
 from trajopt_nlp.data.errors import MotionFileError
-from trajopt_nlp.data.motion import Motion, resample_states
+from trajopt_nlp.data.motion import Motion, check_fps, resample_states
 from trajopt_nlp.data.skeleton import Bone, Skeleton, StateBlock, StateLayout
 
 __all__ = ["Bone", "Motion", "MotionFileError", "Skeleton", "StateBlock", "StateLayout", "load_motion",
@@ -41,12 +40,11 @@ def load_motion(path: str | Path, *, asf: str | Path | None = None, fps: float |
 
         motion = read_bvh(p, **kwargs)
         if fps is not None:  # the user's rate over the file's Frame Time (some exporters write a wrong one)
-            if not (math.isfinite(fps) and fps > 0):
-                raise ValueError(f"fps must be a positive number of frames per second, got {fps!r}")
+            fps = check_fps(fps)
             if abs(fps - motion.fps) > 1e-3 * motion.fps:
                 logging.getLogger(__name__).warning("%s: read at the %g Hz given, not at the file's Frame Time "
                                                     "(%g Hz)", p, fps, motion.fps)
-            motion = Motion(motion.skeleton, float(fps), motion.states, motion.source)
+            motion = Motion(motion.skeleton, fps, motion.states, motion.source)
     else:
         hint = {".c3d": "marker positions", ".trc": "marker positions", ".fbx": "a scene", ".npz": "an array file",
                 ".csv": "a table"}.get(ext)

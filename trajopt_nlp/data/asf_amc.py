@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from trajopt_nlp.data.errors import MAX_ABS_VALUE, MotionFileError, check_file, decode_lines, read_lines
-from trajopt_nlp.data.motion import Motion, motion_from_euler
+from trajopt_nlp.data.motion import Motion, check_fps, motion_from_euler
 from trajopt_nlp.data.skeleton import RESERVED_BONE_NAMES, Bone, Skeleton
 from trajopt_nlp.rotations import (
     Y_UP_TO_Z_UP,
@@ -315,13 +315,12 @@ class AmcHeader:
 def _amc_fps(path: Path, fps: float | None, header: AmcHeader) -> float:
     """``fps`` if given, else the file's ``:SAMPLES-PER-SECOND``, an HDM05 name's, or 120 Hz with a warning."""
     if fps is not None:
-        if not (math.isfinite(fps) and fps > 0):
-            raise ValueError(f"fps must be a positive number of frames per second, got {fps!r}")
+        fps = check_fps(fps)
         said = header.fps if header.fps is not None else _fps_from_name(path)
         if said is not None and abs(fps - said) > 1e-6 * said:
             log.warning("%s: read at the %g Hz given, not the %g Hz its %s says", path, fps, said,
                         ":SAMPLES-PER-SECOND line" if header.fps is not None else "name")
-        return float(fps)
+        return fps
     if header.fps is not None:
         return header.fps
     named = _fps_from_name(path)

@@ -390,11 +390,6 @@ def _frame_points(bvh: BvhFile, frames: slice = slice(0, 1)) -> np.ndarray:
     return np.stack([*joints.values(), *tips.values()], axis=1)
 
 
-def _first_frame_points(bvh: BvhFile) -> np.ndarray:
-    """Joint and tip positions [P, 3] of the first frame, in file units and axes."""
-    return _frame_points(bvh)[0]
-
-
 def unit_scale(units: str | float) -> float:
     """Metres per file unit of a named unit of :data:`UNIT_SCALES` or an explicit positive scale."""
     if isinstance(units, str):
@@ -415,7 +410,7 @@ def resolve_units(bvh: BvhFile, units: str | float = "auto") -> float:
         return unit_scale(units)
     size = _rest_size(bvh)
     if size <= 1e-9:  # all-zero rest pose: measure the first frame instead
-        size = float(np.ptp(_first_frame_points(bvh), axis=0).max())
+        size = float(np.ptp(_frame_points(bvh)[0], axis=0).max())
     lo, hi = PLAUSIBLE_SIZE_M
     fits = [k for k, s in UNIT_SCALES.items() if lo <= size * s <= hi]
     if len(fits) != 1:

@@ -11,6 +11,13 @@ from trajopt_nlp.data.skeleton import Skeleton, StateLayout
 from trajopt_nlp.rotations import make_rotvec_continuous
 
 
+def check_fps(fps: float, what: str = "fps") -> float:
+    """A frame rate: a finite, positive number of frames per second (``what`` names it in the error)."""
+    if not (isinstance(fps, (int, float, np.integer, np.floating)) and np.isfinite(fps) and fps > 0):
+        raise ValueError(f"{what} must be a positive number of frames per second, got {fps!r}")
+    return float(fps)
+
+
 @dataclass
 class Motion:
     """``states`` [N, D] on ``skeleton`` sampled at ``fps``; layout is ``skeleton.layout()``."""
@@ -27,8 +34,7 @@ class Motion:
             raise ValueError(f"Motion {self.source!r}: states must be [N, {d}], got {self.states.shape}")
         if not np.all(np.isfinite(self.states)):
             raise ValueError(f"Motion {self.source!r}: states contain NaN or inf")
-        if not (np.isfinite(self.fps) and self.fps > 0):
-            raise ValueError(f"Motion {self.source!r}: fps must be positive, got {self.fps}")
+        check_fps(self.fps, f"Motion {self.source!r}: fps")
 
     @property
     def layout(self) -> StateLayout:
@@ -66,8 +72,7 @@ class Motion:
 
         Integer decimation (e.g. 120 → 24 Hz) hits original frames exactly.
         """
-        if not (np.isfinite(fps) and fps > 0):
-            raise ValueError(f"fps must be a positive number, got {fps}")
+        fps = check_fps(fps)
         return Motion(self.skeleton, fps, resample_states(self.layout, self.states, self.fps, fps), self.source)
 
 

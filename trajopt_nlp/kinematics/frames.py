@@ -354,18 +354,11 @@ def match_key(name: str, prefix: str = "") -> str:
     return re.sub(r"[^0-9a-z]", "", c.lower())
 
 
-@dataclass(frozen=True)
-class _NameIndex:
-    """kind -> {exact, canonical and :func:`match_key` name: the model's name}, and the prefix the bones share."""
-
-    names: dict[str, dict[str, str | None]]
-    prefix: str
-
-
-def _index(available: Iterable[FrameRef]) -> _NameIndex:
-    """The model's names by kind: exact, canonical and :func:`match_key` (``"\\0"``-marked) keys; a key two
-    names share maps to None (ambiguous: never matched). Exact names win over canonical ones, canonical ones
-    over keys."""
+def _index(available: Iterable[FrameRef]) -> dict[str, dict[str, str | None]]:
+    """kind -> {exact, canonical and :func:`match_key` (``"\\0"``-marked) name: the model's name}; a key two names
+    share maps to None (ambiguous: never matched). Exact names win over canonical ones, canonical ones over keys.
+    A bone has two keys, with and without the prefix the bones share, so a convention's ``RHand`` and a frame
+    map's ``skeleton1_rhand`` both find ``Skeleton1_RHand``."""
     idx: dict[str, dict[str, str | None]] = {k: {} for k in FRAME_KINDS}
     exact: set[FrameRef] = set(available)
     prefix = shared_prefix(name for kind, name in exact if kind == "bone")
@@ -375,7 +368,8 @@ def _index(available: Iterable[FrameRef]) -> _NameIndex:
 
     keys: dict[str, dict[str, str | None]] = {k: {} for k in FRAME_KINDS}
     for kind, name in exact:
-        add(keys[kind], "\0" + match_key(name, prefix if kind != "joint" else ""), name)
+        for key in {match_key(name), match_key(name, prefix if kind != "joint" else "")}:
+            add(keys[kind], "\0" + key, name)
     canon: dict[str, dict[str, str | None]] = {k: {} for k in FRAME_KINDS}
     for kind, name in exact:
         c = canonical_name(name)
@@ -386,37 +380,19 @@ def _index(available: Iterable[FrameRef]) -> _NameIndex:
         idx[kind].update(canon[kind])
     for kind, name in exact:
         idx[kind][name] = name
-    return _NameIndex(idx, prefix)
+    return idx
 
 
-def _lookup(idx: _NameIndex, ref: FrameRef) -> FrameRef | None:
-    """The model's reference for ``ref``: its exact name, else canonical, else its :func:`match_key` with or
-    without the bones' shared prefix (a frame map may spell ``Skeleton1_RHand``, ``skeleton1_rhand`` or ``RHand``)."""
+def _lookup(idx: dict[str, dict[str, str | None]], ref: FrameRef) -> FrameRef | None:
+    """The model's reference for ``ref``: its exact name, else canonical, else its :func:`match_key`."""
     kind, name = ref
-    table = idx.names[kind]
+    table = idx[kind]
     got = table.get(name)
     if got is None and name not in table:
         got = table.get(canonical_name(name))
     if got is None and canonical_name(name) not in table:
         got = table.get("\0" + match_key(name))
-        if got is None and idx.prefix and kind != "joint":
-            got = table.get("\0" + match_key(name, match_key_prefix(name, idx.prefix)))
     return None if got is None else (kind, got)
-
-
-def match_key_prefix(name: str, prefix: str) -> str:
-    """``prefix`` as ``name`` spells it (any case, any separator), or ``""`` where ``name`` does not start with it."""
-    c = canonical_name(name)
-    want = re.sub(r"[^0-9a-z]", "", prefix.lower())
-    seen = ""
-    for i, ch in enumerate(c):
-        if seen == want:
-            return c[:i]
-        if ch.isalnum():
-            seen += ch.lower()
-            if not want.startswith(seen):
-                return ""
-    return ""
 
 
 def resolve_refs(available: Iterable[FrameRef], frame_map: Mapping[str, FrameRef] | None = None,
