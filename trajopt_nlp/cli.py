@@ -225,7 +225,7 @@ def _run_evaluate_reading(args: argparse.Namespace) -> int:
 
 
 def _add_predict(p: argparse.ArgumentParser) -> None:
-    from trajopt_nlp.terms import obstacle_help  # the shapes' registry
+    from trajopt_nlp.terms import DEFAULT_FLOOR_SLACK, obstacle_help  # the shapes' registry
 
     p.add_argument("file", type=Path, nargs="?", default=None,
                    help="observed motion (.amc/.bvh); default: the shipped demo, 1 s of a person stepping to a "
@@ -257,13 +257,17 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--upright", type=float, default=None, metavar="DEG",
                    help="keep what the reaching hand holds upright: its direction that points up at the last "
                         "observed frame stays within DEG degrees of the vertical")
+    p.add_argument("--floor", action="store_true",
+                   help=f"keep the feet out of the floor: no ankle goes more than {100 * DEFAULT_FLOOR_SLACK:g} cm "
+                        "below the lowest ankle observed, at any step (the goal alone may pull the body down with "
+                        "the hand)")
     p.add_argument("--hand", choices=("right", "left"), default="right", help="whose wrist reaches (default: right)")
     from trajopt_nlp.solvers import SOLVERS
 
     p.add_argument("--solver", default=None, metavar="SOLVER",
                    help=f"one of {', '.join(SOLVERS)}, torch-lbfgs, torch-gauss-newton (default: "
-                        "gauss-newton-anderson; with obstacles, --joint-limits or --upright newton, an augmented "
-                        "Lagrangian; ipopt or fatrop take those as hard constraints)")
+                        "gauss-newton-anderson; with obstacles, --joint-limits, --upright or --floor newton, an "
+                        "augmented Lagrangian; ipopt or fatrop take those as hard constraints)")
     p.add_argument("--lam", type=float, default=None, help="goal weight λ of V (default: the predictor's, 1e5)")
     p.add_argument("--constraint", choices=("penalty", "hard"), default="penalty",
                    help="penalty (default): the goal term λ‖φ(s_T) − p*‖² in V; hard: min ‖δ‖² subject to "
@@ -394,7 +398,7 @@ def _run_predict(args: argparse.Namespace) -> int:
     rates = (f"{k - first} frames at the model's {fps:g} Hz" if abs(raw.fps - fps) < 1e-9 else
              f"{k - first} frames at the model's {fps:g} Hz, resampled from the file's {raw.fps:g} Hz")
     source = f"{name}, {first / fps:.2f}-{(k - 1) / fps:.2f} s ({rates})"
-    from trajopt_nlp.terms import DEFAULT_MARGIN, Obstacle, Upright, term_summaries
+    from trajopt_nlp.terms import DEFAULT_MARGIN, Floor, Obstacle, Upright, term_summaries
 
     obstacles = [Obstacle.parse(tokens) for tokens in (args.obstacle or [])]
     if args.margin is not None and not obstacles:
@@ -403,6 +407,8 @@ def _run_predict(args: argparse.Namespace) -> int:
         raise ValueError("--tau is the goal posterior's temperature: give --goals too")
     margin = DEFAULT_MARGIN if args.margin is None else args.margin
     terms = [] if args.upright is None else [Upright(max_tilt_deg=args.upright)]  # on the --hand that reaches
+    if args.floor:
+        terms.append(Floor())
     goals = None
     if args.goals is not None:
         if args.goal is not None or args.no_goal:

@@ -24,7 +24,14 @@ from trajopt_nlp.canonical import BaseFrame
 from trajopt_nlp.checkpoint import Checkpoint, load_checkpoint
 from trajopt_nlp.data import Motion, Skeleton
 from trajopt_nlp.export import decoder_carry, export_decoder
-from trajopt_nlp.kinematics import HAND_FRAMES, KEY_FRAMES, KinematicModel, SymbolicKinematics, kinematic_model
+from trajopt_nlp.kinematics import (
+    ANKLE_FRAMES,
+    HAND_FRAMES,
+    KEY_FRAMES,
+    KinematicModel,
+    SymbolicKinematics,
+    kinematic_model,
+)
 from trajopt_nlp.metric import DeltaMetric
 from trajopt_nlp.nlp import BufferedFunction, GoalNLP, GoalParameters, ProblemSpec
 from trajopt_nlp.solvers import (
@@ -89,7 +96,6 @@ FALLBACK_ARM_M = 0.6
 #: the ankles plus the arm plus a jump of this much (m) over that floor.
 FLOOR_SLACK_M = 0.4
 MAX_JUMP_M = 0.5
-ANKLE_FRAMES = ("left_ankle", "right_ankle")
 #: A prediction whose ankles sink more than this (m) below the floor (the lowest ankle observed or predicted by the
 #: GRU alone, which lands a jump) gets a warning.
 SINK_WARN_M = 0.10
@@ -643,7 +649,8 @@ class Predictor:
         return "single" if fast else "double"
 
     def _context(self, win: _Window) -> WindowContext:
-        return WindowContext(win.base, win.states[-1], self.kinematics(win.skeleton)[0])
+        return WindowContext(win.base, win.states[-1], self.kinematics(win.skeleton)[0],
+                             self.floor_height(win.skeleton, win.states))
 
     def _parameters(self, win: _Window, task: _Task) -> np.ndarray:
         """The packed :class:`GoalParameters` of this window and task (each term's numbers in its canonical frame)."""
@@ -836,7 +843,7 @@ class Predictor:
             msg = f"best effort: the hand ends {err:.3f} m from the goal (tolerance {goal_tol} m); " + msg
         if res.min_clearance is not None and res.min_clearance < -CLEARANCE_TOL:
             msg = (f"a stage term is violated by {-res.min_clearance:.3g} in its scaled unit (m of an obstacle "
-                   "margin, rad of a joint limit, the upright term's scaled cosine); " + msg)
+                   "margin or of the floor, rad of a joint limit, the upright term's scaled cosine); " + msg)
         if "solved_goal" in check:
             # reaching it needs an implausible motion even if the optimiser "solves" it (hard constraint)
             status = "goal_unreachable"

@@ -58,6 +58,14 @@ The paper's "orientation of a held object": the direction of the hand's frame th
 last observed frame (a cup held upright, a tray) stays within ``max_tilt_deg`` of the vertical at every
 step, ``(R_k a) · e_z ≥ cos(max_tilt)`` with ``a = R_obsᵀ e_z`` (:class:`Upright`). It holds at the
 start, and it is invariant to the canonical frame's yaw, so θ = (a, cos max_tilt).
+
+The floor
+---------
+The goal alone knows no floor: a hand pulled down to the floor takes the pelvis with it, and the feet
+sink (``benchmarks/results/floor_sink.md``). :class:`Floor` keeps every ankle at most ``slack_m`` below
+the height the ankles stand at, ``z_ankle(s_k) − (h − slack) ≥ 0``: by default ``h`` is the floor the
+window shows (the lowest ankle observed or in the GRU's own prediction, the floor of the predictor's
+sinking-ankle warning). The canonical frame keeps the world's z, so θ = h − slack.
 """
 
 from __future__ import annotations
@@ -70,7 +78,7 @@ from typing import TYPE_CHECKING, ClassVar
 import casadi as ca
 import numpy as np
 
-from trajopt_nlp.kinematics.frames import KEY_FRAMES
+from trajopt_nlp.kinematics.frames import ANKLE_FRAMES, KEY_FRAMES
 
 if TYPE_CHECKING:
     from trajopt_nlp.canonical import BaseFrame
@@ -105,6 +113,9 @@ INEQUALITY_FORMS = ("penalty", "constraint")
 LIMIT_SLACK = 0.1
 UNLIMITED_RAD = 100.0  # an ASF limit of -inf or inf: a bound no joint angle comes near (16 turns)
 DEFAULT_MAX_TILT_DEG = 20.0
+#: How far (m) an ankle may go below the floor's ankle height with the floor term: a foot rolls onto its toes or
+#: heel; the ground truth of the train actors' reaches goes at most 1.1 cm below (benchmarks/results/floor_sink.md).
+DEFAULT_FLOOR_SLACK = 0.02
 
 
 # -- the two halves of a term ------------------------------------------------------------------------
@@ -137,6 +148,7 @@ class WindowContext:
     base: BaseFrame | None  # None: the world frame is the problem's frame
     last_state: np.ndarray
     kinematics: KinematicModel
+    floor: float | None = None  # world z of the lowest observed ankle (Predictor.floor_height), None without ankles
 
 
 class TermRequest(ABC):
@@ -767,9 +779,79 @@ class Upright(TermRequest):
                 f"{report['limit_deg']:g}°; the GRU's {report['gru_max_tilt_deg']:.1f}°)")
 
 
+# -- the floor ---------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class FloorTerm(StageTerm):
+    """``frames`` stay above a height: c_f = z_f(s) − θ ≥ 0 for each frame f (metres; the canonical frame's
+    z is the world's)."""
+
+    name: ClassVar[str] = "floor"
+    frames: tuple[str, ...] = ANKLE_FRAMES
+
+    def parameter_size(self) -> int:
+        return 1
+
+    def function(self, kin: SymbolicKinematics) -> ca.Function:
+        missing = [f for f in self.frames if not kin.kin.has_frame(f)]
+        if missing:
+            raise ValueError(f"the floor term needs the frames {missing}, which skeleton {kin.kin.name!r} does not "
+                             "have (a frame map names them)")
+        s, theta = ca.MX.sym("s", kin.dim), ca.MX.sym("theta", 1)
+        c = ca.vertcat(*[kin.frame_function(f)(s)[0][2] for f in self.frames]) - theta
+        return ca.Function("floor", [s, theta], [c], ["s", "theta"], ["c"])
+
+
+@dataclass(frozen=True)
+class Floor(TermRequest):
+    """Keep the feet out of the floor: no ankle goes more than ``slack_m`` below ``ankle_height`` (world z, m:
+    the height the ankles stand at on this floor) at any step. ``ankle_height=None`` (default): the floor the
+    window shows, the lowest ankle observed or in the GRU's own prediction (:meth:`Predictor.floor_height`)."""
+
+    ankle_height: float | None = None
+    slack_m: float = DEFAULT_FLOOR_SLACK
+
+    def __post_init__(self) -> None:
+        if self.ankle_height is not None and not np.isfinite(self.ankle_height):
+            raise ValueError(f"ankle_height must be a finite height in metres or None, got {self.ankle_height}")
+        if not (np.isfinite(self.slack_m) and self.slack_m >= 0):
+            raise ValueError(f"slack_m must be a non-negative number of metres, got {self.slack_m}")
+
+    @property
+    def term(self) -> FloorTerm:
+        return FloorTerm()
+
+    def level(self, ctx: WindowContext) -> float:
+        """The ankles' floor height h (world z, m) for this window."""
+        if self.ankle_height is not None:
+            return float(self.ankle_height)
+        if ctx.floor is None:
+            raise ValueError("Floor() takes the floor from the window's ankles, and this window has none: give "
+                             "ankle_height=")
+        return float(ctx.floor)
+
+    def values(self, ctx: WindowContext) -> np.ndarray:
+        return np.array([self.level(ctx) - self.slack_m])
+
+    def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
+        def lowest(st: np.ndarray) -> float:  # Pinocchio's FK, world frame
+            return float(ctx.kinematics.frame_positions(np.atleast_2d(st), list(ANKLE_FRAMES))[..., 2].min())
+
+        h = self.level(ctx)
+        return {"ankle_height_m": h, "slack_m": float(self.slack_m), "sink_m": h - lowest(states),
+                "gru_sink_m": h - lowest(gru_states)}
+
+    @staticmethod
+    def summary(report: dict) -> str:
+        def cm(v: float) -> str:
+            return f"{100 * v:.1f} cm below" if v > 0 else f"{-100 * v:.1f} cm above"
+
+        return (f"floor: the lowest ankle {cm(report['sink_m'])} the floor's ankle height (allowed "
+                f"{100 * report['slack_m']:g} cm below; the GRU's {cm(report['gru_sink_m'])})")
+
+
 #: Every kind of term's request, by the name it reports under (the CLI and the plots read its summaries here).
 REQUESTS: dict[str, type[TermRequest]] = {ObstacleTerm.name: Obstacles, LimitTerm.name: JointLimits,
-                                          UprightTerm.name: Upright}
+                                          UprightTerm.name: Upright, FloorTerm.name: Floor}
 
 
 def term_summaries(extra: dict) -> list[str]:

@@ -2,6 +2,7 @@
 symbolic FK built from them, and an independent numpy skeleton FK (the test oracle)."""
 
 from trajopt_nlp.kinematics.frames import (
+    ANKLE_FRAMES,
     FRAME_SCHEMES,
     HAND_FRAMES,
     KEY_FRAMES,
@@ -24,6 +25,7 @@ from trajopt_nlp.kinematics.skeleton_fk import local_rotations, skeleton_fk
 from trajopt_nlp.kinematics.symbolic import SymbolicKinematics, expmap_so3
 
 __all__ = [
+    "ANKLE_FRAMES",
     "FRAME_SCHEMES",
     "FrameResolution",
     "HAND_FRAMES",

@@ -83,6 +83,9 @@ KEY_FRAMES: tuple[str, ...] = (
     "left_ankle",
 )
 
+#: The frames that stand on the floor (the floor a window shows is their lowest height).
+ANKLE_FRAMES: tuple[str, ...] = ("left_ankle", "right_ankle")
+
 #: The goal point of a reach, per hand: the wrist (as in the paper).
 HAND_FRAMES: dict[str, str] = {"right": "right_wrist", "left": "left_wrist"}
 
