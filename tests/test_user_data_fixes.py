@@ -263,7 +263,9 @@ def test_predict_bvh_export_reads_back_on_the_model_of_a_z_up_file(files, tmp_pa
                  "--horizon", "0.5"]) in (0, 1), capsys.readouterr().err
     with caplog.at_level(logging.WARNING, logger="trajopt_nlp.data.bvh"):
         load_motion(files["z"], up="y")
-    assert "the person will lie on the floor" in caplog.text
+        assert caplog.text.count("the person will lie on the floor") == 1
+        assert export_convention(files["z"], sk.bone_names, up="y")["up"] == "y"  # predict --bvh: not warned again
+    assert caplog.text.count("the person will lie on the floor") == 1
 
 
 def test_train_refuses_an_existing_checkpoint_in_one_line(tmp_path: Path, capsys) -> None:

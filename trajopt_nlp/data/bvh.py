@@ -433,8 +433,9 @@ def _up_from_points(pts: np.ndarray) -> str | None:
     return None
 
 
-def resolve_up(bvh: BvhFile, up: str = "auto") -> str:
-    """``"y"`` or ``"z"``: the given one, or ``"auto"`` decided from the rest pose, then the first frame."""
+def resolve_up(bvh: BvhFile, up: str = "auto", warn: bool = True) -> str:
+    """``"y"`` or ``"z"``: the given one, or ``"auto"`` decided from the rest pose, then the first frame.
+    ``warn``: log a forced ``up`` that the file contradicts (off where the file's read already did)."""
     key = up.lower() if isinstance(up, str) else up
     if key not in UP_AXES and key != "auto":
         raise ValueError(f"up must be 'auto', 'y' or 'z', got {up!r}")
@@ -444,7 +445,7 @@ def resolve_up(bvh: BvhFile, up: str = "auto") -> str:
     sampled = _frame_points(bvh, slice(0, n, max(1, n // UP_CHECK_FRAMES)))  # a few frames, the first one included
     votes = [v for v in (_up_from_points(p) for p in sampled) if v is not None]
     if key in UP_AXES:
-        if found is not None and found != key and votes and all(v == found for v in votes):
+        if warn and found is not None and found != key and votes and all(v == found for v in votes):
             log.warning("%s: read with %s up as asked, but the rest pose and every frame looked at stand along %s: "
                         "the person will lie on the floor (a model trained on other exports compares rest frames; "
                         "re-export in its convention rather than forcing --up)", bvh.path, key.upper(), found.upper())
@@ -643,7 +644,9 @@ def export_convention(path: str | Path, bones: Iterable[str], units: str | float
         j = bvh.joints[j].children[0]
         if bvh.joints[j].name not in bones:
             root = bvh.joints[j].name
-    return {"units": resolve_units(bvh, units), "up": resolve_up(bvh, up), "root_name": re.sub(r"\s+", "_", root)}
+    # the file was read (and any forced up axis warned about) when it was loaded: not warned twice
+    return {"units": resolve_units(bvh, units), "up": resolve_up(bvh, up, warn=False),
+            "root_name": re.sub(r"\s+", "_", root)}
 
 
 _BAD_NAME = re.compile(r"[\s{}]")
