@@ -2,7 +2,8 @@
 
 The goal-only problem knows no floor: pulling the hand to a goal can pull the body down with it. This
 measures it with the shipped model and the true goal of every reach window of the train actors (bd, bk,
-dg; nothing is chosen on it), each solved as Table I solves it (the window's own horizon and hand), for
+dg; the floor term's 2 cm slack, :data:`trajopt_nlp.terms.DEFAULT_FLOOR_SLACK`, is read off its ground-truth
+row, nothing else is chosen on it), each solved as Table I solves it (the window's own horizon and hand), for
 the goal-conditioned prediction, the same with the floor term (:class:`trajopt_nlp.terms.Floor`, its
 default solver), the GRU alone and the ground truth. "Sink" is the lowest observed ankle minus the lowest
 predicted one (positive: below). The body and wrist errors per horizon are Table I's
@@ -32,7 +33,6 @@ def run() -> dict:
 
     from trajopt_nlp.dataset import TRAIN_ACTORS, default_data_root
     from trajopt_nlp.evaluate import evaluate_reaching
-    from trajopt_nlp.kinematics import ANKLE_FRAMES
     from trajopt_nlp.predictor import SINK_WARN_M, Predictor
     from trajopt_nlp.reaching import reaches, reaching_windows
     from trajopt_nlp.terms import DEFAULT_FLOOR_SLACK, Floor
@@ -43,9 +43,6 @@ def run() -> dict:
     root = default_data_root()
     windows = reaching_windows(root, pred.fps, reach_list=reaches(root, TRAIN_ACTORS))
 
-    def lowest(kj: dict) -> float:
-        return float(min(kj[f][:, 2].min() for f in ANKLE_FRAMES))
-
     rows, states = [], {"gru": [], "ours": [], "ours_floor": []}
     for w in windows:
         kw = {"goal": w.goal, "skeleton": w.skeleton, "horizon_s": w.predicted_s, "frame": w.hand_frame}
@@ -55,14 +52,14 @@ def run() -> dict:
         t = time.perf_counter()
         fl = pred.predict(w.observed, **kw, terms=[Floor()])
         floor_s = time.perf_counter() - t
-        floor = lowest(pred.key_joint_positions(w.skeleton, w.observed))
+        floor = pred.floor_height(w.skeleton, w.observed)  # the lowest observed ankle
         for k, v in (("gru", res.gru_states), ("ours", res.states), ("ours_floor", fl.states)):
             states[k].append(v)
         rows.append({"clip": w.path.name, "class": w.motion_class, "status": res.status, "floor_status": fl.status,
                      "ours_s": ours_s, "floor_s": floor_s, "floor_goal_error_m": fl.goal_error,
-                     "ours_m": floor - lowest(res.key_joints), "floor_m": floor - lowest(fl.key_joints),
-                     "gru_m": floor - lowest(res.gru_key_joints),
-                     "truth_m": floor - lowest(pred.key_joint_positions(w.skeleton, w.truth)),
+                     **{k: floor - pred.floor_height(w.skeleton, v) for k, v in
+                        (("ours_m", res.states), ("floor_m", fl.states), ("gru_m", res.gru_states),
+                         ("truth_m", w.truth))},
                      "warned": any("below the floor (the lowest ankle" in x for x in res.extra.get("warnings", []))})
     summary = {}
     for key, _ in ROWS:

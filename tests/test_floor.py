@@ -35,26 +35,47 @@ def test_the_term_is_each_ankles_height_over_the_level_by_pinocchio() -> None:
         fd = np.stack([(np.asarray(fn(s + h * e, theta)) - np.asarray(fn(s - h * e, theta))).ravel() / (2 * h)
                        for e in np.eye(s.size)], axis=1)
         np.testing.assert_allclose(jac, fd, atol=1e-7)
-    with pytest.raises(ValueError, match="frames"):
-        FloorTerm(("no_such_frame",)).function(sym)
+    # a skeleton whose feet are not named as such has no ankle frames: the term says what is missing
+    from dataclasses import replace
+
+    from _goal_setup import skeleton
+
+    from trajopt_nlp.kinematics import KinematicModel, SymbolicKinematics
+
+    ren = {"lfoot": "lpes", "rfoot": "rpes"}
+    sk = skeleton()
+    sk = replace(sk, name="no_ankles", bones=tuple(replace(b, name=ren.get(b.name, b.name),
+                                                           parent=ren.get(b.parent, b.parent)) for b in sk.bones))
+    bare = KinematicModel.from_skeleton(sk)
+    assert not bare.has_frame("left_ankle")
+    with pytest.raises(ValueError, match="needs the frames"):
+        FloorTerm().function(SymbolicKinematics(bare))
 
 
 def test_the_level_is_the_windows_floor_or_the_users() -> None:
     km, _ = kinematics()
     obs = window(START)
-    ctx = WindowContext(None, obs[-1], km, floor=0.081)
-    assert Floor().values(ctx) == pytest.approx([0.081 - DEFAULT_FLOOR_SLACK])
-    assert Floor(ankle_height=0.1, slack_m=0.0).values(ctx) == pytest.approx([0.1])  # the user's wins
-    with pytest.raises(ValueError, match="ankle_height="):
+    last_low = km.lowest(obs[-1])
+    ctx = WindowContext(None, obs[-1], km, floor=last_low - 0.01)
+    assert Floor().values(ctx) == pytest.approx([last_low - 0.01 - DEFAULT_FLOOR_SLACK])
+    assert Floor(ankle_height=last_low - 0.1, slack_m=0.0).values(ctx) == pytest.approx([last_low - 0.1])  # the user's
+    # a user's floor above the feet as they stand now: the bound is lowered to contain the last observed pose, so
+    # the solve does not lift the body in one step (as the joint limits contain it)
+    assert Floor(ankle_height=last_low + 0.1).values(ctx) == pytest.approx([last_low])
+    with pytest.raises(ValueError, match="ankle frames"):
         Floor().values(WindowContext(None, obs[-1], km))  # a window without ankles gives no floor
     for bad in ({"slack_m": -0.01}, {"slack_m": float("nan")}, {"ankle_height": float("inf")}):
         with pytest.raises(ValueError):
             Floor(**bad)
-    # the report: sinks measured by Pinocchio from the states, positive below
-    low = km.frame_positions(obs, list(ANKLE_FRAMES))[..., 2].min()
-    rep = Floor(ankle_height=low + 0.03).report(ctx, obs, obs)
-    assert rep["sink_m"] == pytest.approx(0.03) and rep["gru_sink_m"] == pytest.approx(0.03)
-    assert "3.0 cm below" in Floor.summary(rep)
+    # the report: sinks measured by Pinocchio from the states (the prediction's and the GRU's apart), positive below
+    low, gru_low = km.lowest(obs), km.lowest(obs[-1])
+    rep = Floor(ankle_height=low + 0.03).report(ctx, obs, obs[-1:])
+    assert rep["sink_m"] == pytest.approx(0.03) and rep["gru_sink_m"] == pytest.approx(low + 0.03 - gru_low)
+    assert rep["bound_m"] == pytest.approx(min(low + 0.03 - DEFAULT_FLOOR_SLACK, last_low))
+    above = Floor(ankle_height=low - 0.02).report(ctx, obs, obs)
+    assert Floor.summary(rep).startswith("floor: the lowest ankle 3.0 cm below the floor's ankle height")
+    assert Floor.summary(above) == ("floor: the lowest ankle 2.0 cm above the floor's ankle height (allowed 2.0 cm "
+                                    "below; the GRU's 2.0 cm above)")
 
 
 @pytest.mark.parametrize("formulation,inequality", [("multiple", "constraint"), ("multiple", "penalty")])
@@ -77,11 +98,6 @@ def test_stagewise_hessian_with_the_floor_term_equals_casadi_hessian(formulation
     np.testing.assert_allclose(nlp.hess_lag(x, p, 0.7, lam_g).full(), ref, atol=1e-8 * np.abs(ref).max())
 
 
-def _lowest_ankle(pred, states: np.ndarray) -> float:
-    kj = pred.key_joint_positions(None, states)
-    return float(min(kj[f][:, 2].min() for f in ANKLE_FRAMES))
-
-
 @pytest.mark.parametrize("solver", ["newton", "ipopt"])
 def test_predict_keeps_the_ankles_up_where_the_goal_alone_sinks_them(predictor, solver) -> None:  # noqa: F811
     from _goal_setup import skeleton
@@ -101,14 +117,24 @@ def test_predict_keeps_the_ankles_up_where_the_goal_alone_sinks_them(predictor, 
     assert floor - lowest <= CLEARANCE_TOL
     rep = res.extra["floor"]
     assert rep["ankle_height_m"] == pytest.approx(floor) and rep["sink_m"] == pytest.approx(floor - lowest)
+    gru_lowest = min(res.gru_key_joints[f][:, 2].min() for f in ANKLE_FRAMES)
+    assert rep["gru_sink_m"] == pytest.approx(floor - gru_lowest) and rep["gru_sink_m"] > 0.0  # the GRU's own sinks
     assert res.to_dict()["floor"] == rep
 
 
 def test_predict_floor_flag(tmp_path, capsys) -> None:
+    """--floor on the demo motion with the shipped model, a goal low in front of the hand, which the goal alone
+    reaches with the ankles sunk."""
     from trajopt_nlp.cli import main
 
-    js = tmp_path / "p.json"
-    assert main(["predict", "--floor", "--json", str(js)]) == 0  # the demo motion and the shipped model
-    out = json.loads(js.read_text())
+    goal = ["0.3", "-1.5", "0.35"]
+    free, held = tmp_path / "free.json", tmp_path / "held.json"
+    assert main(["predict", "--goal", *goal, "--json", str(free)]) == 0
+    assert main(["predict", "--goal", *goal, "--floor", "--json", str(held)]) == 0
+    out = json.loads(held.read_text())
+    assert json.loads(free.read_text())["floor"] is None  # no term, no report
+    kj = json.loads(free.read_text())["key_joints"]
+    assert out["floor"]["ankle_height_m"] - min(min(p[2] for p in kj[f]) for f in ANKLE_FRAMES) > 0.04  # it sinks
     assert out["floor"]["sink_m"] <= DEFAULT_FLOOR_SLACK + CLEARANCE_TOL and out["solver"] == "newton"
+    assert out["status"] == "solved" and out["goal_error_m"] < 0.01
     assert "floor: the lowest ankle" in capsys.readouterr().out

@@ -323,7 +323,7 @@ def test_a_goal_at_an_implausible_height_is_unreachable(pred: Predictor, uncondi
     """Within the plausible distance of the hand, but 1 m under the plausible lowest (below the floor) or 1 m above
     a standing reach plus a jump: ``goal_unreachable``, solved for the nearest plausible height, the error to the
     real goal."""
-    from trajopt_nlp.predictor import FLOOR_SLACK_M, MAX_JUMP_M
+    from trajopt_nlp.predictor import GOAL_BELOW_FLOOR_M, MAX_JUMP_M
 
     sk = pred.skeleton
     gru = pred.predict(obs, horizon_s=1.0).gru_key_joints  # the floor is the lowest ankle observed or predicted
@@ -333,7 +333,7 @@ def test_a_goal_at_an_implausible_height_is_unreachable(pred: Predictor, uncondi
     floor = min(floor, *(gru[f][:, 2].min() for f in ("left_ankle", "right_ankle")))
     assert pred.floor_height(sk, obs, gru) == pytest.approx(floor)
     lo, hi = pred.plausible_heights(sk, floor, "right")
-    assert lo == pytest.approx(floor - FLOOR_SLACK_M)
+    assert lo == pytest.approx(floor - GOAL_BELOW_FLOOR_M)
     assert hi - floor > pred.arm_length(sk, "right") + MAX_JUMP_M + 1.0  # a shoulder above the ankles, at least 1 m
     hand = unconditioned.key_joints["right_wrist"][-1]  # (1 s: the plausible distance grows with the horizon)
     z = lo - 1.0 if where == "under the floor" else hi + 1.0

@@ -94,7 +94,7 @@ FALLBACK_ARM_M = 0.6
 #: Plausible goal heights: from this far (m) below the floor (the lowest ankle observed or in the GRU's own
 #: prediction: a hand on the floor, a step or a shelf below the feet) up to the rest pose's shoulder distance from
 #: the ankles plus the arm plus a jump of this much (m) over that floor.
-FLOOR_SLACK_M = 0.4
+GOAL_BELOW_FLOOR_M = 0.4
 MAX_JUMP_M = 0.5
 #: A prediction whose ankles sink more than this (m) below the floor (the lowest ankle observed or predicted by the
 #: GRU alone, which lands a jump) gets a warning.
@@ -418,20 +418,20 @@ class Predictor:
         km, _ = self.kinematics(skeleton)
         if not all(km.has_frame(f) for f in ANKLE_FRAMES):
             return None
-        lows = [float(km.frame_positions(np.asarray(states), list(ANKLE_FRAMES))[..., 2].min())]
+        lows = [km.lowest(states)]
         lows += [float(predicted[f][:, 2].min()) for f in ANKLE_FRAMES if predicted and f in predicted]
         return min(lows)
 
     def plausible_heights(self, skeleton: Skeleton, floor: float, hand: str | None = None
                           ) -> tuple[float, float] | None:
         """(lowest, highest) plausible height (world z, m) of a hand goal over a ``floor`` (:meth:`floor_height`):
-        from :data:`FLOOR_SLACK_M` below it up to it plus the rest pose's shoulder distance from the ankles, the
+        from :data:`GOAL_BELOW_FLOOR_M` below it up to it plus the rest pose's shoulder distance from the ankles, the
         arm (:meth:`arm_length`) and a jump (:data:`MAX_JUMP_M`). ``None`` for a skeleton without ankle,
         shoulder and wrist frames."""
         reach = self._standing_reach(self.model_skeleton(skeleton), hand)
         if reach is None:
             return None
-        return floor - FLOOR_SLACK_M, floor + reach + MAX_JUMP_M
+        return floor - GOAL_BELOW_FLOOR_M, floor + reach + MAX_JUMP_M
 
     def _standing_reach(self, skeleton: Skeleton, hand: str | None) -> float | None:
         """The rest pose's distance from the ankles to the ``hand``'s shoulder plus the arm (cached per skeleton,
@@ -851,7 +851,7 @@ class Predictor:
             why = []
             if not lo <= goal[2] <= hi:
                 why.append(f"the goal's height {goal[2]:.2f} m is outside the plausible {lo:.2f} to {hi:.2f} m "
-                           f"(from {FLOOR_SLACK_M} m below the floor, the lowest ankle observed or predicted by "
+                           f"(from {GOAL_BELOW_FLOOR_M} m below the floor, the lowest ankle observed or predicted by "
                            f"the GRU, to a standing reach plus a "
                            f"{MAX_JUMP_M} m jump)")
             if check["distance_m"] > check["plausible_m"]:

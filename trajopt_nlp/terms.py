@@ -1,4 +1,4 @@
-"""Stage terms of the goal-conditioned problem beyond the goal: obstacles, joint limits, an upright hand.
+"""Stage terms of the goal-conditioned problem beyond the goal: obstacles, joint limits, an upright hand, the floor.
 
 A stage term is an inequality ``c(s_k; θ) ≥ 0`` on the predicted state of every step k. It comes in two
 parts, both in this module:
@@ -63,9 +63,11 @@ The floor
 ---------
 The goal alone knows no floor: a hand pulled down to the floor takes the pelvis with it, and the feet
 sink (``benchmarks/results/floor_sink.md``). :class:`Floor` keeps every ankle at most ``slack_m`` below
-the height the ankles stand at, ``z_ankle(s_k) − (h − slack) ≥ 0``: by default ``h`` is the floor the
-window shows (the lowest ankle observed or in the GRU's own prediction, the floor of the predictor's
-sinking-ankle warning). The canonical frame keeps the world's z, so θ = h − slack.
+the height the ankles stand at, ``z_ankle(s_k) − (h − slack) ≥ 0``: by default ``h`` is the lowest
+ankle observed in the window (not the GRU's prediction, which the predictor's sinking-ankle warning also
+takes: the GRU sinks by itself, and that would let its sink through). Like the joint limits, the bound is
+lowered to contain the last observed pose, so the start is feasible whatever ``h`` a user gives. The
+canonical frame keeps the world's z, so θ is that bound.
 """
 
 from __future__ import annotations
@@ -143,12 +145,13 @@ class StageTerm(ABC):
 @dataclass(frozen=True)
 class WindowContext:
     """What a request needs of one observed window to give its numbers: the window's canonical frame, its
-    last observed state (world frame) and the skeleton's kinematics (Pinocchio)."""
+    last observed state (world frame), the skeleton's kinematics (Pinocchio) and the floor it shows (the
+    lowest observed ankle, world z; ``None`` for a skeleton without ankle frames)."""
 
     base: BaseFrame | None  # None: the world frame is the problem's frame
     last_state: np.ndarray
     kinematics: KinematicModel
-    floor: float | None = None  # world z of the lowest observed ankle (Predictor.floor_height), None without ankles
+    floor: float | None = None
 
 
 class TermRequest(ABC):
@@ -782,30 +785,30 @@ class Upright(TermRequest):
 # -- the floor ---------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class FloorTerm(StageTerm):
-    """``frames`` stay above a height: c_f = z_f(s) − θ ≥ 0 for each frame f (metres; the canonical frame's
-    z is the world's)."""
+    """The ankles stay above a height: c_f = z_f(s) − θ ≥ 0 for each of :data:`ANKLE_FRAMES` (metres; the
+    canonical frame's z is the world's)."""
 
     name: ClassVar[str] = "floor"
-    frames: tuple[str, ...] = ANKLE_FRAMES
 
     def parameter_size(self) -> int:
         return 1
 
     def function(self, kin: SymbolicKinematics) -> ca.Function:
-        missing = [f for f in self.frames if not kin.kin.has_frame(f)]
+        missing = [f for f in ANKLE_FRAMES if not kin.kin.has_frame(f)]
         if missing:
             raise ValueError(f"the floor term needs the frames {missing}, which skeleton {kin.kin.name!r} does not "
                              "have (a frame map names them)")
         s, theta = ca.MX.sym("s", kin.dim), ca.MX.sym("theta", 1)
-        c = ca.vertcat(*[kin.frame_function(f)(s)[0][2] for f in self.frames]) - theta
+        c = ca.vertcat(*[kin.frame_function(f)(s)[0][2] for f in ANKLE_FRAMES]) - theta
         return ca.Function("floor", [s, theta], [c], ["s", "theta"], ["c"])
 
 
 @dataclass(frozen=True)
 class Floor(TermRequest):
     """Keep the feet out of the floor: no ankle goes more than ``slack_m`` below ``ankle_height`` (world z, m:
-    the height the ankles stand at on this floor) at any step. ``ankle_height=None`` (default): the floor the
-    window shows, the lowest ankle observed or in the GRU's own prediction (:meth:`Predictor.floor_height`)."""
+    the height the ankles stand at on this floor) at any step. ``ankle_height=None`` (default): the lowest
+    ankle observed in the window. The bound is lowered to the last observed pose's lowest ankle where that is
+    below it (module docstring)."""
 
     ankle_height: float | None = None
     slack_m: float = DEFAULT_FLOOR_SLACK
@@ -825,28 +828,29 @@ class Floor(TermRequest):
         if self.ankle_height is not None:
             return float(self.ankle_height)
         if ctx.floor is None:
-            raise ValueError("Floor() takes the floor from the window's ankles, and this window has none: give "
-                             "ankle_height=")
+            raise ValueError("the floor term needs the skeleton's ankle frames (a frame map names them)")
         return float(ctx.floor)
 
+    def bound(self, ctx: WindowContext) -> float:
+        """θ: h − slack, or the last observed pose's lowest ankle where that is lower (a feasible start)."""
+        return min(self.level(ctx) - self.slack_m, ctx.kinematics.lowest(ctx.last_state))
+
     def values(self, ctx: WindowContext) -> np.ndarray:
-        return np.array([self.level(ctx) - self.slack_m])
+        return np.array([self.bound(ctx)])
 
     def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
-        def lowest(st: np.ndarray) -> float:  # Pinocchio's FK, world frame
-            return float(ctx.kinematics.frame_positions(np.atleast_2d(st), list(ANKLE_FRAMES))[..., 2].min())
-
         h = self.level(ctx)
-        return {"ankle_height_m": h, "slack_m": float(self.slack_m), "sink_m": h - lowest(states),
-                "gru_sink_m": h - lowest(gru_states)}
+        return {"ankle_height_m": h, "slack_m": float(self.slack_m), "bound_m": self.bound(ctx),
+                "sink_m": h - ctx.kinematics.lowest(states), "gru_sink_m": h - ctx.kinematics.lowest(gru_states)}
 
     @staticmethod
     def summary(report: dict) -> str:
         def cm(v: float) -> str:
-            return f"{100 * v:.1f} cm below" if v > 0 else f"{-100 * v:.1f} cm above"
+            return f"{100 * v:.1f} cm below" if v > 0 else f"{abs(100 * v):.1f} cm above"
 
+        allowed = report["ankle_height_m"] - report["bound_m"]
         return (f"floor: the lowest ankle {cm(report['sink_m'])} the floor's ankle height (allowed "
-                f"{100 * report['slack_m']:g} cm below; the GRU's {cm(report['gru_sink_m'])})")
+                f"{100 * allowed:.1f} cm below; the GRU's {cm(report['gru_sink_m'])})")
 
 
 #: Every kind of term's request, by the name it reports under (the CLI and the plots read its summaries here).

@@ -39,6 +39,7 @@ from scipy.spatial.transform import Rotation
 
 from trajopt_nlp.data.skeleton import BASE_BLOCKS, Skeleton, StateBlock, StateLayout
 from trajopt_nlp.kinematics.frames import (
+    ANKLE_FRAMES,
     HAND_FRAMES,
     KEY_FRAMES,
     ROOT_JOINT,
@@ -400,6 +401,11 @@ class KinematicModel:
             for k, i in enumerate(ids):
                 out[n, k] = pin.updateFramePlacement(self.model, self._data, i).translation
         return out[0] if single else out
+
+    def lowest(self, states: np.ndarray, frames: tuple[str, ...] = ANKLE_FRAMES) -> float:
+        """The lowest world height (z, m) of ``frames`` (default: the ankles) over a state [D] or states [N, D]:
+        the floor a motion shows."""
+        return float(self.frame_positions(np.atleast_2d(states), list(frames))[..., 2].min())
 
     def frame_jacobian(self, s: np.ndarray, frame: str) -> np.ndarray:
         """d(world position of ``frame``)/d(state) [3, D]: pin's LOCAL_WORLD_ALIGNED Jacobian @ T(s)."""
