@@ -542,6 +542,50 @@ def test_online_predictor_replays_a_clip_frame_by_frame(pred: Predictor, uncondi
         online.update(frames[:2])
 
 
+def test_an_online_stream_at_another_rate_is_resampled_and_bad_input_is_refused_at_once(pred: Predictor,
+                                                                                         unconditioned) -> None:
+    """A 120 Hz stream (the clip's own frames) re-predicts on every 5th frame from the model-rate window it
+    makes, as a 24 Hz stream of the same motion does; a 60 Hz stream (2.5 frames per model frame) is resampled
+    like Motion.resample. A NaN frame is refused and not kept (the next good one predicts); a bad goal or an
+    unknown keyword is refused where it is given."""
+    from trajopt_nlp.online import OnlinePredictor, shift_delta
+
+    np.testing.assert_array_equal(shift_delta(np.arange(12.0).reshape(4, 3), 2),
+                                  [[6, 7, 8], [9, 10, 11], [9, 10, 11], [9, 10, 11]])
+    goal = reachable_goal(unconditioned)
+    raw = load_motion(require_data(CLIP))  # 120 Hz
+    assert raw.fps == 120.0
+    fast = OnlinePredictor(pred, goal=goal, horizon_s=HORIZON_S, fps=raw.fps)
+    n = 5 * (START + N_OBS) - 4  # frames up to the one that completes model frame START + N_OBS - 1
+    outs = [fast.update(f) for f in raw.states[:n]]
+    assert outs[-1] is not None and outs[-2] is outs[-5]  # only every 5th frame predicts anew
+    np.testing.assert_array_equal(np.stack(fast.frames), raw.resample(FPS).states[START:START + N_OBS])
+    direct = pred.predict(raw.resample(FPS).states[START:START + N_OBS], goal=goal, horizon_s=HORIZON_S)
+    np.testing.assert_allclose(outs[-1].key_joints["right_wrist"], direct.key_joints["right_wrist"], atol=1e-3)
+    half = raw.resample(60.0)
+    m = int(2.5 * (START + N_OBS))
+    mid = OnlinePredictor(pred, goal=None, fps=60.0)
+    for f in half.states[:m]:
+        mid.update(f)
+    ref = Motion(half.skeleton, 60.0, half.states[:m]).resample(FPS).states  # the same frames, resampled at once
+    assert len(mid.frames) == N_OBS
+    np.testing.assert_allclose(np.stack(mid.frames), ref[-N_OBS:], atol=1e-9)
+    bad = raw.states[n].copy()
+    bad[5] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        fast.update(bad)
+    assert np.all(np.isfinite(np.stack(fast.frames)))
+    for g in ((np.nan, 0.0, 0.0), (0.1, 0.2), "abc"):
+        with pytest.raises(ValueError, match="goal must be"):
+            fast.set_goal(g)
+        with pytest.raises(ValueError, match="goal must be"):
+            OnlinePredictor(pred, goal=g)
+    with pytest.raises(ValueError, match="unknown keyword"):
+        OnlinePredictor(pred, goal=goal, fp=120)
+    with pytest.raises(ValueError, match="sets warm_start"):
+        OnlinePredictor(pred, goal=goal, warm_start=None)
+
+
 # ============================================================================ batches
 @pytest.mark.parametrize("min_active", [0, 100])
 def test_predict_batch_equals_one_at_a_time(pred: Predictor, unconditioned, monkeypatch, min_active: int) -> None:

@@ -1,68 +1,126 @@
-"""Online prediction: frames arrive one at a time at the model's fps, and each one re-predicts.
+"""Online prediction: frames arrive one at a time, and each model frame re-predicts.
 
-``OnlinePredictor(pred, goal=...)`` keeps the last ``observed_frames`` frames. :meth:`update` adds
-one frame and solves the goal-conditioned problem again, warm-started from the previous solution
-shifted by one step: δ_k of the new window is δ_{k+1} of the previous one (the same instant), and the
-new last step repeats the old last one. The GRU's encoder state is recomputed from the new window,
-so the warm start is a guess, and the solver still stops by its own rule.
+``OnlinePredictor(pred, goal=...)`` keeps the last ``observed_frames`` frames at the model's fps. :meth:`update`
+adds one frame and solves the goal-conditioned problem again, warm-started from the previous solution
+shifted by the model frames that passed: δ_k of the new window is δ_{k+n} of the previous one (the same
+instant), and the new last steps repeat the old last one. The GRU's encoder state is recomputed from the
+new window, so the warm start is a guess, and the solver still stops by its own rule.
+
+A sensor need not run at the model's rate: with ``fps`` (the stream's rate) the frames are resampled to the
+model's as they arrive (rotation-correct, :func:`trajopt_nlp.data.sample_states`; an integer multiple takes
+every n-th frame), and a frame re-predicts only when it completes at least one model frame.
 """
 
 from __future__ import annotations
 
+import inspect
 from collections import deque
 
 import numpy as np
 
-from trajopt_nlp.data import Skeleton
+from trajopt_nlp.data import Skeleton, check_fps, sample_states
 from trajopt_nlp.predictor import Prediction, Predictor, each_warning_once
 
+#: The keywords of :meth:`Predictor.predict` the stream sets itself.
+_STREAM_KW = ("observed", "goal", "skeleton", "warm_start")
 
-def shift_delta(delta: np.ndarray) -> np.ndarray:
-    """δ [T, D] one step later: rows 1..T-1 move up, the last row is repeated."""
+
+def shift_delta(delta: np.ndarray, steps: int = 1) -> np.ndarray:
+    """δ [T, D] ``steps`` steps later: rows ``steps``..T-1 move up, the last row is repeated."""
     delta = np.asarray(delta, dtype=float)
-    return np.concatenate([delta[1:], delta[-1:]])
+    steps = min(int(steps), len(delta) - 1)
+    return np.concatenate([delta[steps:], np.repeat(delta[-1:], steps, axis=0)])
+
+
+def _goal(goal) -> np.ndarray | None:
+    if goal is None:
+        return None
+    try:
+        g = np.asarray(goal, dtype=float).ravel()
+    except (TypeError, ValueError):
+        g = np.zeros(0)
+    if g.shape != (3,) or not np.all(np.isfinite(g)):
+        raise ValueError(f"goal must be 3 finite numbers (x, y, z in metres, world frame) or None, got {goal!r}")
+    return g
 
 
 class OnlinePredictor:
-    """Re-predict on every new frame (model fps), with warm starts; see the module docstring.
+    """Re-predict on every new model frame, with warm starts; see the module docstring.
 
-    Frames are world-frame states [D] (the model's state layout) at the model's fps, e.g. the rows of
-    ``motion.resample(pred.fps).states``. ``skeleton``: the person's (``motion.skeleton``), for the kinematics
-    and the goal; without it the model's mean skeleton is used (warned). ``warm``: start each update from the
-    previous solution shifted by one step (default), else cold. ``goal``, ``hand``, ``horizon_s`` and every
-    other keyword of :meth:`Predictor.predict` apply to each update; :meth:`set_goal` changes the goal (the
-    next update starts cold). The predictor's warnings (too few observed frames until the window is full,
-    ankles below the floor) are logged once per stream; each prediction carries them.
+    Frames are world-frame states [D] (the model's state layout), e.g. the rows of ``motion.states``. ``fps``:
+    the stream's frame rate (default: the model's, ``pred.fps``; any other is resampled). ``skeleton``: the
+    person's (``motion.skeleton``), for the kinematics and the goal; without it the model's mean skeleton is
+    used (warned). ``warm``: start each update from the previous solution shifted in time (default), else cold.
+    ``goal``, ``hand``, ``horizon_s`` and every other keyword of :meth:`Predictor.predict` apply to each update
+    (an unknown one is refused here); :meth:`set_goal` changes the goal (the next update starts cold). The
+    predictor's warnings (too few observed frames until the window is full, ankles below the floor) are logged
+    once per stream; each prediction carries them.
     """
 
     def __init__(self, predictor: Predictor, goal: np.ndarray | tuple[float, float, float] | None = None,
-                 skeleton: Skeleton | None = None, warm: bool = True, **predict_kw) -> None:
-        if "warm_start" in predict_kw or "observed" in predict_kw:
-            raise ValueError("the online predictor sets observed and warm_start itself")
+                 skeleton: Skeleton | None = None, warm: bool = True, fps: float | None = None,
+                 **predict_kw) -> None:
+        known = set(inspect.signature(Predictor.predict).parameters) - {"self", *_STREAM_KW}
+        taken = sorted(set(predict_kw) & set(_STREAM_KW))
+        if taken:
+            raise ValueError(f"the online predictor sets {', '.join(taken)} itself")
+        unknown = sorted(set(predict_kw) - known)
+        if unknown:
+            raise ValueError(f"unknown keyword(s) {', '.join(unknown)}: Predictor.predict takes "
+                             f"{', '.join(sorted(known))}; the stream's own rate is fps=")
         # without a skeleton the predictor uses the model's mean one, and says so (once per Predictor)
         self.pred, self.skeleton, self.warm = predictor, skeleton, warm
+        self.fps = predictor.fps if fps is None else check_fps(fps)
         self.predict_kw = predict_kw
         self.frames: deque[np.ndarray] = deque(maxlen=predictor.model.cfg.observed_frames)
-        self.goal = None if goal is None else np.asarray(goal, dtype=float)
+        self.goal = _goal(goal)
         self.last: Prediction | None = None
         self._warned: set[str] = set()  # the kinds of the predictor's warnings this stream has logged
+        self._received = 0  # stream frames so far
+        self._previous: np.ndarray | None = None  # the last stream frame (for resampling)
+        self._passed = 0  # model frames added since the last prediction
 
     def set_goal(self, goal: np.ndarray | tuple[float, float, float] | None) -> None:
         """A new goal (world metres; ``None``: the unconditioned GRU only) from the next update on, solved cold."""
-        self.goal = None if goal is None else np.asarray(goal, dtype=float)
+        self.goal = _goal(goal)
         self.last = None
 
+    def _model_frames(self, frame: np.ndarray) -> list[np.ndarray]:
+        """The model-rate frames that ``frame`` (the stream's next) completes."""
+        n = self._received
+        self._received += 1
+        prev, self._previous = self._previous, frame
+        ratio = self.fps / self.pred.fps
+        if abs(ratio - round(ratio)) < 1e-9:  # the model's rate, or an integer multiple: every n-th frame
+            return [frame] if n % int(round(ratio)) == 0 else []
+        # model frames at times k / model fps in (t_{n-1}, t_n], interpolated between the last two stream frames
+        t_prev, t = (n - 1) / self.fps, n / self.fps
+        first = 0 if prev is None else int(np.floor(t_prev * self.pred.fps + 1e-9)) + 1
+        times = np.arange(first, int(np.floor(t * self.pred.fps + 1e-9)) + 1) / self.pred.fps
+        if prev is None or times.size == 0:
+            return [frame] * int(times.size)
+        return list(sample_states(self.pred.ck.layout, np.stack([prev, frame]), np.array([t_prev, t]), times))
+
     def update(self, frame: np.ndarray) -> Prediction | None:
-        """Add one state [D] (world frame); returns the new prediction, or None before 2 frames."""
+        """Add one state [D] (world frame) of the stream. Returns the prediction from the latest model frame: a
+        new one when this frame completes a model frame (every frame at the model's rate), else the previous one
+        again; None before 2 model frames. A frame with NaN or inf is refused and not kept: the next frame follows
+        the one before it."""
         frame = np.asarray(frame, dtype=float)
         if frame.shape != (self.pred.ck.layout.dim,):
             raise ValueError(f"a frame must be one state of dimension {self.pred.ck.layout.dim}, got {frame.shape}")
-        self.frames.append(frame)
-        if len(self.frames) < 2:
-            return None
+        if not np.all(np.isfinite(frame)):
+            raise ValueError("a frame has NaN or inf entries: refused, not kept (the next frame follows the one before "
+                             "it)")
+        new = self._model_frames(frame)
+        self.frames.extend(new)
+        self._passed += len(new)
+        if not new or len(self.frames) < 2:
+            return self.last
         warm = None
         if self.warm and self.goal is not None and self.last is not None and self.last.delta is not None:
-            warm = shift_delta(self.last.delta)
+            warm = shift_delta(self.last.delta, self._passed)
+        self._passed = 0
         with each_warning_once(self._warned):  # once per stream, not per frame
             self.last = self.pred.predict(np.stack(self.frames), goal=self.goal, skeleton=self.skeleton,
                                           warm_start=warm, **self.predict_kw)

@@ -81,16 +81,24 @@ def resample_states(layout: StateLayout, states: np.ndarray, fps_in: float, fps_
     n = states.shape[0]
     t_in = np.arange(n) / fps_in
     n_out = int(np.floor(t_in[-1] * fps_out + 1e-9)) + 1
-    t_out = np.arange(n_out) / fps_out
     ratio = fps_in / fps_out
     if abs(ratio - round(ratio)) < 1e-9:
         return states[:: int(round(ratio))][:n_out].copy()
-    out = np.empty((n_out, states.shape[1]))
+    return sample_states(layout, states, t_in, np.arange(n_out) / fps_out)
+
+
+def sample_states(layout: StateLayout, states: np.ndarray, t_in: np.ndarray, t_out: np.ndarray) -> np.ndarray:
+    """States [N, D] at increasing times ``t_in`` (s) sampled at times ``t_out`` (clipped to their span): slerp
+    for rotation vectors, linear for translations and angles; the result's rotation vectors continue the
+    input's first (the same 2π representatives)."""
+    states, t_in, t_out = np.asarray(states, dtype=float), np.asarray(t_in, dtype=float), np.asarray(t_out, dtype=float)
+    n = states.shape[0]
+    out = np.empty((t_out.size, states.shape[1]))
     for b in layout.blocks:
         x = states[:, b.slice]
         if b.kind == "rotvec" and n > 1:
             slerp = Slerp(t_in, Rotation.from_rotvec(x))
-            rv = slerp(np.clip(t_out, 0, t_in[-1])).as_rotvec()
+            rv = slerp(np.clip(t_out, t_in[0], t_in[-1])).as_rotvec()
             # start from the input's first representative, so both sequences agree on 2π offsets
             out[:, b.slice] = make_rotvec_continuous(np.concatenate([x[:1], rv]))[1:]
         else:
