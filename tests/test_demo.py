@@ -155,6 +155,39 @@ def test_panels_span_the_horizon_to_the_goal(demo_prediction, horizon_s: float) 
     assert len(res.states) == round(horizon_s * pred.fps)
 
 
+def _overflow_px(fig) -> float:
+    """How far (pixels) the widest 3D panel's drawing (box, ticks, labels) reaches past its own panel."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    out = 0.0
+    for ax in (a for a in fig.axes if a.name == "3d"):
+        box, pos = ax.get_tightbbox(canvas.get_renderer()), ax.get_position().transformed(fig.transFigure)
+        out = max(out, pos.x0 - box.x0, box.x1 - pos.x1)
+    return out
+
+
+def test_panels_keep_their_height_labels_inside_for_narrow_and_wide_scenes(demo_prediction) -> None:
+    """A scene wider than the demo's (a bk reach to the floor, 2 s) drawn at the demo's zoom pushed its height
+    labels into the next panel and out of the figure; each figure now takes the largest zoom that fits."""
+    from trajopt_nlp.plotting import ZOOMS
+
+    sk, obs, res = demo_prediction
+    narrow = prediction_figure(sk, obs, res)
+    assert _overflow_px(narrow) <= 1
+    pred = Predictor.load()
+    m = load_motion(require_data("hdm05/bk/HDM_bk_depositFloorR_010_120.amc")).resample(pred.fps)
+    o, truth = m.states[24:48], m.states[48:84]
+    wide_res = pred.predict(o, goal=pred.key_joint_positions(m.skeleton, truth[-1:])["right_wrist"][0],
+                            skeleton=m.skeleton, horizon_s=1.5)
+    wide = prediction_figure(m.skeleton, o, wide_res, truth)
+    assert _overflow_px(wide) <= 1
+    for ax in (a for a in wide.axes if a.name == "3d"):  # at the demo's zoom it did not fit
+        ax.set_box_aspect(ax.get_box_aspect(), zoom=ZOOMS[0])
+    assert _overflow_px(wide) > 10
+
+
 def test_gif_frames_follow_observed_then_predicted(demo_prediction, tmp_path) -> None:
     sk, obs, res = demo_prediction
     short = obs[-6:]

@@ -360,6 +360,32 @@ def _status_line(prediction) -> str:
 
 #: The panels of the prediction PNG, as fractions of the horizon.
 PANEL_FRACTIONS = (0.25, 0.5, 0.75, 1.0)
+#: Zooms of the 3D boxes tried, largest first: the largest whose tick labels stay inside the panel is kept
+#: (a tall, narrow scene fills its panel at 1.3; a wide one needs 1.0 or less, else its height labels overlap
+#: the next panel or leave the figure).
+ZOOMS = (1.3, 1.2, 1.1, 1.0, 0.9, 0.8)
+
+
+def fit_zoom(fig: Figure, zooms: Sequence[float] = ZOOMS) -> float:
+    """Set every 3D axes of ``fig`` to the largest of ``zooms`` at which each one's drawn width (box, ticks,
+    labels) stays within its own panel, so that nothing overlaps the next panel or leaves the figure; returns
+    it (the smallest if none fits). Only the width: each title is placed above its panel on purpose."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    axes = [ax for ax in fig.axes if ax.name == "3d"]
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    for zoom in zooms:
+        for ax in axes:
+            ax.set_box_aspect(ax.get_box_aspect(), zoom=zoom)
+        canvas.draw()
+        renderer = canvas.get_renderer()
+        inside = True
+        for ax in axes:
+            box, pos = ax.get_tightbbox(renderer), ax.get_position().transformed(fig.transFigure)
+            inside &= box.x0 >= pos.x0 - 1 and box.x1 <= pos.x1 + 1
+        if inside:
+            return zoom
+    return zooms[-1]
 
 
 def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, truth: np.ndarray | None = None,
@@ -380,7 +406,7 @@ def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, trut
     fig = Figure(figsize=(3.0 * k + 0.4, 5.2), dpi=110)
     for p, i in enumerate(idx):
         ax = fig.add_subplot(1, k, p + 1, projection="3d")
-        scene.axes(ax, zoom=1.3)
+        scene.axes(ax, zoom=1.0)
         scene.draw_observed(ax)
         scene.draw_step(ax, i)
         ax.set_title(f"t = +{(i + 1) / scene.fps:.2f} s", fontsize=9, y=1.1)
@@ -389,6 +415,7 @@ def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, trut
     fig.suptitle(title, fontsize=11)
     # each summary line of a term (obstacles, limits, upright) takes about 0.04 of the height: keep the panels below
     fig.subplots_adjust(left=0.0, right=1.0, bottom=0.1, top=0.9 - 0.04 * title.count("\n"), wspace=0.0)
+    fit_zoom(fig)
     return fig
 
 
@@ -416,10 +443,12 @@ def prediction_animation(skeleton: Skeleton, observed: np.ndarray, prediction, t
     scene.legend(fig, ncol=2)
     fig.subplots_adjust(left=0.0, right=1.0, bottom=0.14, top=0.93)
     n_obs = scene.n_obs
+    scene.axes(ax, zoom=ZOOMS[0])
+    zoom = fit_zoom(fig, [z for z in ZOOMS if z <= 1.1])  # one box for every frame
 
     def draw(f: int):
         ax.cla()
-        scene.axes(ax, zoom=1.1)
+        scene.axes(ax, zoom=zoom)
         if f < n_obs:
             if f > 0:
                 scene.draw_observed(ax, upto=f - 1)
