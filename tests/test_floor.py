@@ -62,6 +62,8 @@ def test_the_level_is_the_windows_floor_or_the_users() -> None:
     # a user's floor above the feet as they stand now: the bound is lowered to contain the last observed pose, so
     # the solve does not lift the body in one step (as the joint limits contain it)
     assert Floor(ankle_height=last_low + 0.1).values(ctx) == pytest.approx([last_low])
+    assert "is above the ankles' last observed height" in Floor(ankle_height=last_low + 0.1).start_warning(ctx)
+    assert Floor().start_warning(ctx) is None and Floor(ankle_height=last_low).start_warning(ctx) is None
     with pytest.raises(ValueError, match="ankle frames"):
         Floor().values(WindowContext(None, obs[-1], km))  # a window without ankles gives no floor
     for bad in ({"slack_m": -0.01}, {"slack_m": float("nan")}, {"ankle_height": float("inf")}):
@@ -120,6 +122,10 @@ def test_predict_keeps_the_ankles_up_where_the_goal_alone_sinks_them(predictor, 
     gru_lowest = min(res.gru_key_joints[f][:, 2].min() for f in ANKLE_FRAMES)
     assert rep["gru_sink_m"] == pytest.approx(floor - gru_lowest) and rep["gru_sink_m"] > 0.0  # the GRU's own sinks
     assert res.to_dict()["floor"] == rep
+    assert not any("floor's ankle height" in w for w in res.extra.get("warnings", []))
+    # a floor given above the feet as they stand: solved from the observed pose, and the prediction says so
+    high = predictor.predict(obs, goal=goal, solver=solver, terms=[Floor(ankle_height=floor + 0.3)], **kw)
+    assert any("is above the ankles' last observed height" in w for w in high.extra["warnings"])
 
 
 def test_predict_floor_flag(tmp_path, capsys) -> None:

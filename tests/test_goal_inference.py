@@ -130,6 +130,7 @@ def test_goal_set_prefers_the_goal_the_motion_is_heading_for(pred) -> None:
         assert v == pytest.approx(single.cost, rel=1e-6, abs=1e-9)
         assert np.linalg.norm(p.key_joints["right_wrist"][-1] - g) < 0.01
     np.testing.assert_allclose(gs.probabilities, goal_probabilities(gs.costs, DEFAULT_TAU))
+    assert gs.extra["warnings"] == []  # every candidate solved
     d = json.loads(json.dumps(gs.to_dict(), allow_nan=False))
     assert d["best_index"] == 1 and len(d["goal_probabilities"]) == 3
     assert d["best"]["goal"] == pytest.approx(goals[1].tolist())
@@ -145,6 +146,27 @@ def test_goal_set_rejects_bad_goals(pred) -> None:
     for bad in (np.zeros((0, 3)), np.zeros((2, 2)), np.array([[0, 0, np.inf]])):
         with pytest.raises(ValueError):
             predict_goal_set(pred, window(), bad, horizon_s=T / FPS)
+    with pytest.raises(ValueError, match="not goal="):
+        predict_goal_set(pred, window(), np.zeros((1, 3)), goal=np.zeros(3), horizon_s=T / FPS)
+
+
+@pytest.mark.data
+def test_a_posterior_over_unsolved_candidates_says_so(pred, caplog) -> None:
+    """Candidates that end other than solved (here every one: a goal tolerance no solve meets) still get the
+    posterior of their costs, but the set says, in its summary, JSON and log, that it compares best efforts
+    (it gave P = 1.000 without a word)."""
+    import logging
+
+    obs = window()
+    own = pred.predict(obs, horizon_s=T / FPS).key_joints["right_wrist"][-1]
+    with caplog.at_level(logging.WARNING, logger="trajopt_nlp.goal_inference"):
+        gs = predict_goal_set(pred, obs, np.stack([own + [0.1, 0, 0], own - [0.1, 0, 0]]), horizon_s=T / FPS,
+                              goal_tol=1e-12)
+    assert [p.status for p in gs.predictions] == ["goal_not_reached"] * 2
+    assert abs(gs.probabilities.sum() - 1) < 1e-12
+    (w,) = gs.extra["warnings"]
+    assert w.startswith("no candidate was solved (0 (goal_not_reached), 1 (goal_not_reached))")
+    assert gs.to_dict()["warnings"] == [w] and f"warning: {w}" in gs.summary() and w in caplog.text
 
 
 def test_implausible_candidates_get_no_probability() -> None:

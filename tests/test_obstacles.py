@@ -160,6 +160,23 @@ def test_capsule_distance_is_the_distance_to_its_segment_minus_the_radius() -> N
     assert (brute < 0).any() and (brute > 0).any()
 
 
+def test_an_obstacle_the_last_observed_pose_is_inside_is_warned_about() -> None:
+    """A sphere on the last observed right knee: the prediction would leave it in one step, so the request says
+    so (the prediction carries it); one far away, or one the margin only touches, does not."""
+    from trajopt_nlp.terms import Obstacles, WindowContext
+
+    km, _ = kinematics()
+    last = window(START)[-1]
+    knee = km.frame_positions(last, ["right_knee"])[0]
+    ctx = WindowContext(None, last, km)
+    why = Obstacles((Obstacle("sphere", (*knee, 0.03)),)).start_warning(ctx)
+    assert why is not None and why.startswith("the last observed pose is already within the margin of obstacle(s) 0 "
+                                              "(sphere, -3.0 cm)")
+    assert Obstacles((Obstacle("sphere", (*(knee + 5.0), 0.03)),)).start_warning(ctx) is None
+    assert Obstacles((Obstacle("sphere", (*knee, 0.03)),), margin=0.0).start_warning(ctx) is not None  # inside
+    assert min(Obstacles((Obstacle("sphere", (*knee, 0.03)),)).distances(ctx, last)) == pytest.approx(-0.03, abs=1e-3)
+
+
 # ---------------------------------------------------------------------------- the problem with obstacles
 HORIZON = 4
 

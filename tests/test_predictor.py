@@ -496,6 +496,19 @@ def test_motion_input_is_resampled(pred: Predictor, unconditioned) -> None:
     assert_same_states(longer.states, unconditioned.states, atol=1e-12)
 
 
+def test_a_rounded_or_a_long_horizon_is_warned_about(pred: Predictor, obs: np.ndarray) -> None:
+    """horizon_s is a whole number of model frames: 2.5 frames predicts 2, with a warning (it was silent); a horizon
+    beyond twice the one the model was trained on is warned about too; a whole one within it is not."""
+    trained = pred.model.cfg.predicted_frames
+    short = pred.predict(obs, horizon_s=2.5 / FPS)
+    assert len(short.states) == 2
+    assert any("is 2.50 frames at the model's" in w for w in short.extra["warnings"])
+    long = pred.predict(obs, horizon_s=(2 * trained + 1) / FPS)
+    assert any("times the" in w and "the model was trained to predict" in w for w in long.extra["warnings"])
+    plain = pred.predict(obs, horizon_s=2 * trained / FPS)
+    assert not any("frames at the model's" in w or "trained to predict" in w for w in plain.extra.get("warnings", []))
+
+
 # ============================================================================ online prediction
 def test_warm_start_reaches_the_same_prediction(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
     goal = reachable_goal(unconditioned)

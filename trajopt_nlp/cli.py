@@ -236,8 +236,8 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                    help="prediction start time in the file, seconds (default: after the model's observed frames, "
                         "1 s in, or the clip's end when it is shorter; for the demo its end)")
     p.add_argument("--goal", type=float, nargs=3, metavar=("X", "Y", "Z"), default=None,
-                   help="goal of the hand in world metres (default: the true wrist position 1 s later when the "
-                        "file has it, else a hand-over point in front of the shoulder: 0.8 arm lengths ahead, "
+                   help="goal of the hand in world metres (default: the true wrist position one --horizon later "
+                        "when the file has it, else a hand-over point in front of the shoulder: 0.8 arm lengths ahead, "
                         "20 degrees up)")
     p.add_argument("--goals", type=float, nargs="+", metavar="X Y Z", default=None,
                    help="several candidate goals (three numbers each): predicts for each and infers which one the "

@@ -36,12 +36,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from scipy.special import logsumexp
+
+log = logging.getLogger(__name__)
 
 #: Posterior temperature, chosen on the train actors' reaches (benchmarks/results/goal_tau_selection.json).
 DEFAULT_TAU = 3.16228
@@ -123,7 +126,8 @@ class GoalSetPrediction:
         return {"goals": self.goals.tolist(), "goal_probabilities": self.probabilities.tolist(),
                 "costs": [float(v) if np.isfinite(v) else None for v in self.costs], "tau": self.tau,
                 "best_index": self.best_index, "statuses": [p.status for p in self.predictions],
-                "excluded": self.extra.get("excluded", []), "best": self.best.to_dict()}
+                "excluded": self.extra.get("excluded", []), "warnings": self.extra.get("warnings", []),
+                "best": self.best.to_dict()}
 
     def summary(self) -> str:
         lines = [f"goal posterior (tau = {self.tau:g}):"]
@@ -131,6 +135,7 @@ class GoalSetPrediction:
             mark = "  <- most probable" if k == self.best_index else ""
             lines.append(f"  goal {k}: {np.round(g, 3).tolist()} m  V = {v:.4g}  P = {p:.3f}"
                          f"  ({self.predictions[k].status}){mark}")
+        lines += [f"  warning: {w}" for w in self.extra.get("warnings", [])]
         return "\n".join(lines)
 
 
@@ -141,6 +146,8 @@ def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAUL
     ``predict_kw`` go to :meth:`Predictor.predict` (``hand``, ``solver``, ``skeleton``, ``horizon_s``, …)
     and are the same for every goal, so the costs are comparable.
     """
+    if "goal" in predict_kw:
+        raise ValueError("predict_goal_set solves for each of its goals: give the candidates as goals, not goal=")
     goals = np.asarray(goals, dtype=float)
     if goals.ndim != 2 or goals.shape[1] != 3 or len(goals) < 1:
         raise ValueError(f"goals must be [K >= 1, 3] (x, y, z per goal, metres), got {goals.shape}")
@@ -154,9 +161,19 @@ def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAUL
     costs = np.array([p.cost for p in preds], dtype=float)
     statuses = [p.status for p in preds]
     excluded = [k for k, s in enumerate(statuses) if s in IMPLAUSIBLE_STATUSES or not np.isfinite(costs[k])]
-    extra = {"predict_s": time.perf_counter() - t0, "excluded": excluded}
+    extra = {"predict_s": time.perf_counter() - t0, "excluded": excluded, "warnings": []}
+    unsolved = [k for k, st in enumerate(statuses) if st != "solved" and k not in excluded]
     if len(excluded) == len(goals):
-        extra["warning"] = "no candidate could be solved as a plausible reach: uniform probabilities"
+        extra["warnings"].append("no candidate could be solved as a plausible reach: uniform probabilities")
+    elif unsolved:  # their V is a best effort's: it counts what they missed (goal, stage terms) as cost
+        which = ", ".join(f"{k} ({statuses[k]})" for k in unsolved)
+        head = (f"no candidate was solved ({which}): the probabilities compare best efforts"
+                if len(unsolved) + len(excluded) == len(goals) else
+                f"candidates {which} were not solved: the probabilities compare their best efforts with solves")
+        extra["warnings"].append(head + "; a best effort's V counts what it missed (the goal, a stage term) as "
+                                        "cost: check the statuses")
+    for w in extra["warnings"]:
+        log.warning("goal set: %s", w)
     probs = goal_probabilities(costs, tau, statuses)
     for k, (p, pk) in enumerate(zip(preds, probs, strict=True)):  # each prediction knows its place in the set
         p.extra["goal_set"] = {"index": k, "probability": float(pk), "candidates": len(goals)}

@@ -96,6 +96,8 @@ FALLBACK_ARM_M = 0.6
 #: the ankles plus the arm plus a jump of this much (m) over that floor.
 GOAL_BELOW_FLOOR_M = 0.4
 MAX_JUMP_M = 0.5
+#: A horizon longer than this many times the model's training horizon is warned about.
+LONG_HORIZON_FACTOR = 2.0
 #: A prediction whose ankles sink more than this (m) below the floor (the lowest ankle observed or predicted by the
 #: GRU alone, which lands a jump) gets a warning.
 SINK_WARN_M = 0.10
@@ -613,6 +615,8 @@ class Predictor:
             raise ValueError(f"margin must be a non-negative number of metres, got {margin}")
         if joint_limits:
             out.append(self.joint_limits(win.skeleton))
+        if isinstance(terms, TermRequest):  # one request for a list of them
+            terms = (terms,)
         for t in terms or ():
             if not isinstance(t, TermRequest):
                 raise ValueError(f"terms must be trajopt_nlp.terms.TermRequest objects, got {t!r}")
@@ -672,8 +676,16 @@ class Predictor:
         return self.metric(task.spec.metric, task.spec.ramp).whiten(warm_start).ravel()
 
     def _term_reports(self, win: _Window, task: _Task, pred: Prediction) -> dict:
-        """What the JSON says of each term beyond the goal, under its name (e.g. obstacle clearances)."""
-        ctx = self._context(win) if task.terms else None
+        """What the JSON says of each term beyond the goal, under its name (e.g. obstacle clearances); a term the
+        last observed pose already breaks adds a warning to ``pred`` (logged once per warning block)."""
+        if not task.terms:
+            return {}
+        ctx = self._context(win)
+        for t in task.terms:
+            why = t.start_warning(ctx)
+            if why is not None:
+                pred.extra["warnings"] = [*pred.extra.get("warnings", []), why]
+                _log_warning(f"{t.name} at the start", why)
         return {t.name: t.report(ctx, pred.states, pred.gru_states) for t in task.terms}
 
     def joint_limits(self, skeleton: Skeleton) -> JointLimits:
@@ -787,6 +799,17 @@ class Predictor:
             raise ValueError("the observed windows of a batch must have the same length")
         n_obs, n_model = len(checked[0][0]), self.model.cfg.observed_frames
         warns = []
+        if abs(steps - horizon_s * self.fps) > 1e-6 * max(1.0, horizon_s * self.fps):
+            warns.append(f"a horizon of {horizon_s:g} s is {horizon_s * self.fps:.2f} frames at the model's "
+                         f"{self.fps:g} Hz: predicting {steps} ({steps / self.fps:.3f} s), the goal reached at the "
+                         "last")
+            _log_warning("rounded horizon", warns[-1])
+        trained = self.model.cfg.predicted_frames
+        if steps > LONG_HORIZON_FACTOR * trained:
+            warns.append(f"a horizon of {steps / self.fps:.2f} s is more than {LONG_HORIZON_FACTOR:g} times the "
+                         f"{trained / self.fps:.2f} s the model was trained to predict: the GRU's own motion drifts "
+                         "further from a person's the longer it runs")
+            _log_warning("long horizon", warns[-1])
         if n_obs < n_model:
             warns.append(f"only {n_obs} observed frames ({n_obs / self.fps:.2f} s) where the model was trained on "
                          f"{n_model} ({n_model / self.fps:.2f} s): the prediction may be poor; observe more")

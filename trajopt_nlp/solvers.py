@@ -43,14 +43,12 @@ import numpy as np
 
 from trajopt_nlp.export import OBJECTIVE_ROUNDING
 from trajopt_nlp.nlp import GoalNLP
-from trajopt_nlp.terms import ACTIVE_ROWS, AL_ROUNDS
+from trajopt_nlp.terms import ACTIVE_ROWS, AL_ROUNDS, CLEARANCE_TOL
 
 SOLVERS = ("newton", "gauss-newton", "gauss-newton-sr1", "gauss-newton-adaptive", "gauss-newton-anderson", "ipopt",
            "fatrop", "ipopt-lbfgs", "scipy-lbfgsb", "alpaqa", "sqpmethod")
 DEFAULT_TOL = 1e-6
 GOAL_TOL = 0.01  # m: the goal counts as reached below this
-#: m (rad for joint limits): a stage inequality may be violated by this much (a penalty's O(1/μ) slack)
-CLEARANCE_TOL = 0.005
 #: m (rad for joint limits): the augmented-Lagrangian Newton solver stops once every stage inequality holds to this
 INEQUALITY_TOL = 1e-4
 #: The augmented Lagrangian's penalty weight grows at most to this: beyond it the inner Newton solves lose

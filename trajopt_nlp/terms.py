@@ -113,6 +113,9 @@ ACTIVE_ROWS = 16
 INEQUALITY_FORMS = ("penalty", "constraint")
 #: Training-range limits are widened by this fraction of the range on each side.
 LIMIT_SLACK = 0.1
+#: m (rad for joint limits): a stage inequality may be violated by this much (a penalty's O(1/μ) slack): the status
+#: rule's tolerance, and where the last observed pose counts as breaking a term
+CLEARANCE_TOL = 0.005
 UNLIMITED_RAD = 100.0  # an ASF limit of -inf or inf: a bound no joint angle comes near (16 turns)
 DEFAULT_MAX_TILT_DEG = 20.0
 #: How far (m) an ankle may go below the floor's ankle height with the floor term: a foot rolls onto its toes or
@@ -176,6 +179,11 @@ class TermRequest(ABC):
     @abstractmethod
     def summary(report: dict) -> str:
         """One line of a :meth:`report` for the CLI and the plot's title."""
+
+    def start_warning(self, ctx: WindowContext) -> str | None:
+        """Why the last observed pose already breaks this term (the prediction then has to jump out of it in
+        its first step), or None; the prediction carries it as a warning."""
+        return None
 
     def for_hand(self, frame: str, kinematics: KinematicModel) -> TermRequest:
         """This request for a prediction whose goal is reached by ``frame`` (a request that refers to
@@ -683,20 +691,32 @@ class Obstacles(TermRequest):
     def values(self, ctx: WindowContext) -> np.ndarray:
         return self.parameters(ctx.base)
 
-    def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
+    def distances(self, ctx: WindowContext, states: np.ndarray) -> list[float]:
         """The smallest exact distance (m, not the solvers' smoothed one) of the body points (Pinocchio FK,
-        world frame) to each obstacle, of the prediction and of the GRU."""
+        world frame) of ``states`` [T, D] to each obstacle."""
         km = ctx.kinematics
         body = BodyPoints.of(km)
+        pts = body.points(km.frame_positions(np.atleast_2d(states), list(body.frames))).reshape(-1, 3)
+        return [float(o.signed_distance(pts).min()) for o in self.obstacles]
 
-        def distances(st: np.ndarray) -> list[float]:
-            pts = body.points(km.frame_positions(st, list(body.frames))).reshape(-1, 3)
-            return [float(o.signed_distance(pts).min()) for o in self.obstacles]
-
-        per = distances(states)
+    def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
+        """The smallest distance of the body points to each obstacle (:meth:`distances`), of the prediction
+        and of the GRU."""
+        per = self.distances(ctx, states)
         return {"min_distance_m": min(per), "per_obstacle_min_distance_m": per, "margin_m": float(self.margin),
                 "obstacles": [{"kind": o.kind, "values": list(o.values)} for o in self.obstacles],
-                "body_points": body.size, "gru_min_distance_m": min(distances(gru_states))}
+                "body_points": BodyPoints.of(ctx.kinematics).size,
+                "gru_min_distance_m": min(self.distances(ctx, gru_states))}
+
+    def start_warning(self, ctx: WindowContext) -> str | None:
+        per = self.distances(ctx, ctx.last_state)
+        inside = [k for k, d in enumerate(per) if d < self.margin - CLEARANCE_TOL]
+        if not inside:
+            return None
+        return ("the last observed pose is already within the margin of obstacle(s) "
+                + ", ".join(f"{k} ({self.obstacles[k].kind}, {100 * per[k]:.1f} cm)" for k in inside)
+                + f": the prediction has to get {100 * self.margin:g} cm clear of it in its first step, faster than a "
+                "person moves (check the obstacle's place, or give a smaller margin)")
 
     @staticmethod
     def summary(report: dict) -> str:
@@ -837,6 +857,13 @@ class Floor(TermRequest):
 
     def values(self, ctx: WindowContext) -> np.ndarray:
         return np.array([self.bound(ctx)])
+
+    def start_warning(self, ctx: WindowContext) -> str | None:
+        last = ctx.kinematics.lowest(ctx.last_state)
+        if self.level(ctx) - self.slack_m <= last + CLEARANCE_TOL:
+            return None
+        return (f"the floor's ankle height {self.level(ctx):.3f} m is above the ankles' last observed height "
+                f"{last:.3f} m: the bound is lowered to that height (check ankle_height)")
 
     def report(self, ctx: WindowContext, states: np.ndarray, gru_states: np.ndarray) -> dict:
         h = self.level(ctx)
