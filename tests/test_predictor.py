@@ -662,6 +662,9 @@ def test_predict_batch_takes_clips_read_with_their_own_copy_of_one_skeleton(pred
     assert replace(sk, frame_map={"right_hand": ["bone", hand]}).same_kinematics(mapped)  # as read from JSON
     with pytest.raises(ValueError, match="window 1's .* differs from window 0's"):
         pred.predict_batch([wins[0], Motion(longer, FPS, window(START + 3), "c")], goals, horizon_s=HORIZON_S)
+    with pytest.raises(ValueError, match="window 1's .* differs from window 0's"):  # with stage terms too
+        pred.predict_batch([wins[0], Motion(longer, FPS, window(START + 3), "c")], goals, horizon_s=HORIZON_S,
+                           joint_limits=True)
 
 
 def test_only_the_kernel_variant_takes_the_fused_first_order_functions(pred: Predictor, ckpt_path) -> None:

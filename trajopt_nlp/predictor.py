@@ -126,6 +126,18 @@ def each_warning_once(warned: set[str] | None = None) -> Iterator[None]:
         _WARNED.reset(token)
 
 
+def _one_skeleton(skeletons: list[Skeleton | None]) -> None:
+    """A batch shares one skeleton: one object, or copies with the same kinematics (e.g. one subject's clips, each
+    file read with its own); ``None`` (bare states without one) is the batch's ``skeleton`` argument."""
+    first = skeletons[0]
+    for i, sk in enumerate(skeletons):
+        if sk is not first and (sk is None or first is None or not sk.same_kinematics(first)):
+            name = "none" if sk is None else repr(sk.name)
+            raise ValueError(f"a batch shares one skeleton: window {i}'s ({name}) differs from window 0's "
+                             f"({'none' if first is None else repr(first.name)}) in its bones, lengths, tips or "
+                             "frame map; predict those windows in separate calls")
+
+
 def _log_warning(kind: str, message: str) -> None:
     """Log ``message``, unless :func:`each_warning_once` has seen its ``kind`` in this block."""
     warned = _WARNED.get()
@@ -722,6 +734,7 @@ class Predictor:
         if isinstance(observed, Motion) or (isinstance(observed, np.ndarray) and observed.ndim == 2):
             observed = [observed]  # one window
         if obstacles or joint_limits or terms:
+            _one_skeleton([o.skeleton if isinstance(o, Motion) else skeleton for o in observed])
             goals = np.asarray(goals, dtype=float)
             observed = list(observed) * (len(goals) if len(observed) == 1 and goals.ndim == 2 else 1)
             if goals.shape != (len(observed), 3):
@@ -738,11 +751,7 @@ class Predictor:
         if goals.shape != (len(wins), 3):
             raise ValueError(f"goals must be [{len(wins)}, 3] (one per window), or [B, 3] for one window, "
                              f"got {goals.shape}")
-        for i, w in enumerate(wins):  # e.g. one subject's clips, each file read with its own skeleton: one model
-            if w.skeleton is not wins[0].skeleton and not w.skeleton.same_kinematics(wins[0].skeleton):
-                raise ValueError(f"a batch shares one skeleton: window {i}'s ({w.skeleton.name!r}) differs from "
-                                 f"window 0's ({wins[0].skeleton.name!r}) in its bones, lengths, tips or frame map; "
-                                 "predict those windows in separate calls")
+        _one_skeleton([w.skeleton for w in wins])
         checked = [self._goal_and_frame(g, hand, frame, wins[0].skeleton, lam, "torch-gauss-newton", stop)
                    for g in goals]
         frame = checked[0][1]
