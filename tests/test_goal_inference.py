@@ -215,3 +215,37 @@ def test_a_goal_set_on_a_short_window_warns_once(pred, caplog) -> None:
         gs = predict_goal_set(pred, short, np.stack([own, own + 0.05, own - 0.05]), horizon_s=T / FPS)
     assert sum("observed frames" in r.getMessage() for r in caplog.records) == 1
     assert all(any("observed frames" in w for w in p.extra["warnings"]) for p in gs.predictions)
+
+
+@pytest.mark.data
+def test_an_online_goal_set_is_the_goal_set_of_each_window_warm_started(pred) -> None:
+    """Each update of OnlineGoalSet is predict_goal_set on the window of the last frames (the same posterior and
+    predictions, to the solver's stop), its solves warm-started from the previous frame's: fewer iterations."""
+    from _goal_setup import START, clip_states
+
+    from trajopt_nlp.online import OnlineGoalSet
+
+    obs = window()
+    own = pred.predict(obs, horizon_s=T / FPS).key_joints["right_wrist"][-1]
+    goals = np.stack([own + [0.2, 0.0, 0.05], own + [0.0, 0.2, 0.05], own + [-0.15, -0.1, 0.0]])
+    frames = clip_states()[START:START + len(obs) + 5]
+    stream = OnlineGoalSet(pred, goals, horizon_s=T / FPS)
+    assert stream.update(frames[0]) is None
+    warm_it = cold_it = 0
+    for k, f in enumerate(frames[1:], start=2):
+        gs = stream.update(f)
+        ref = predict_goal_set(pred, frames[max(0, k - len(obs)):k], goals, horizon_s=T / FPS)
+        assert [p.status for p in gs.predictions] == [p.status for p in ref.predictions] == ["solved"] * 3
+        np.testing.assert_allclose(gs.probabilities, ref.probabilities, atol=1e-3)
+        for a, b in zip(gs.predictions, ref.predictions, strict=True):
+            np.testing.assert_allclose(a.key_joints["right_wrist"], b.key_joints["right_wrist"], atol=1e-3)
+        if k > 2:
+            warm_it += sum(p.iterations for p in gs.predictions)
+            cold_it += sum(p.iterations for p in ref.predictions)
+    assert warm_it < cold_it
+    with pytest.raises(ValueError, match="goals"):
+        stream.set_goals(goals[:, :2])
+    with pytest.raises(ValueError, match="tau"):
+        OnlineGoalSet(pred, goals, tau=0.0)
+    stream.set_goals(goals[:2])
+    assert len(stream.update(frames[-1]).probabilities) == 2

@@ -719,7 +719,7 @@ def test_warnings_once_only_touches_its_own_block(caplog) -> None:
     warning; inside the block each kind is logged once."""
     import threading
 
-    from trajopt_nlp.predictor import _log_warning, each_warning_once
+    from trajopt_nlp.predictor import each_warning_once, log_once
 
     ready, done = threading.Event(), threading.Event()
 
@@ -733,15 +733,15 @@ def test_warnings_once_only_touches_its_own_block(caplog) -> None:
     ready.wait()
     with caplog.at_level(logging.WARNING, logger="trajopt_nlp.predictor"):
         try:
-            _log_warning("short window", "only 3 observed frames")  # no block in this thread: logged
+            log_once("short window", "only 3 observed frames")  # no block in this thread: logged
         finally:
             done.set()
             t.join()
         with each_warning_once():  # an evaluation's block, and a goal set's inside it per window
             for _ in range(3):
                 with each_warning_once():
-                    _log_warning("short window", "only 3 observed frames")
-                    _log_warning("below the floor", "an ankle goes 12 cm below the floor")
+                    log_once("short window", "only 3 observed frames")
+                    log_once("below the floor", "an ankle goes 12 cm below the floor")
     messages = [r.getMessage() for r in caplog.records]
     assert messages.count("only 3 observed frames") == 2 and messages.count("an ankle goes 12 cm below the floor") == 1
 

@@ -139,25 +139,41 @@ class GoalSetPrediction:
         return "\n".join(lines)
 
 
-def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAULT_TAU,
-                     **predict_kw) -> GoalSetPrediction:
-    """Predict for each candidate goal (``goals`` [K, 3], world frame) and infer which one is reached.
-
-    ``predict_kw`` go to :meth:`Predictor.predict` (``hand``, ``solver``, ``skeleton``, ``horizon_s``, …)
-    and are the same for every goal, so the costs are comparable.
-    """
-    if "goal" in predict_kw:
-        raise ValueError("predict_goal_set solves for each of its goals: give the candidates as goals, not goal=")
-    goals = np.asarray(goals, dtype=float)
+def check_goals(goals) -> np.ndarray:
+    """``goals`` as a [K >= 1, 3] array of finite numbers (world metres), else ValueError."""
+    try:
+        goals = np.asarray(goals, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"goals must be [K >= 1, 3] (x, y, z per goal, metres), got {goals!r}") from None
     if goals.ndim != 2 or goals.shape[1] != 3 or len(goals) < 1:
         raise ValueError(f"goals must be [K >= 1, 3] (x, y, z per goal, metres), got {goals.shape}")
     if not np.all(np.isfinite(goals)):
         raise ValueError("goals contain NaN or inf")
+    return goals
+
+
+def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAULT_TAU,
+                     warm_starts: list[np.ndarray | None] | None = None, **predict_kw) -> GoalSetPrediction:
+    """Predict for each candidate goal (``goals`` [K, 3], world frame) and infer which one is reached.
+
+    ``predict_kw`` go to :meth:`Predictor.predict` (``hand``, ``solver``, ``skeleton``, ``horizon_s``, …)
+    and are the same for every goal, so the costs are comparable. ``warm_starts``: one δ (or None) per goal,
+    the start of its solve (:class:`trajopt_nlp.online.OnlineGoalSet` passes the previous frame's).
+    """
+    if "goal" in predict_kw or "warm_start" in predict_kw:
+        raise ValueError("predict_goal_set solves for each of its goals: give the candidates as goals, not goal=, "
+                         "and their starts as warm_starts")
+    goals = check_goals(goals)
+    if warm_starts is None:
+        warm_starts = [None] * len(goals)
+    if len(warm_starts) != len(goals):
+        raise ValueError(f"{len(warm_starts)} warm starts for {len(goals)} goals")
     t0 = time.perf_counter()
-    from trajopt_nlp.predictor import each_warning_once
+    from trajopt_nlp.predictor import each_warning_once, log_once
 
     with each_warning_once():  # one window, solved for every candidate
-        preds = [predictor.predict(observed, goal=g, **predict_kw) for g in goals]
+        preds = [predictor.predict(observed, goal=g, warm_start=w, **predict_kw)
+                 for g, w in zip(goals, warm_starts, strict=True)]
     costs = np.array([p.cost for p in preds], dtype=float)
     statuses = [p.status for p in preds]
     excluded = [k for k, s in enumerate(statuses) if s in IMPLAUSIBLE_STATUSES or not np.isfinite(costs[k])]
@@ -173,7 +189,7 @@ def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAUL
         extra["warnings"].append(head + "; a best effort's V counts what it missed (the goal, a stage term) as "
                                         "cost: check the statuses")
     for w in extra["warnings"]:
-        log.warning("goal set: %s", w)
+        log_once("goal set", f"goal set: {w}", log)
     probs = goal_probabilities(costs, tau, statuses)
     for k, (p, pk) in enumerate(zip(preds, probs, strict=True)):  # each prediction knows its place in the set
         p.extra["goal_set"] = {"index": k, "probability": float(pk), "candidates": len(goals)}

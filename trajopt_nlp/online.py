@@ -6,6 +6,9 @@ shifted by the model frames that passed: δ_k of the new window is δ_{k+n} of t
 instant), and the new last steps repeat the old last one. The GRU's encoder state is recomputed from the
 new window, so the warm start is a guess, and the solver still stops by its own rule.
 
+:class:`OnlineGoalSet` does the same for several candidate goals at once, each warm-started from its own
+previous solution, and re-infers which one the person is reaching for on every model frame.
+
 A sensor need not run at the model's rate: with ``fps`` (the stream's rate) the frames are resampled to the
 model's as they arrive (rotation-correct, :func:`trajopt_nlp.data.sample_states`; an integer multiple takes
 every n-th frame), and a frame re-predicts only when it completes at least one model frame.
@@ -44,22 +47,11 @@ def _goal(goal) -> np.ndarray | None:
     return g
 
 
-class OnlinePredictor:
-    """Re-predict on every new model frame, with warm starts; see the module docstring.
+class _Stream:
+    """The frames of a stream at the model's fps (resampled from the stream's ``fps``), and when to predict."""
 
-    Frames are world-frame states [D] (the model's state layout), e.g. the rows of ``motion.states``. ``fps``:
-    the stream's frame rate (default: the model's, ``pred.fps``; any other is resampled). ``skeleton``: the
-    person's (``motion.skeleton``), for the kinematics and the goal; without it the model's mean skeleton is
-    used (warned). ``warm``: start each update from the previous solution shifted in time (default), else cold.
-    ``goal``, ``hand``, ``horizon_s`` and every other keyword of :meth:`Predictor.predict` apply to each update
-    (an unknown one is refused here); :meth:`set_goal` changes the goal (the next update starts cold). The
-    predictor's warnings (too few observed frames until the window is full, ankles below the floor) are logged
-    once per stream; each prediction carries them.
-    """
-
-    def __init__(self, predictor: Predictor, goal: np.ndarray | tuple[float, float, float] | None = None,
-                 skeleton: Skeleton | None = None, warm: bool = True, fps: float | None = None,
-                 **predict_kw) -> None:
+    def __init__(self, predictor: Predictor, skeleton: Skeleton | None, warm: bool, fps: float | None,
+                 predict_kw: dict) -> None:
         known = set(inspect.signature(Predictor.predict).parameters) - {"self", *_STREAM_KW}
         taken = sorted(set(predict_kw) & set(_STREAM_KW))
         if taken:
@@ -73,17 +65,10 @@ class OnlinePredictor:
         self.fps = predictor.fps if fps is None else check_fps(fps)
         self.predict_kw = predict_kw
         self.frames: deque[np.ndarray] = deque(maxlen=predictor.model.cfg.observed_frames)
-        self.goal = _goal(goal)
-        self.last: Prediction | None = None
         self._warned: set[str] = set()  # the kinds of the predictor's warnings this stream has logged
         self._received = 0  # stream frames so far
         self._previous: np.ndarray | None = None  # the last stream frame (for resampling)
         self._passed = 0  # model frames added since the last prediction
-
-    def set_goal(self, goal: np.ndarray | tuple[float, float, float] | None) -> None:
-        """A new goal (world metres; ``None``: the unconditioned GRU only) from the next update on, solved cold."""
-        self.goal = _goal(goal)
-        self.last = None
 
     def _model_frames(self, frame: np.ndarray) -> list[np.ndarray]:
         """The model-rate frames that ``frame`` (the stream's next) completes."""
@@ -101,11 +86,9 @@ class OnlinePredictor:
             return [frame] * int(times.size)
         return list(sample_states(self.pred.ck.layout, np.stack([prev, frame]), np.array([t_prev, t]), times))
 
-    def update(self, frame: np.ndarray) -> Prediction | None:
-        """Add one state [D] (world frame) of the stream. Returns the prediction from the latest model frame: a
-        new one when this frame completes a model frame (every frame at the model's rate), else the previous one
-        again; None before 2 model frames. A frame with NaN or inf is refused and not kept: the next frame follows
-        the one before it."""
+    def _add(self, frame: np.ndarray) -> int | None:
+        """Add one stream frame; the model frames passed since the last prediction when it is time to predict
+        again, else None."""
         frame = np.asarray(frame, dtype=float)
         if frame.shape != (self.pred.ck.layout.dim,):
             raise ValueError(f"a frame must be one state of dimension {self.pred.ck.layout.dim}, got {frame.shape}")
@@ -116,12 +99,94 @@ class OnlinePredictor:
         self.frames.extend(new)
         self._passed += len(new)
         if not new or len(self.frames) < 2:
+            return None
+        passed, self._passed = self._passed, 0
+        return passed
+
+
+class OnlinePredictor(_Stream):
+    """Re-predict on every new model frame, with warm starts; see the module docstring.
+
+    Frames are world-frame states [D] (the model's state layout), e.g. the rows of ``motion.states``. ``fps``:
+    the stream's frame rate (default: the model's, ``pred.fps``; any other is resampled). ``skeleton``: the
+    person's (``motion.skeleton``), for the kinematics and the goal; without it the model's mean skeleton is
+    used (warned). ``warm``: start each update from the previous solution shifted in time (default), else cold.
+    ``goal``, ``hand``, ``horizon_s`` and every other keyword of :meth:`Predictor.predict` apply to each update
+    (an unknown one is refused here); :meth:`set_goal` changes the goal (the next update starts cold). The
+    predictor's warnings (too few observed frames until the window is full, ankles below the floor) are logged
+    once per stream; each prediction carries them.
+    """
+
+    def __init__(self, predictor: Predictor, goal: np.ndarray | tuple[float, float, float] | None = None,
+                 skeleton: Skeleton | None = None, warm: bool = True, fps: float | None = None,
+                 **predict_kw) -> None:
+        super().__init__(predictor, skeleton, warm, fps, predict_kw)
+        self.goal = _goal(goal)
+        self.last: Prediction | None = None
+
+    def set_goal(self, goal: np.ndarray | tuple[float, float, float] | None) -> None:
+        """A new goal (world metres; ``None``: the unconditioned GRU only) from the next update on, solved cold."""
+        self.goal = _goal(goal)
+        self.last = None
+
+    def update(self, frame: np.ndarray) -> Prediction | None:
+        """Add one state [D] (world frame) of the stream. Returns the prediction from the latest model frame: a
+        new one when this frame completes a model frame (every frame at the model's rate), else the previous one
+        again; None before 2 model frames. A frame with NaN or inf is refused and not kept: the next frame follows
+        the one before it."""
+        passed = self._add(frame)
+        if passed is None:
             return self.last
         warm = None
         if self.warm and self.goal is not None and self.last is not None and self.last.delta is not None:
-            warm = shift_delta(self.last.delta, self._passed)
-        self._passed = 0
+            warm = shift_delta(self.last.delta, passed)
         with each_warning_once(self._warned):  # once per stream, not per frame
             self.last = self.pred.predict(np.stack(self.frames), goal=self.goal, skeleton=self.skeleton,
                                           warm_start=warm, **self.predict_kw)
+        return self.last
+
+
+class OnlineGoalSet(_Stream):
+    """Which of several candidate goals is the person reaching for, re-inferred on every new model frame.
+
+    The stream of :class:`OnlinePredictor` (``fps``, ``skeleton``, ``warm`` and the keywords of
+    :meth:`Predictor.predict`, the same for every goal), solved for each of ``goals`` [K, 3] (world metres)
+    like :func:`~trajopt_nlp.goal_inference.predict_goal_set`, each goal's solve warm-started from its own
+    previous solution. :meth:`update` returns a
+    :class:`~trajopt_nlp.goal_inference.GoalSetPrediction` (the posterior, with temperature ``tau``, and a
+    prediction per goal); :meth:`set_goals` changes the candidates (the next update starts cold).
+    """
+
+    def __init__(self, predictor: Predictor, goals, tau: float | None = None, skeleton: Skeleton | None = None,
+                 warm: bool = True, fps: float | None = None, **predict_kw) -> None:
+        from trajopt_nlp.goal_inference import DEFAULT_TAU, check_goals
+
+        super().__init__(predictor, skeleton, warm, fps, predict_kw)
+        self.goals = check_goals(goals)
+        self.tau = DEFAULT_TAU if tau is None else float(tau)
+        if not (np.isfinite(self.tau) and self.tau > 0):
+            raise ValueError(f"tau must be a positive number, got {tau}")
+        self.last = None
+
+    def set_goals(self, goals) -> None:
+        """New candidates [K, 3] (world metres) from the next update on, solved cold."""
+        from trajopt_nlp.goal_inference import check_goals
+
+        self.goals = check_goals(goals)
+        self.last = None
+
+    def update(self, frame: np.ndarray):
+        """Add one state [D] (world frame) of the stream; returns the goal set's prediction from the latest model
+        frame (as :meth:`OnlinePredictor.update` does)."""
+        from trajopt_nlp.goal_inference import predict_goal_set
+
+        passed = self._add(frame)
+        if passed is None:
+            return self.last
+        warm = None
+        if self.warm and self.last is not None:
+            warm = [None if p.delta is None else shift_delta(p.delta, passed) for p in self.last.predictions]
+        with each_warning_once(self._warned):  # once per stream, not per frame
+            self.last = predict_goal_set(self.pred, np.stack(self.frames), self.goals, self.tau, warm_starts=warm,
+                                         skeleton=self.skeleton, **self.predict_kw)
         return self.last

@@ -138,11 +138,12 @@ def _one_skeleton(skeletons: list[Skeleton | None]) -> None:
                              "frame map; predict those windows in separate calls")
 
 
-def _log_warning(kind: str, message: str) -> None:
-    """Log ``message``, unless :func:`each_warning_once` has seen its ``kind`` in this block."""
+def log_once(kind: str, message: str, logger: logging.Logger | None = None) -> None:
+    """Log ``message`` (on ``logger``, default the predictor's), unless :func:`each_warning_once` has seen its
+    ``kind`` in this block."""
     warned = _WARNED.get()
     if warned is None or kind not in warned:
-        log.warning("%s", message)
+        (logger or log).warning("%s", message)
     if warned is not None:
         warned.add(kind)
 
@@ -697,7 +698,7 @@ class Predictor:
             why = t.start_warning(ctx)
             if why is not None:
                 pred.extra["warnings"] = [*pred.extra.get("warnings", []), why]
-                _log_warning(f"{t.name} at the start", why)
+                log_once(f"{t.name} at the start", why)
         return {t.name: t.report(ctx, pred.states, pred.gru_states) for t in task.terms}
 
     def joint_limits(self, skeleton: Skeleton) -> JointLimits:
@@ -812,17 +813,17 @@ class Predictor:
             warns.append(f"a horizon of {horizon_s:g} s is {horizon_s * self.fps:.2f} frames at the model's "
                          f"{self.fps:g} Hz: predicting {steps} ({steps / self.fps:.3f} s), the goal reached at the "
                          "last")
-            _log_warning("rounded horizon", warns[-1])
+            log_once("rounded horizon", warns[-1])
         trained = self.model.cfg.predicted_frames
         if steps > LONG_HORIZON_FACTOR * trained:
             warns.append(f"a horizon of {steps / self.fps:.2f} s is more than {LONG_HORIZON_FACTOR:g} times the "
                          f"{trained / self.fps:.2f} s the model was trained to predict: the GRU's own motion drifts "
                          "further from a person's the longer it runs")
-            _log_warning("long horizon", warns[-1])
+            log_once("long horizon", warns[-1])
         if n_obs < n_model:
             warns.append(f"only {n_obs} observed frames ({n_obs / self.fps:.2f} s) where the model was trained on "
                          f"{n_model} ({n_model / self.fps:.2f} s): the prediction may be poor; observe more")
-            _log_warning("short window", warns[-1])
+            log_once("short window", warns[-1])
         bases = [BaseFrame.of_state(st[-1], self.model.cfg.canonical) for st, _ in checked]
         canon = np.stack([b.to_canonical(st) for b, (st, _) in zip(bases, checked, strict=True)])
         with torch.no_grad():
@@ -897,7 +898,7 @@ class Predictor:
         sink = self._below_floor(check, kj)
         if sink is not None:
             extra["warnings"] = [*extra.get("warnings", []), sink]
-            _log_warning("below the floor", sink)
+            log_once("below the floor", sink)
         return Prediction(self.fps, states_w, win.gru_states, kj, win.gru_key_joints, goal, frame, res.delta, res.cost,
                           err, res.iterations, res.wall_time_s, status, solver, msg, extra)
 
