@@ -161,20 +161,27 @@ def test_capsule_distance_is_the_distance_to_its_segment_minus_the_radius() -> N
 
 
 def test_an_obstacle_the_last_observed_pose_is_inside_is_warned_about() -> None:
-    """A sphere on the last observed right knee: the prediction would leave it in one step, so the request says
-    so (the prediction carries it); one far away, or one the margin only touches, does not."""
-    from trajopt_nlp.terms import Obstacles, WindowContext
+    """A sphere on the last observed right knee: the prediction would jump out of it in one step, so the request
+    says so (the prediction carries it); one far away does not, nor one the margin reaches only so far that the
+    first step gets clear at a hand's speed."""
+    from trajopt_nlp.terms import START_SPEED, Obstacles, WindowContext
 
     km, _ = kinematics()
     last = window(START)[-1]
     knee = km.frame_positions(last, ["right_knee"])[0]
-    ctx = WindowContext(None, last, km)
-    why = Obstacles((Obstacle("sphere", (*knee, 0.03)),)).start_warning(ctx)
-    assert why is not None and why.startswith("the last observed pose is already within the margin of obstacle(s) 0 "
-                                              "(sphere, -3.0 cm)")
+    ctx = WindowContext(None, last, km, fps=24.0)
+    on_knee = Obstacles((Obstacle("sphere", (*knee, 0.03)),))
+    assert min(on_knee.distances(ctx, last)) == pytest.approx(-0.03, abs=1e-3)
+    assert on_knee.start_warning(ctx).startswith(
+        "the last observed pose is within the margin of obstacle(s) 0 (sphere, -3.0 cm): the prediction has to move "
+        "8.0 cm in its first step (1.9 m/s)")
+    # 3 cm to clear in one step: warned about where that is faster than START_SPEED, not where it is slower
+    inside = Obstacles((Obstacle("sphere", (*knee, 0.03)),), margin=0.0)
+    assert inside.start_warning(WindowContext(None, last, km, fps=1.01 * START_SPEED / 0.03)) is not None
+    assert inside.start_warning(WindowContext(None, last, km, fps=0.99 * START_SPEED / 0.03)) is None
     assert Obstacles((Obstacle("sphere", (*(knee + 5.0), 0.03)),)).start_warning(ctx) is None
-    assert Obstacles((Obstacle("sphere", (*knee, 0.03)),), margin=0.0).start_warning(ctx) is not None  # inside
-    assert min(Obstacles((Obstacle("sphere", (*knee, 0.03)),)).distances(ctx, last)) == pytest.approx(-0.03, abs=1e-3)
+    # without the frame rate, any point inside the margin (beyond the tolerance)
+    assert on_knee.start_warning(WindowContext(None, last, km)) is not None
 
 
 # ---------------------------------------------------------------------------- the problem with obstacles

@@ -667,7 +667,7 @@ class Predictor:
 
     def _context(self, win: _Window) -> WindowContext:
         return WindowContext(win.base, win.states[-1], self.kinematics(win.skeleton)[0],
-                             self.floor_height(win.skeleton, win.states))
+                             self.floor_height(win.skeleton, win.states), self.fps)
 
     def _parameters(self, win: _Window, task: _Task) -> np.ndarray:
         """The packed :class:`GoalParameters` of this window and task (each term's numbers in its canonical frame)."""

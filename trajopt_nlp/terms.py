@@ -116,6 +116,10 @@ LIMIT_SLACK = 0.1
 #: m (rad for joint limits): a stage inequality may be violated by this much (a penalty's O(1/μ) slack): the status
 #: rule's tolerance, and where the last observed pose counts as breaking a term
 CLEARANCE_TOL = 0.005
+#: m/s: an obstacle whose margin the last observed pose is in so deep that getting clear in the first predicted
+#: step takes more than this speed is warned about (on top of the motion itself, which a reach already peaks at
+#: 1-2 m/s)
+START_SPEED = 1.0
 UNLIMITED_RAD = 100.0  # an ASF limit of -inf or inf: a bound no joint angle comes near (16 turns)
 DEFAULT_MAX_TILT_DEG = 20.0
 #: How far (m) an ankle may go below the floor's ankle height with the floor term: a foot rolls onto its toes or
@@ -148,13 +152,14 @@ class StageTerm(ABC):
 @dataclass(frozen=True)
 class WindowContext:
     """What a request needs of one observed window to give its numbers: the window's canonical frame, its
-    last observed state (world frame), the skeleton's kinematics (Pinocchio) and the floor it shows (the
-    lowest observed ankle, world z; ``None`` for a skeleton without ankle frames)."""
+    last observed state (world frame), the skeleton's kinematics (Pinocchio), the floor it shows (the
+    lowest observed ankle, world z; ``None`` for a skeleton without ankle frames) and the model's fps."""
 
     base: BaseFrame | None  # None: the world frame is the problem's frame
     last_state: np.ndarray
     kinematics: KinematicModel
     floor: float | None = None
+    fps: float | None = None  # the model's frame rate (the time of the first predicted step)
 
 
 class TermRequest(ABC):
@@ -709,14 +714,19 @@ class Obstacles(TermRequest):
                 "gru_min_distance_m": min(self.distances(ctx, gru_states))}
 
     def start_warning(self, ctx: WindowContext) -> str | None:
+        """The last observed pose inside an obstacle's margin so far that getting clear of it in the first step
+        (1 / fps) is faster than :data:`START_SPEED` (with no fps: any point inside the margin)."""
         per = self.distances(ctx, ctx.last_state)
-        inside = [k for k, d in enumerate(per) if d < self.margin - CLEARANCE_TOL]
+        limit = CLEARANCE_TOL if ctx.fps is None else START_SPEED / ctx.fps
+        inside = [k for k, d in enumerate(per) if self.margin - d > limit]
         if not inside:
             return None
-        return ("the last observed pose is already within the margin of obstacle(s) "
+        need = self.margin - min(per[k] for k in inside)
+        speed = "" if ctx.fps is None else f" ({need * ctx.fps:.1f} m/s)"
+        return ("the last observed pose is within the margin of obstacle(s) "
                 + ", ".join(f"{k} ({self.obstacles[k].kind}, {100 * per[k]:.1f} cm)" for k in inside)
-                + f": the prediction has to get {100 * self.margin:g} cm clear of it in its first step, faster than a "
-                "person moves (check the obstacle's place, or give a smaller margin)")
+                + f": the prediction has to move {100 * need:.1f} cm in its first step{speed} to get "
+                f"{100 * self.margin:g} cm clear (check the obstacle's place, or give a smaller margin)")
 
     @staticmethod
     def summary(report: dict) -> str:
