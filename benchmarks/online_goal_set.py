@@ -51,12 +51,14 @@ def run() -> dict:
             t = time.perf_counter()
             ref = predict_goal_set(pred, frames[k - full:k], goals, skeleton=w.skeleton)
             cold_s = time.perf_counter() - t
-            dev = max(float(np.linalg.norm(a.key_joints[j] - b.key_joints[j], axis=1).max())
-                      for a, b in zip(gs.predictions, ref.predictions, strict=True) for j in a.key_joints)
+            def dev(a, b) -> float:  # the largest key-joint distance (m) between two predictions
+                return max(float(np.linalg.norm(a.key_joints[j] - b.key_joints[j], axis=1).max()) for j in a.key_joints)
+
+            devs = [dev(a, b) for a, b in zip(gs.predictions, ref.predictions, strict=True)]
             rows.append({"window": w.name, "frame": k, "warm_ms": 1e3 * warm_s, "cold_ms": 1e3 * cold_s,
                          "warm_iterations": sum(p.iterations for p in gs.predictions),
                          "cold_iterations": sum(p.iterations for p in ref.predictions),
-                         "max_key_joint_dev_mm": 1e3 * dev,
+                         "max_key_joint_dev_mm": 1e3 * max(devs), "best_key_joint_dev_mm": 1e3 * devs[ref.best_index],
                          "max_probability_diff": float(np.abs(gs.probabilities - ref.probabilities).max()),
                          "same_best": gs.best_index == ref.best_index,
                          "solved": all(p.status == "solved" for p in gs.predictions)})
@@ -70,6 +72,8 @@ def run() -> dict:
             "horizon_s": 1.0, "warm_ms": stat("warm_ms"), "cold_ms": stat("cold_ms"),
             "warm_iterations": stat("warm_iterations"), "cold_iterations": stat("cold_iterations"),
             "max_key_joint_dev_mm": stat("max_key_joint_dev_mm")["max"],
+            "best_key_joint_dev_mm": stat("best_key_joint_dev_mm")["max"],
+            "updates_any_dev_over_1mm": sum(r["max_key_joint_dev_mm"] > 1.0 for r in rows),
             "max_probability_diff": stat("max_probability_diff")["max"],
             "same_best": sum(r["same_best"] for r in rows), "all_solved": sum(r["solved"] for r in rows),
             "rows": rows}
@@ -86,9 +90,13 @@ def markdown(out: dict) -> str:
         f"{out['warm_iterations']['mean']:.1f} |",
         f"| `predict_goal_set`, cold, same window | {c['median']:.1f} | {c['p90']:.1f} | "
         f"{out['cold_iterations']['mean']:.1f} |", "",
-        f"Warm against cold: the largest key-joint difference {out['max_key_joint_dev_mm']:.2f} mm, the largest "
-        f"probability difference {out['max_probability_diff']:.2g}; the same most probable goal in "
-        f"{out['same_best']} of {out['updates']} updates; every candidate solved in {out['all_solved']}. "
+        f"Warm against cold, the most probable goal's prediction: at most {out['best_key_joint_dev_mm']:.2f} mm "
+        f"apart (key joints); the same most probable goal in {out['same_best']} of {out['updates']} updates; the "
+        f"largest probability difference {out['max_probability_diff']:.2g}. Over all candidates the warm and the "
+        f"cold solve end more than 1 mm apart in {out['updates_any_dev_over_1mm']} updates (at most "
+        f"{out['max_key_joint_dev_mm']:.0f} mm): a far candidate (behind the person) has more than one local "
+        "optimum, and the stream keeps the one it was in. Every candidate solved in "
+        f"{out['all_solved']} updates. "
         f"Each update predicts {out['horizon_s']:g} s ahead; one thread. Command: "
         "`python -m benchmarks.online_goal_set`.", ""])
 

@@ -171,9 +171,8 @@ def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAUL
     t0 = time.perf_counter()
     from trajopt_nlp.predictor import each_warning_once, log_once
 
-    with each_warning_once():  # one window, solved for every candidate
-        preds = [predictor.predict(observed, goal=g, warm_start=w, **predict_kw)
-                 for g, w in zip(goals, warm_starts, strict=True)]
+    with each_warning_once():  # one window (encoded once), solved for every candidate
+        preds = predictor.predict_goals(observed, goals, warm_starts, **predict_kw)
     costs = np.array([p.cost for p in preds], dtype=float)
     statuses = [p.status for p in preds]
     excluded = [k for k, s in enumerate(statuses) if s in IMPLAUSIBLE_STATUSES or not np.isfinite(costs[k])]

@@ -592,18 +592,57 @@ class Predictor:
         if goal is None:
             return Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints, win.gru_key_joints,
                               extra=dict(win.extra))
-        task = self._task(win, goal, hand, frame, solver, lam, horizon_s, constraint, formulation, tol, metric,
-                          ramp, stop, self._requests(win, obstacles, margin, joint_limits, terms))
-        res = task.solver.solve(self._parameters(win, task), self._warm_start(task, warm_start))
-        pred = self._prediction(win, res, task.goal, task.spec.frame, task.name, horizon_s, goal_tol,
-                                time.perf_counter() - t_start, task.check)  # world frame, the one status rule
-        reports = self._term_reports(win, task, pred)
-        pred.extra.update(reports)
-        if reports and pred.status != "solved":  # say how each term ended, in its own words and units
-            from trajopt_nlp.terms import term_summaries
-
-            pred.message = "; ".join([*term_summaries(reports), pred.message])
+        (pred,) = self._solve_goals(win, [goal], [warm_start], t_start, hand=hand, frame=frame, solver=solver,
+                                    lam=lam, horizon_s=horizon_s, constraint=constraint, formulation=formulation,
+                                    tol=tol, goal_tol=goal_tol, metric=metric, ramp=ramp, stop=stop,
+                                    obstacles=obstacles, margin=margin, joint_limits=joint_limits, terms=terms)
         return pred
+
+    def predict_goals(self, observed: Motion | np.ndarray, goals: np.ndarray,
+                      warm_starts: list[np.ndarray | None] | None = None, skeleton: Skeleton | None = None,
+                      horizon_s: float = 1.0, **predict_kw) -> list[Prediction]:
+        """:meth:`predict` of one window for each of ``goals`` [K, 3] (world frame), each from its own
+        ``warm_starts[k]`` (or δ = 0): the window's encoder, the GRU's own prediction and the checks that depend
+        on the window alone are computed once. ``predict_kw``: the other keywords of :meth:`predict`, the same
+        for every goal (a goal set, :func:`trajopt_nlp.goal_inference.predict_goal_set`)."""
+        t_start = time.perf_counter()
+        goals = np.asarray(goals, dtype=float)
+        if goals.ndim != 2 or goals.shape[1:] != (3,):
+            raise ValueError(f"goals must be [K, 3] (x, y, z per goal, metres), got {goals.shape}")
+        warm_starts = [None] * len(goals) if warm_starts is None else list(warm_starts)
+        if len(warm_starts) != len(goals):
+            raise ValueError(f"{len(warm_starts)} warm starts for {len(goals)} goals")
+        (win,) = self._windows([observed], skeleton, horizon_s)
+        return self._solve_goals(win, goals, warm_starts, t_start, horizon_s=horizon_s, **predict_kw)
+
+    def _solve_goals(self, win: _Window, goals, warm_starts: list, t_start: float, hand: str = "right",
+                     frame: str | None = None, solver: str | None = None, lam: float = DEFAULT_LAMBDA,
+                     horizon_s: float = 1.0, constraint: str = "penalty", formulation: str | None = None,
+                     tol: float = DEFAULT_TOL, goal_tol: float = GOAL_TOL, metric: str | None = None,
+                     ramp: float | None = None, stop: str = DEFAULT_STOP,
+                     obstacles: list[Obstacle] | tuple[Obstacle, ...] | None = (), margin: float = DEFAULT_MARGIN,
+                     joint_limits: bool = False, terms: list[TermRequest] | tuple[TermRequest, ...] = ()
+                     ) -> list[Prediction]:
+        """The goal-conditioned predictions of one prepared window, one per goal (see :meth:`predict`); the
+        window's share of the time is split among them."""
+        shared = (time.perf_counter() - t_start) / max(1, len(goals))
+        requests = self._requests(win, obstacles, margin, joint_limits, terms)
+        out = []
+        for goal, warm_start in zip(goals, warm_starts, strict=True):
+            t_goal = time.perf_counter()
+            task = self._task(win, goal, hand, frame, solver, lam, horizon_s, constraint, formulation, tol, metric,
+                              ramp, stop, requests)
+            res = task.solver.solve(self._parameters(win, task), self._warm_start(task, warm_start))
+            pred = self._prediction(win, res, task.goal, task.spec.frame, task.name, horizon_s, goal_tol,
+                                    shared + time.perf_counter() - t_goal, task.check)  # world frame, one status rule
+            reports = self._term_reports(win, task, pred)
+            pred.extra.update(reports)
+            if reports and pred.status != "solved":  # say how each term ended, in its own words and units
+                from trajopt_nlp.terms import term_summaries
+
+                pred.message = "; ".join([*term_summaries(reports), pred.message])
+            out.append(pred)
+        return out
 
     def prepare(self, observed: Motion | np.ndarray, goal: tuple[float, float, float] | np.ndarray,
                 skeleton: Skeleton | None = None, horizon_s: float = 1.0, hand: str = "right",
