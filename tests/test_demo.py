@@ -168,14 +168,25 @@ def _overflow_px(fig) -> float:
     return out
 
 
+def _zoom(ax) -> float:
+    """The zoom of a 3D axes' box (its aspect's length against the same aspect at zoom 1)."""
+    a = np.array(ax.get_box_aspect())
+    ax.set_box_aspect(tuple(a), zoom=1.0)
+    zoom = float(np.linalg.norm(a) / np.linalg.norm(ax.get_box_aspect()))
+    ax.set_box_aspect(tuple(a), zoom=zoom)  # as it was
+    return zoom
+
+
 def test_panels_keep_their_height_labels_inside_for_narrow_and_wide_scenes(demo_prediction) -> None:
-    """A scene wider than the demo's (a bk reach to the floor, 2 s) drawn at the demo's zoom pushed its height
-    labels into the next panel and out of the figure; each figure now takes the largest zoom that fits."""
+    """A scene wider than the demo's (a bk reach to the floor, 1.5 s) drawn at the demo's zoom pushed its height
+    labels into the next panel and out of the figure; each figure now takes the largest zoom that fits: the
+    demo's 1.3, the wide one less."""
     from trajopt_nlp.plotting import ZOOMS
 
     sk, obs, res = demo_prediction
     narrow = prediction_figure(sk, obs, res)
     assert _overflow_px(narrow) <= 1
+    assert all(_zoom(ax) == pytest.approx(ZOOMS[0]) for ax in narrow.axes if ax.name == "3d")
     pred = Predictor.load()
     m = load_motion(require_data("hdm05/bk/HDM_bk_depositFloorR_010_120.amc")).resample(pred.fps)
     o, truth = m.states[24:48], m.states[48:84]
@@ -183,6 +194,7 @@ def test_panels_keep_their_height_labels_inside_for_narrow_and_wide_scenes(demo_
                             skeleton=m.skeleton, horizon_s=1.5)
     wide = prediction_figure(m.skeleton, o, wide_res, truth)
     assert _overflow_px(wide) <= 1
+    assert all(_zoom(ax) < ZOOMS[0] for ax in wide.axes if ax.name == "3d")
     for ax in (a for a in wide.axes if a.name == "3d"):  # at the demo's zoom it did not fit
         ax.set_box_aspect(ax.get_box_aspect(), zoom=ZOOMS[0])
     assert _overflow_px(wide) > 10

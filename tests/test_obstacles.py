@@ -175,10 +175,16 @@ def test_an_obstacle_the_last_observed_pose_is_inside_is_warned_about() -> None:
     assert on_knee.start_warning(ctx).startswith(
         "the last observed pose is within the margin of obstacle(s) 0 (sphere, -3.0 cm): the prediction has to move "
         "8.0 cm in its first step (1.9 m/s)")
-    # 3 cm to clear in one step: warned about where that is faster than START_SPEED, not where it is slower
-    inside = Obstacles((Obstacle("sphere", (*knee, 0.03)),), margin=0.0)
-    assert inside.start_warning(WindowContext(None, last, km, fps=1.01 * START_SPEED / 0.03)) is not None
-    assert inside.start_warning(WindowContext(None, last, km, fps=0.99 * START_SPEED / 0.03)) is None
+    # outside the obstacle, 3 cm inside its margin: warned about where clearing that in one step is faster than
+    # START_SPEED, not where it is slower; inside the obstacle itself at any rate
+    aside = Obstacle("sphere", (*(knee + [0.5, 0.5, 0.0]), 0.03))
+    d = min(Obstacles((aside,)).distances(ctx, last))
+    assert d > 0.05
+    near = Obstacles((aside,), margin=d + 0.03)
+    assert near.start_warning(WindowContext(None, last, km, fps=1.01 * START_SPEED / 0.03)) is not None
+    assert near.start_warning(WindowContext(None, last, km, fps=0.99 * START_SPEED / 0.03)) is None
+    assert Obstacles((Obstacle("sphere", (*knee, 0.03)),), margin=0.0).start_warning(
+        WindowContext(None, last, km, fps=1000.0)) is not None
     assert Obstacles((Obstacle("sphere", (*(knee + 5.0), 0.03)),)).start_warning(ctx) is None
     # without the frame rate, any point inside the margin (beyond the tolerance)
     assert on_knee.start_warning(WindowContext(None, last, km)) is not None

@@ -589,10 +589,23 @@ def test_an_online_stream_at_another_rate_is_resampled_and_bad_input_is_refused_
         fast.update(bad)
     assert np.all(np.isfinite(np.stack(fast.frames)))
     for g in ((np.nan, 0.0, 0.0), (0.1, 0.2), "abc"):
-        with pytest.raises(ValueError, match="goal must be"):
+        with pytest.raises(ValueError, match="goal must be|NaN"):
             fast.set_goal(g)
-        with pytest.raises(ValueError, match="goal must be"):
+        with pytest.raises(ValueError, match="goal must be|NaN"):
             OnlinePredictor(pred, goal=g)
+    with pytest.raises(ValueError, match="give a goal"):  # stage terms need one, said where it is given
+        OnlinePredictor(pred, goal=None, joint_limits=True)
+    with pytest.raises(ValueError, match="give a goal"):
+        OnlinePredictor(pred, goal=goal, joint_limits=True).set_goal(None)
+    # a new goal mid-stream (120 Hz: most frames complete no model frame) predicts at the next frame, cold
+    fast.set_goal(goal + 0.05)
+    new = fast.update(raw.states[n + 1])
+    assert new is not None and new.goal == pytest.approx(goal + 0.05)
+    assert fast.update(raw.states[n + 2]) is new  # then every 5th frame again
+    # a solver that takes no warm start (ipopt: multiple shooting) streams cold, every update
+    ip = OnlinePredictor(pred, goal=goal, horizon_s=HORIZON_S, solver="ipopt")
+    outs = [ip.update(f) for f in raw.resample(FPS).states[START:START + 3]]
+    assert outs[0] is None and [o.status for o in outs[1:]] == ["solved", "solved"]
     with pytest.raises(ValueError, match="unknown keyword"):
         OnlinePredictor(pred, goal=goal, fp=120)
     with pytest.raises(ValueError, match="sets warm_start"):

@@ -160,14 +160,7 @@ def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAUL
     and are the same for every goal, so the costs are comparable. ``warm_starts``: one δ (or None) per goal,
     the start of its solve (:class:`trajopt_nlp.online.OnlineGoalSet` passes the previous frame's).
     """
-    if "goal" in predict_kw or "warm_start" in predict_kw:
-        raise ValueError("predict_goal_set solves for each of its goals: give the candidates as goals, not goal=, "
-                         "and their starts as warm_starts")
     goals = check_goals(goals)
-    if warm_starts is None:
-        warm_starts = [None] * len(goals)
-    if len(warm_starts) != len(goals):
-        raise ValueError(f"{len(warm_starts)} warm starts for {len(goals)} goals")
     t0 = time.perf_counter()
     from trajopt_nlp.predictor import each_warning_once, log_once
 
@@ -178,17 +171,20 @@ def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAUL
     excluded = [k for k, s in enumerate(statuses) if s in IMPLAUSIBLE_STATUSES or not np.isfinite(costs[k])]
     extra = {"predict_s": time.perf_counter() - t0, "excluded": excluded, "warnings": []}
     unsolved = [k for k, st in enumerate(statuses) if st != "solved" and k not in excluded]
+    kind = None
     if len(excluded) == len(goals):
+        kind = "goal set: uniform"
         extra["warnings"].append("no candidate could be solved as a plausible reach: uniform probabilities")
     elif unsolved:  # their V is a best effort's: it counts what they missed (goal, stage terms) as cost
         which = ", ".join(f"{k} ({statuses[k]})" for k in unsolved)
-        head = (f"no candidate was solved ({which}): the probabilities compare best efforts"
-                if len(unsolved) + len(excluded) == len(goals) else
+        none = len(unsolved) + len(excluded) == len(goals)
+        kind = "goal set: none solved" if none else "goal set: some unsolved"
+        head = (f"no candidate was solved ({which}): the probabilities compare best efforts" if none else
                 f"candidates {which} were not solved: the probabilities compare their best efforts with solves")
         extra["warnings"].append(head + "; a best effort's V counts what it missed (the goal, a stage term) as "
                                         "cost: check the statuses")
-    for w in extra["warnings"]:
-        log_once("goal set", f"goal set: {w}", log)
+    if kind is not None:  # each kind once per warning block (a stream, an evaluation)
+        log_once(kind, f"goal set: {extra['warnings'][-1]}", log)
     probs = goal_probabilities(costs, tau, statuses)
     for k, (p, pk) in enumerate(zip(preds, probs, strict=True)):  # each prediction knows its place in the set
         p.extra["goal_set"] = {"index": k, "probability": float(pk), "candidates": len(goals)}

@@ -35,16 +35,23 @@ def shift_delta(delta: np.ndarray, steps: int = 1) -> np.ndarray:
     return np.concatenate([delta[steps:], np.repeat(delta[-1:], steps, axis=0)])
 
 
-def _goal(goal) -> np.ndarray | None:
+def _goal(goal, predict_kw: dict) -> np.ndarray | None:
+    """One goal (world metres) checked as a goal set's candidates are, or None (the GRU alone: refused with stage
+    terms, which shape a goal-conditioned prediction)."""
+    from trajopt_nlp.goal_inference import check_goals
+
     if goal is None:
+        if _has_terms(predict_kw):
+            raise ValueError("obstacles, joint limits and other stage terms shape a goal-conditioned prediction: give "
+                             "a goal")
         return None
-    try:
-        g = np.asarray(goal, dtype=float).ravel()
-    except (TypeError, ValueError):
-        g = np.zeros(0)
-    if g.shape != (3,) or not np.all(np.isfinite(g)):
+    if isinstance(goal, str) or np.size(goal) != 3:
         raise ValueError(f"goal must be 3 finite numbers (x, y, z in metres, world frame) or None, got {goal!r}")
-    return g
+    return check_goals(np.reshape(goal, (1, 3)))[0]
+
+
+def _has_terms(predict_kw: dict) -> bool:
+    return bool(predict_kw.get("obstacles") or predict_kw.get("joint_limits") or predict_kw.get("terms"))
 
 
 class _Stream:
@@ -69,6 +76,11 @@ class _Stream:
         self._received = 0  # stream frames so far
         self._previous: np.ndarray | None = None  # the last stream frame (for resampling)
         self._passed = 0  # model frames added since the last prediction
+        self._cold = True  # the next prediction starts cold (the first one, or one for a new goal)
+        self._restarted = False  # a new goal was set: the next frame predicts, model frame or not
+        # a warm start is a δ of the single-shooting solvers; the others start from their own guess
+        self._warm = warm and predictor.takes_warm_start(predict_kw.get("solver"), predict_kw.get("formulation"),
+                                                         _has_terms(predict_kw))
 
     def _model_frames(self, frame: np.ndarray) -> list[np.ndarray]:
         """The model-rate frames that ``frame`` (the stream's next) completes."""
@@ -98,10 +110,21 @@ class _Stream:
         new = self._model_frames(frame)
         self.frames.extend(new)
         self._passed += len(new)
-        if not new or len(self.frames) < 2:
+        if (not new and not self._restarted) or len(self.frames) < 2:
             return None
-        passed, self._passed = self._passed, 0
+        passed, self._passed, self._restarted = self._passed, 0, False
         return passed
+
+    def _starts(self, last_deltas: list, passed: int) -> list | None:
+        """The warm starts of the next prediction: the last solutions shifted by the ``passed`` model frames
+        (None: cold)."""
+        if not self._warm or self._cold:
+            return None
+        return [None if d is None else shift_delta(d, passed) for d in last_deltas]
+
+    def _restart(self) -> None:
+        """A new goal: the next frame predicts for it (cold), whether or not it completes a model frame."""
+        self._cold, self._restarted = True, True
 
 
 class OnlinePredictor(_Stream):
@@ -121,13 +144,13 @@ class OnlinePredictor(_Stream):
                  skeleton: Skeleton | None = None, warm: bool = True, fps: float | None = None,
                  **predict_kw) -> None:
         super().__init__(predictor, skeleton, warm, fps, predict_kw)
-        self.goal = _goal(goal)
+        self.goal = _goal(goal, predict_kw)
         self.last: Prediction | None = None
 
     def set_goal(self, goal: np.ndarray | tuple[float, float, float] | None) -> None:
-        """A new goal (world metres; ``None``: the unconditioned GRU only) from the next update on, solved cold."""
-        self.goal = _goal(goal)
-        self.last = None
+        """A new goal (world metres; ``None``: the unconditioned GRU only): the next update predicts for it, cold."""
+        self.goal = _goal(goal, self.predict_kw)
+        self._restart()
 
     def update(self, frame: np.ndarray) -> Prediction | None:
         """Add one state [D] (world frame) of the stream. Returns the prediction from the latest model frame: a
@@ -138,11 +161,12 @@ class OnlinePredictor(_Stream):
         if passed is None:
             return self.last
         warm = None
-        if self.warm and self.goal is not None and self.last is not None and self.last.delta is not None:
-            warm = shift_delta(self.last.delta, passed)
+        if self.goal is not None and self.last is not None:
+            (warm,) = self._starts([self.last.delta], passed) or [None]
         with each_warning_once(self._warned):  # once per stream, not per frame
             self.last = self.pred.predict(np.stack(self.frames), goal=self.goal, skeleton=self.skeleton,
                                           warm_start=warm, **self.predict_kw)
+        self._cold = False
         return self.last
 
 
@@ -169,11 +193,11 @@ class OnlineGoalSet(_Stream):
         self.last = None
 
     def set_goals(self, goals) -> None:
-        """New candidates [K, 3] (world metres) from the next update on, solved cold."""
+        """New candidates [K, 3] (world metres): the next update predicts for them, cold."""
         from trajopt_nlp.goal_inference import check_goals
 
         self.goals = check_goals(goals)
-        self.last = None
+        self._restart()
 
     def update(self, frame: np.ndarray):
         """Add one state [D] (world frame) of the stream; returns the goal set's prediction from the latest model
@@ -183,10 +207,9 @@ class OnlineGoalSet(_Stream):
         passed = self._add(frame)
         if passed is None:
             return self.last
-        warm = None
-        if self.warm and self.last is not None:
-            warm = [None if p.delta is None else shift_delta(p.delta, passed) for p in self.last.predictions]
+        warm = None if self.last is None else self._starts([p.delta for p in self.last.predictions], passed)
         with each_warning_once(self._warned):  # once per stream, not per frame
             self.last = predict_goal_set(self.pred, np.stack(self.frames), self.goals, self.tau, warm_starts=warm,
                                          skeleton=self.skeleton, **self.predict_kw)
+        self._cold = False
         return self.last

@@ -368,8 +368,9 @@ ZOOMS = (1.3, 1.2, 1.1, 1.0, 0.9, 0.8)
 
 def fit_zoom(fig: Figure, zooms: Sequence[float] = ZOOMS) -> float:
     """Set every 3D axes of ``fig`` to the largest of ``zooms`` at which each one's drawn width (box, ticks,
-    labels) stays within its own panel, so that nothing overlaps the next panel or leaves the figure; returns
-    it (the smallest if none fits). Only the width: each title is placed above its panel on purpose."""
+    labels, its short title) stays within its own panel, so that nothing overlaps the next panel or leaves the
+    figure; returns it (the smallest if none fits). Only the width is checked: each title sits above its panel
+    on purpose."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
 
     axes = [ax for ax in fig.axes if ax.name == "3d"]
@@ -406,7 +407,7 @@ def prediction_figure(skeleton: Skeleton, observed: np.ndarray, prediction, trut
     fig = Figure(figsize=(3.0 * k + 0.4, 5.2), dpi=110)
     for p, i in enumerate(idx):
         ax = fig.add_subplot(1, k, p + 1, projection="3d")
-        scene.axes(ax, zoom=1.0)
+        scene.axes(ax, zoom=ZOOMS[0])
         scene.draw_observed(ax)
         scene.draw_step(ax, i)
         ax.set_title(f"t = +{(i + 1) / scene.fps:.2f} s", fontsize=9, y=1.1)

@@ -605,10 +605,13 @@ class Predictor:
         ``warm_starts[k]`` (or δ = 0): the window's encoder, the GRU's own prediction and the checks that depend
         on the window alone are computed once. ``predict_kw``: the other keywords of :meth:`predict`, the same
         for every goal (a goal set, :func:`trajopt_nlp.goal_inference.predict_goal_set`)."""
+        from trajopt_nlp.goal_inference import check_goals
+
         t_start = time.perf_counter()
-        goals = np.asarray(goals, dtype=float)
-        if goals.ndim != 2 or goals.shape[1:] != (3,):
-            raise ValueError(f"goals must be [K, 3] (x, y, z per goal, metres), got {goals.shape}")
+        if "goal" in predict_kw or "warm_start" in predict_kw:
+            raise ValueError("predict_goals solves for each of its goals: give them as goals, not goal=, and their "
+                             "starts as warm_starts")
+        goals = check_goals(goals)
         warm_starts = [None] * len(goals) if warm_starts is None else list(warm_starts)
         if len(warm_starts) != len(goals):
             raise ValueError(f"{len(warm_starts)} warm starts for {len(goals)} goals")
@@ -627,15 +630,16 @@ class Predictor:
         window's share of the time is split among them."""
         shared = (time.perf_counter() - t_start) / max(1, len(goals))
         requests = self._requests(win, obstacles, margin, joint_limits, terms)
+        ctx = self._context(win) if requests else None  # the window's, for every goal's terms
         out = []
         for goal, warm_start in zip(goals, warm_starts, strict=True):
             t_goal = time.perf_counter()
             task = self._task(win, goal, hand, frame, solver, lam, horizon_s, constraint, formulation, tol, metric,
                               ramp, stop, requests)
-            res = task.solver.solve(self._parameters(win, task), self._warm_start(task, warm_start))
+            res = task.solver.solve(self._parameters(win, task, ctx), self._warm_start(task, warm_start))
             pred = self._prediction(win, res, task.goal, task.spec.frame, task.name, horizon_s, goal_tol,
                                     shared + time.perf_counter() - t_goal, task.check)  # world frame, one status rule
-            reports = self._term_reports(win, task, pred)
+            reports = self._term_reports(task, pred, ctx)
             pred.extra.update(reports)
             if reports and pred.status != "solved":  # say how each term ended, in its own words and units
                 from trajopt_nlp.terms import term_summaries
@@ -708,13 +712,20 @@ class Predictor:
         return WindowContext(win.base, win.states[-1], self.kinematics(win.skeleton)[0],
                              self.floor_height(win.skeleton, win.states), self.fps)
 
-    def _parameters(self, win: _Window, task: _Task) -> np.ndarray:
+    def _parameters(self, win: _Window, task: _Task, ctx: WindowContext | None = None) -> np.ndarray:
         """The packed :class:`GoalParameters` of this window and task (each term's numbers in its canonical frame)."""
         if task.name in TORCH_SOLVERS:  # the goal term only; the parameters without building the CasADi NLP
             return GoalParameters(win.h0, win.x0, win.offset, task.goal_canonical, task.lam).vector()
-        ctx = self._context(win) if task.terms else None
+        if task.terms and ctx is None:
+            ctx = self._context(win)
         return self.problem(win.skeleton, task.spec).parameters(
             win.h0, win.x0, task.goal_canonical, task.lam, win.offset, {t.name: t.values(ctx) for t in task.terms})
+
+    def takes_warm_start(self, solver: str | None = None, formulation: str | None = None, terms: bool = False) -> bool:
+        """Whether a solve with ``solver`` (default: the predictor's, for stage ``terms`` or not) and
+        ``formulation`` starts from a ``warm_start`` δ: the single-shooting ones do."""
+        solver = solver or (DEFAULT_OBSTACLE_SOLVER if terms else DEFAULT_SOLVER)
+        return (formulation or formulation_for(solver)) == "single"
 
     def _warm_start(self, task: _Task, warm_start: np.ndarray | None) -> np.ndarray | None:
         """The solver's start from a δ [T, D] (normalised units), whitened in the task's metric."""
@@ -727,12 +738,11 @@ class Predictor:
                              f"single-shooting solver, got {warm_start.shape} with {task.spec.formulation!r}")
         return self.metric(task.spec.metric, task.spec.ramp).whiten(warm_start).ravel()
 
-    def _term_reports(self, win: _Window, task: _Task, pred: Prediction) -> dict:
+    def _term_reports(self, task: _Task, pred: Prediction, ctx: WindowContext | None) -> dict:
         """What the JSON says of each term beyond the goal, under its name (e.g. obstacle clearances); a term the
         last observed pose already breaks adds a warning to ``pred`` (logged once per warning block)."""
         if not task.terms:
             return {}
-        ctx = self._context(win)
         for t in task.terms:
             why = t.start_warning(ctx)
             if why is not None:

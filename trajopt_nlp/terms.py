@@ -714,11 +714,11 @@ class Obstacles(TermRequest):
                 "gru_min_distance_m": min(self.distances(ctx, gru_states))}
 
     def start_warning(self, ctx: WindowContext) -> str | None:
-        """The last observed pose inside an obstacle's margin so far that getting clear of it in the first step
-        (1 / fps) is faster than :data:`START_SPEED` (with no fps: any point inside the margin)."""
+        """The last observed pose inside an obstacle, or inside its margin so far that getting clear of it in the
+        first step (1 / fps) is faster than :data:`START_SPEED` (with no fps: any point inside the margin)."""
         per = self.distances(ctx, ctx.last_state)
         limit = CLEARANCE_TOL if ctx.fps is None else START_SPEED / ctx.fps
-        inside = [k for k, d in enumerate(per) if self.margin - d > limit]
+        inside = [k for k, d in enumerate(per) if self.margin - d > limit or d < -CLEARANCE_TOL]  # or in it
         if not inside:
             return None
         need = self.margin - min(per[k] for k in inside)
