@@ -14,12 +14,9 @@ predicted one (positive: below). The body and wrist errors per horizon are Table
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import os
 import time
-from pathlib import Path
 
 THRESHOLDS_M = (0.05, 0.10)
 ROWS = (("ours_m", "goal-conditioned"), ("floor_m", "goal-conditioned, floor term"), ("gru_m", "GRU alone"),
@@ -104,15 +101,9 @@ def markdown(out: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--json", type=Path, default=Path("benchmarks/results/floor_sink.json"))
-    p.add_argument("--markdown", type=Path, default=Path("benchmarks/results/floor_sink.md"))
-    args = p.parse_args(argv)
-    out = run()
-    args.json.write_text(json.dumps(out, indent=1))
-    args.markdown.write_text(markdown(out))
-    print(markdown(out))
-    return 0
+    from benchmarks._results import results_main
+
+    return results_main(argv, __doc__, "floor_sink", run, markdown)
 
 
 if __name__ == "__main__":

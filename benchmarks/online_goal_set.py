@@ -12,12 +12,9 @@ thread. Writes JSON and markdown:
 
 from __future__ import annotations
 
-import argparse
-import json
 import logging
 import os
 import time
-from pathlib import Path
 
 
 def run() -> dict:
@@ -102,15 +99,9 @@ def markdown(out: dict) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--json", type=Path, default=Path("benchmarks/results/online_goal_set.json"))
-    p.add_argument("--markdown", type=Path, default=Path("benchmarks/results/online_goal_set.md"))
-    args = p.parse_args(argv)
-    out = run()
-    args.json.write_text(json.dumps(out, indent=1))
-    args.markdown.write_text(markdown(out))
-    print(markdown(out))
-    return 0
+    from benchmarks._results import results_main
+
+    return results_main(argv, __doc__, "online_goal_set", run, markdown)
 
 
 if __name__ == "__main__":
