@@ -509,6 +509,22 @@ def test_a_rounded_or_a_long_horizon_is_warned_about(pred: Predictor, obs: np.nd
     assert not any("frames at the model's" in w or "trained to predict" in w for w in plain.extra.get("warnings", []))
 
 
+def test_a_rotation_vector_past_a_half_turn_is_warned_about(pred: Predictor, obs: np.ndarray) -> None:
+    """The same rotations written as their long exp-maps (|r| - 2π the other way) are another input to the GRU; a
+    window ending in one is warned about, naming the joint; the loader's own (short) ones are not."""
+    plain = pred.predict(obs, horizon_s=HORIZON_S)
+    assert not any("half turn" in w for w in plain.extra.get("warnings", []))
+    b = next(blk for blk in pred.ck.layout.blocks if blk.kind == "rotvec" and not blk.name.startswith("base")
+             and 0.3 < np.linalg.norm(obs[-1, blk.slice]) < np.pi - 0.6)
+    r = obs[:, b.slice]
+    n = np.linalg.norm(r, axis=1, keepdims=True)
+    longer = obs.copy()
+    longer[:, b.slice] = r - 2 * np.pi * r / n  # the same rotations
+    res = pred.predict(longer, horizon_s=HORIZON_S)
+    (w,) = [w for w in res.extra["warnings"] if "half turn" in w]
+    assert f"{b.name} {2 * np.pi - float(n[-1, 0]):.2f} rad" in w
+
+
 # ============================================================================ online prediction
 def test_warm_start_reaches_the_same_prediction(pred: Predictor, unconditioned, obs: np.ndarray) -> None:
     goal = reachable_goal(unconditioned)
@@ -583,6 +599,23 @@ def test_an_online_stream_at_another_rate_is_resampled_and_bad_input_is_refused_
     ref = Motion(half.skeleton, 60.0, half.states[:m]).resample(FPS).states  # the same frames, resampled at once
     assert len(mid.frames) == N_OBS
     np.testing.assert_allclose(np.stack(mid.frames), ref[-N_OBS:], atol=1e-9)
+    # a bone that turns by almost 180° between two stream frames: the stream's exp-maps stay on the branch the
+    # resampled sequence takes (they had parted: the same rotations 2π apart, another input to the GRU)
+    from scipy.spatial.transform import Rotation
+
+    from trajopt_nlp.rotations import make_rotvec_continuous
+
+    turned = half.states[:m].copy()
+    b = [blk for blk in half.layout.blocks if blk.kind == "rotvec"][-1]
+    flip = Rotation.from_rotvec([np.radians(179.5), 0.0, 0.0])
+    j = 33  # stream frames 32 and 33 (t = 0.533, 0.55 s) have model frame 13 (0.542 s) between them
+    turned[j:, b.slice] = (flip * Rotation.from_rotvec(turned[j:, b.slice])).as_rotvec()
+    turned[:, b.slice] = make_rotvec_continuous(turned[:, b.slice])  # as a loader keeps them
+    flipped = OnlinePredictor(pred, goal=None, fps=60.0)
+    for f in turned:
+        flipped.update(f)
+    ref = Motion(half.skeleton, 60.0, turned).resample(FPS).states
+    np.testing.assert_allclose(np.stack(flipped.frames), ref[-N_OBS:], atol=1e-9)
     bad = raw.states[n].copy()
     bad[5] = np.nan
     with pytest.raises(ValueError, match="NaN"):

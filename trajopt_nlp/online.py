@@ -21,7 +21,7 @@ from collections import deque
 
 import numpy as np
 
-from trajopt_nlp.data import Skeleton, check_fps, sample_states
+from trajopt_nlp.data import Skeleton, check_fps, continue_states, sample_states
 from trajopt_nlp.predictor import Prediction, Predictor, each_warning_once
 
 #: The keywords of :meth:`Predictor.predict` the stream sets itself.
@@ -96,7 +96,10 @@ class _Stream:
         times = np.arange(first, int(np.floor(t * self.pred.fps + 1e-9)) + 1) / self.pred.fps
         if prev is None or times.size == 0:
             return [frame] * int(times.size)
-        return list(sample_states(self.pred.ck.layout, np.stack([prev, frame]), np.array([t_prev, t]), times))
+        new = sample_states(self.pred.ck.layout, np.stack([prev, frame]), np.array([t_prev, t]), times)
+        # each exp-map continues the last model frame's branch, as Motion.resample continues its own output (after
+        # a real 180° turn between two stream frames the stream's branch and the resampled one had parted)
+        return list(continue_states(self.pred.ck.layout, self.frames[-1], new) if self.frames else new)
 
     def _add(self, frame: np.ndarray) -> int | None:
         """Add one stream frame; the model frames passed since the last prediction when it is time to predict

@@ -96,6 +96,9 @@ FALLBACK_ARM_M = 0.6
 #: the ankles plus the arm plus a jump of this much (m) over that floor.
 GOAL_BELOW_FLOOR_M = 0.4
 MAX_JUMP_M = 0.5
+#: rad: a joint's rotation vector in the last observed frame longer than this (well past π, where its other,
+#: shorter representative points the other way) is warned about.
+LONG_ROTVEC_RAD = np.pi + 0.5
 #: A horizon longer than this many times the model's training horizon is warned about.
 LONG_HORIZON_FACTOR = 2.0
 #: A prediction whose ankles sink more than this (m) below the floor (the lowest ankle observed or predicted by the
@@ -875,6 +878,10 @@ class Predictor:
             log_once("short window", warns[-1])
         bases = [BaseFrame.of_state(st[-1], self.model.cfg.canonical) for st, _ in checked]
         canon = np.stack([b.to_canonical(st) for b, (st, _) in zip(bases, checked, strict=True)])
+        long = self._long_rotvecs(canon[:, -1])
+        if long:
+            warns.append(long)
+            log_once("long rotation vector", long)
         with torch.no_grad():
             h, x0_t, off_t, xp_t = self.model.prepare(torch.as_tensor(canon))
             h0 = decoder_carry(self.model, h, xp_t).numpy()
@@ -890,6 +897,24 @@ class Predictor:
             out.append(_Window(st, sk, steps, base, canon[i], h0[i], x0_t[i].numpy(), off_t[i].numpy(), gru_w,
                                self.key_joint_positions(sk, gru_w), {"warnings": warns} if warns else {}))
         return out
+
+    def _long_rotvecs(self, last: np.ndarray) -> str | None:
+        """A warning where a joint's rotation vector in a last observed state (canonical frame, [B, D]) is longer
+        than :data:`LONG_ROTVEC_RAD`: the same rotation is a shorter vector the other way, and the GRU, fed
+        either, predicts differently (an exp-map continued through a half turn, e.g. after a flip in the data)."""
+        found = {}
+        for b in self.ck.layout.blocks:
+            if b.kind == "rotvec" and not b.name.startswith("base"):
+                n = float(np.linalg.norm(last[:, b.slice], axis=-1).max())
+                if n > LONG_ROTVEC_RAD:
+                    found[b.name] = n
+        if not found:
+            return None
+        return ("rotation vectors longer than a half turn in the last observed frame ("
+                + ", ".join(f"{k} {v:.2f} rad" for k, v in found.items())
+                + "): the same rotations are shorter vectors the other way, and the GRU's prediction depends on "
+                  "which it is given (an exp-map continued through a half turn, e.g. a flip in the data); check "
+                  "those joints")
 
     def _goal_and_frame(self, goal, hand: str, frame: str | None, skeleton: Skeleton, lam: float, solver: str,
                         stop: str) -> tuple[np.ndarray, str]:

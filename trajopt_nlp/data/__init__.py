@@ -8,11 +8,11 @@ from dataclasses import replace
 from pathlib import Path
 
 from trajopt_nlp.data.errors import MotionFileError
-from trajopt_nlp.data.motion import Motion, check_fps, resample_states, sample_states
+from trajopt_nlp.data.motion import Motion, check_fps, continue_states, resample_states, sample_states
 from trajopt_nlp.data.skeleton import Bone, Skeleton, StateBlock, StateLayout
 
 __all__ = ["Bone", "Motion", "MotionFileError", "Skeleton", "StateBlock", "StateLayout", "load_motion",
-           "resample_states", "sample_states", "with_frame_map"]
+           "continue_states", "resample_states", "sample_states", "with_frame_map"]
 
 
 def load_motion(path: str | Path, *, asf: str | Path | None = None, fps: float | None = None,

@@ -87,6 +87,16 @@ def resample_states(layout: StateLayout, states: np.ndarray, fps_in: float, fps_
     return sample_states(layout, states, t_in, np.arange(n_out) / fps_out)
 
 
+def continue_states(layout: StateLayout, previous: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """``states`` [N, D] with their rotation vectors continuing ``previous`` [D] (the representatives nearest
+    the frame before, as a resampled sequence has them): the same rotations, no 2π jump at the seam."""
+    out = np.array(states, dtype=float, copy=True)
+    for b in layout.blocks:
+        if b.kind == "rotvec":
+            out[:, b.slice] = make_rotvec_continuous(np.concatenate([previous[None, b.slice], out[:, b.slice]]))[1:]
+    return out
+
+
 def sample_states(layout: StateLayout, states: np.ndarray, t_in: np.ndarray, t_out: np.ndarray) -> np.ndarray:
     """States [N, D] at increasing times ``t_in`` (s) sampled at times ``t_out`` (clipped to their span): slerp
     for rotation vectors, linear for translations and angles; the result's rotation vectors continue the
