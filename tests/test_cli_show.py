@@ -37,7 +37,18 @@ def test_show_amc(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     assert main(["show", str(amc), "--out", str(out), "--frames", "0,60,120"]) == 0
     img = _assert_picture(out, 3)
     assert _has_colour(img, GROUP_COLOURS["right arm"]) and _has_colour(img, GROUP_COLOURS["left arm"])
-    assert "wrote" in capsys.readouterr().out
+    text = capsys.readouterr().out
+    assert "wrote" in text
+    # it prints the key joints of the shown frames (where a goal can start from): Pinocchio's world positions
+    import re
+
+    from trajopt_nlp.data import load_motion
+    from trajopt_nlp.kinematics import world_positions
+
+    line = next(ln for ln in text.splitlines() if ln.strip().startswith("frame 60 "))
+    got = [float(v) for v in re.search(r"right_wrist \[([^\]]+)\]", line)[1].split(",")]
+    m = load_motion(amc)
+    np.testing.assert_allclose(got, world_positions(m.skeleton, m.states[60:61], ["right_wrist"])[0, 0], atol=6e-4)
     # explicit ASF and default frames
     out2 = tmp_path / "grab_default.png"
     assert main(["show", str(amc), "--asf", str(amc.parent / "HDM_mm.asf"), "--out", str(out2)]) == 0

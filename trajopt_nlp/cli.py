@@ -124,7 +124,8 @@ def _add_frame_map(p: argparse.ArgumentParser) -> None:
 
 def _add_show(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", type=Path, help="motion file: .amc (with its .asf) or .bvh")
-    p.add_argument("--out", type=_image_path, required=True, help="PNG (or .pdf, .svg, ...) to write")
+    p.add_argument("--out", type=_image_path, required=True,
+                   help="PNG (or .pdf, .svg, ...) to write; the key joints of the shown frames are printed")
     p.add_argument("--frames", type=_frame_list, default=None,
                    help="comma-separated frame indices, e.g. 0,60,120 (default: 4 evenly spaced)")
     p.add_argument("--asf", type=Path, default=None, help="ASF skeleton for an AMC (default: found beside it)")
@@ -141,6 +142,17 @@ def _run_show(args: argparse.Namespace) -> int:
                          **_bvh_options(args))
     out = plot_skeleton_frames(motion, args.frames, args.out, title=args.title)
     print(f"wrote {out} ({len(motion)} frames at {motion.fps:g} Hz)")
+    # the key joints of the shown frames, in the world frame goals are given in (metres, Z up)
+    from trajopt_nlp.kinematics import KEY_FRAMES, resolve_frames, world_positions
+    from trajopt_nlp.plotting import shown_frames
+
+    idx = shown_frames(len(motion), args.frames)
+    names = [f for f in KEY_FRAMES if f in resolve_frames(motion.skeleton).frames]
+    pos = world_positions(motion.skeleton, motion.states[idx], names)
+    print("key joints, world metres (x, y, z; Z up), at the frames shown:")
+    for i, p in zip(idx, pos, strict=True):
+        print(f"  frame {i} (t = {i / motion.fps:.2f} s): "
+              + ", ".join(f"{n} [{q[0]:.3f}, {q[1]:.3f}, {q[2]:.3f}]" for n, q in zip(names, p, strict=True)))
     return 0
 
 

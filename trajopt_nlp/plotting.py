@@ -129,17 +129,9 @@ def facing_azimuth(skeleton: Skeleton, states: np.ndarray) -> float:
     return float(np.degrees(np.arctan2(mean[1], mean[0])))
 
 
-def plot_skeleton_frames(motion: Motion, frames: Sequence[int] | None, out: str | Path,
-                         title: str | None = None, *, view: tuple[float, float] | None = None,
-                         n_default: int = 4) -> Path:
-    """Draw the skeleton at ``frames`` (default: ``n_default`` evenly spaced) as a row of 3D panels.
-
-    ``view`` is ``(elevation, azimuth)`` in degrees; by default the camera is low, on the body's right
-    and 10° towards its front (mean facing of the plotted frames), so a right-hand reach stands out
-    against the sky and the right arm is on the near side.
-    Negative frame indices count from the end. Returns the written path.
-    """
-    n = len(motion)
+def shown_frames(n: int, frames: Sequence[int] | None, n_default: int = 4) -> list[int]:
+    """The frame indices :func:`plot_skeleton_frames` draws of a clip of ``n`` frames: ``frames`` (negative ones
+    counting from the end), or ``n_default`` evenly spaced."""
     if frames is None:
         idx = sorted({int(round(x)) for x in np.linspace(0, n - 1, min(n_default, n))})
     else:
@@ -151,6 +143,20 @@ def plot_skeleton_frames(motion: Motion, frames: Sequence[int] | None, out: str 
             idx.append(i % n)
     if not idx:
         raise ValueError("no frames to plot")
+    return idx
+
+
+def plot_skeleton_frames(motion: Motion, frames: Sequence[int] | None, out: str | Path,
+                         title: str | None = None, *, view: tuple[float, float] | None = None,
+                         n_default: int = 4) -> Path:
+    """Draw the skeleton at ``frames`` (default: ``n_default`` evenly spaced) as a row of 3D panels.
+
+    ``view`` is ``(elevation, azimuth)`` in degrees; by default the camera is low, on the body's right
+    and 10° towards its front (mean facing of the plotted frames), so a right-hand reach stands out
+    against the sky and the right arm is on the near side.
+    Negative frame indices count from the end. Returns the written path.
+    """
+    idx = shown_frames(len(motion), frames, n_default)
     states = motion.states[idx]
     segs = skeleton_segments(motion.skeleton, states)
     pts = np.concatenate([np.stack([a, b], axis=1) for _, a, b in segs], axis=1) if segs else \
