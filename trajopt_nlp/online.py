@@ -68,7 +68,7 @@ class _Stream:
             raise ValueError(f"unknown keyword(s) {', '.join(unknown)}: Predictor.predict takes "
                              f"{', '.join(sorted(known))}; the stream's own rate is fps=")
         # without a skeleton the predictor uses the model's mean one, and says so (once per Predictor)
-        self.pred, self.skeleton, self.warm = predictor, skeleton, warm
+        self.pred, self.skeleton = predictor, skeleton
         self.fps = predictor.fps if fps is None else check_fps(fps)
         self.predict_kw = predict_kw
         self.frames: deque[np.ndarray] = deque(maxlen=predictor.model.cfg.observed_frames)

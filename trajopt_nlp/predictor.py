@@ -237,6 +237,7 @@ class _Window:
     offset: np.ndarray
     gru_states: np.ndarray  # [steps, D] world frame
     gru_key_joints: dict[str, np.ndarray]
+    observed_floor: float | None  # the lowest observed ankle (world z), None without ankle frames
     extra: dict = field(default_factory=dict)  # "warnings": what the caller should know (also logged)
 
 
@@ -410,7 +411,7 @@ class Predictor:
         reach = self.plausible_reach(win.skeleton, horizon_s, side)
         dist = float(np.linalg.norm(goal - hand))
         check = {"distance_m": dist, "plausible_m": reach, "hand_m": hand.tolist()}
-        floor = self.floor_height(win.skeleton, win.states, win.gru_key_joints)
+        floor = self._floor(win.observed_floor, win.gru_key_joints)
         heights = None if floor is None else self.plausible_heights(win.skeleton, floor, side)
         solved = np.array(goal, dtype=float)
         if floor is not None:
@@ -436,9 +437,14 @@ class Predictor:
         km, _ = self.kinematics(skeleton)
         if not all(km.has_frame(f) for f in ANKLE_FRAMES):
             return None
-        lows = [km.lowest(states)]
-        lows += [float(predicted[f][:, 2].min()) for f in ANKLE_FRAMES if predicted and f in predicted]
-        return min(lows)
+        return self._floor(km.lowest(states), predicted)
+
+    @staticmethod
+    def _floor(observed: float | None, predicted: dict[str, np.ndarray] | None) -> float | None:
+        """:meth:`floor_height` from the lowest observed ankle (None: no ankle frames) and predicted key joints."""
+        if observed is None:
+            return None
+        return min([observed, *(float(predicted[f][:, 2].min()) for f in ANKLE_FRAMES if predicted and f in predicted)])
 
     def plausible_heights(self, skeleton: Skeleton, floor: float, hand: str | None = None
                           ) -> tuple[float, float] | None:
@@ -712,8 +718,8 @@ class Predictor:
         return "single" if fast else "double"
 
     def _context(self, win: _Window) -> WindowContext:
-        return WindowContext(win.base, win.states[-1], self.kinematics(win.skeleton)[0],
-                             self.floor_height(win.skeleton, win.states), self.fps)
+        return WindowContext(win.base, win.states[-1], self.kinematics(win.skeleton)[0], win.observed_floor,
+                             self.fps)
 
     def _parameters(self, win: _Window, task: _Task, ctx: WindowContext | None = None) -> np.ndarray:
         """The packed :class:`GoalParameters` of this window and task (each term's numbers in its canonical frame)."""
@@ -778,8 +784,9 @@ class Predictor:
         default solver's algorithm on the whole batch in torch (:meth:`TorchGaussNewton.solve_batch`).
         Each window keeps its own iterations and stopping test, and gets the same statuses and checks as
         :meth:`predict`. Penalty problem only. With stage terms (``obstacles``, ``joint_limits``, ``terms``, the
-        same for every window, world frame) each window is one :meth:`predict` call with them (their Newton
-        solves take a second or more; a shared encoder saves nothing there); ``max_iter`` then does not apply.
+        same for every window, world frame) each window is one :meth:`predict` call with them, and one window for
+        B goals one :meth:`predict_goals` call (their Newton solves take a second or more, so no batched solve);
+        ``max_iter`` then does not apply.
         """
         from trajopt_nlp.torch_baseline import TorchGaussNewton
 
@@ -789,14 +796,16 @@ class Predictor:
         if obstacles or joint_limits or terms:
             _one_skeleton([o.skeleton if isinstance(o, Motion) else skeleton for o in observed])
             goals = np.asarray(goals, dtype=float)
-            observed = list(observed) * (len(goals) if len(observed) == 1 and goals.ndim == 2 else 1)
-            if goals.shape != (len(observed), 3):
+            one = len(observed) == 1 and goals.ndim == 2  # one window for B goals: encoded once
+            if goals.shape != ((len(goals) if one else len(observed)), 3):
                 raise ValueError(f"goals must be [{len(observed)}, 3] (one per window), or [B, 3] for one window, "
                                  f"got {goals.shape}")
-            return [self.predict(o, goal=g, hand=hand, frame=frame, lam=lam, horizon_s=horizon_s, skeleton=skeleton,
-                                 tol=tol, goal_tol=goal_tol, metric=metric, ramp=ramp, stop=stop, obstacles=obstacles,
-                                 margin=margin, joint_limits=joint_limits, terms=terms)
-                    for o, g in zip(observed, goals, strict=True)]
+            kw = dict(hand=hand, frame=frame, lam=lam, horizon_s=horizon_s, skeleton=skeleton, tol=tol,
+                      goal_tol=goal_tol, metric=metric, ramp=ramp, stop=stop, obstacles=obstacles, margin=margin,
+                      joint_limits=joint_limits, terms=terms)
+            if one:
+                return self.predict_goals(observed[0], goals, **kw)
+            return [self.predict(o, goal=g, **kw) for o, g in zip(observed, goals, strict=True)]
         wins = self._windows(list(observed), skeleton, horizon_s)
         goals = np.asarray(goals, dtype=float)
         if len(wins) == 1 and goals.ndim == 2 and goals.shape[1:] == (3,):
@@ -895,7 +904,8 @@ class Predictor:
             gru_c = self.decoder.denormalize(s_n, off_t[i].numpy()).T
             gru_w = base.to_world(np.concatenate([canon[i, -1:], gru_c]))[1:]
             out.append(_Window(st, sk, steps, base, canon[i], h0[i], x0_t[i].numpy(), off_t[i].numpy(), gru_w,
-                               self.key_joint_positions(sk, gru_w), {"warnings": warns} if warns else {}))
+                               self.key_joint_positions(sk, gru_w), self.floor_height(sk, st),
+                               {"warnings": warns} if warns else {}))
         return out
 
     def _long_rotvecs(self, last: np.ndarray) -> str | None:
