@@ -509,20 +509,84 @@ def test_a_rounded_or_a_long_horizon_is_warned_about(pred: Predictor, obs: np.nd
     assert not any("frames at the model's" in w or "trained to predict" in w for w in plain.extra.get("warnings", []))
 
 
-def test_a_rotation_vector_past_a_half_turn_is_warned_about(pred: Predictor, obs: np.ndarray) -> None:
-    """The same rotations written as their long exp-maps (|r| - 2π the other way) are another input to the GRU; a
-    window ending in one is warned about, naming the joint; the loader's own (short) ones are not."""
-    plain = pred.predict(obs, horizon_s=HORIZON_S)
-    assert not any("half turn" in w for w in plain.extra.get("warnings", []))
+def _long_representative(pred: Predictor, obs: np.ndarray) -> tuple[np.ndarray, str]:
+    """``obs`` with one joint's exp-maps written as their other representatives, (|r| - 2π) r / |r|: the same
+    rotations, each vector longer than π + 0.5 rad (as a clip continued through a half turn has them)."""
     b = next(blk for blk in pred.ck.layout.blocks if blk.kind == "rotvec" and not blk.name.startswith("base")
-             and 0.3 < np.linalg.norm(obs[-1, blk.slice]) < np.pi - 0.6)
+             and 0.3 < np.linalg.norm(obs[:, blk.slice], axis=1).min()
+             and np.linalg.norm(obs[:, blk.slice], axis=1).max() < np.pi - 0.6)
     r = obs[:, b.slice]
-    n = np.linalg.norm(r, axis=1, keepdims=True)
     longer = obs.copy()
-    longer[:, b.slice] = r - 2 * np.pi * r / n  # the same rotations
-    res = pred.predict(longer, horizon_s=HORIZON_S)
-    (w,) = [w for w in res.extra["warnings"] if "half turn" in w]
-    assert f"{b.name} {2 * np.pi - float(n[-1, 0]):.2f} rad" in w
+    longer[:, b.slice] = r - 2 * np.pi * r / np.linalg.norm(r, axis=1, keepdims=True)
+    return longer, b.name
+
+
+def test_the_same_rotations_as_long_exp_maps_give_the_same_prediction(pred: Predictor, unconditioned,
+                                                                      obs: np.ndarray) -> None:
+    """A window whose joint is continued past a half turn is read as the model was trained (the shorter
+    representative at the last observed frame, the window continued from it): the prediction, goal-conditioned
+    and the GRU's own, is the one of the short exp-maps (before, the GRU's hand moved by centimetres), and its
+    states continue that window, without a jump; the caller's array is not changed."""
+    from scipy.spatial.transform import Rotation
+
+    from trajopt_nlp.evaluate import gru_batch
+
+    longer, name = _long_representative(pred, obs)
+    given = longer.copy()
+    goal = reachable_goal(unconditioned)
+    short = pred.predict(obs, goal=goal, horizon_s=HORIZON_S)
+    long = pred.predict(longer, goal=goal, horizon_s=HORIZON_S)
+    np.testing.assert_array_equal(longer, given)
+    assert long.status == short.status == "solved"
+    for f in KEY_FRAMES:
+        np.testing.assert_allclose(long.key_joints[f], short.key_joints[f], atol=1e-6)
+        np.testing.assert_allclose(long.gru_key_joints[f], short.gru_key_joints[f], atol=1e-9)
+    np.testing.assert_allclose(long.states, short.states, atol=1e-6)
+    sl = pred.ck.layout.block(name).slice
+    assert np.linalg.norm(long.states[0, sl] - obs[-1, sl]) < 0.5  # continues the short window, no 2π jump
+    np.testing.assert_allclose(Rotation.from_rotvec(long.states[:, sl]).as_matrix(),
+                               Rotation.from_rotvec(short.states[:, sl]).as_matrix(), atol=1e-6)
+    assert not any("half turn" in w for w in long.extra.get("warnings", []))
+    T = int(round(HORIZON_S * pred.fps))
+    np.testing.assert_allclose(gru_batch(pred.ck, longer[None], T), gru_batch(pred.ck, obs[None], T), atol=1e-9)
+
+
+def test_shorter_rotvecs_keeps_rotations_and_continuity() -> None:
+    """``shorter_rotvecs`` on random continuous windows: the rotations are unchanged, the reference frame's
+    joints are at most π + 0.5 rad long, consecutive frames stay as close as in the input, windows already
+    short come back unchanged, and the base rotation is never touched."""
+    from scipy.spatial.transform import Rotation
+
+    from trajopt_nlp.canonical import LONG_ROTVEC_RAD, shorter_rotvecs
+    from trajopt_nlp.data.skeleton import StateBlock, StateLayout
+    layout = StateLayout((StateBlock("base.translation", "translation", 0, 3),
+                          StateBlock("base.rotation", "rotvec", 3, 3), StateBlock("a", "rotvec", 6, 3),
+                          StateBlock("b", "rotvec", 9, 3)))
+    rng = np.random.default_rng(0)
+    n, t = 40, 30
+    # continuous windows of rotation vectors, 0 to 5 rad long: random walks of 0.09 rad a frame from random starts
+    start = rng.normal(size=(n, 3, 3))
+    start *= rng.uniform(0, 5, size=(n, 3, 1)) / np.linalg.norm(start, axis=-1, keepdims=True)
+    rv = start + np.cumsum(rng.normal(scale=0.05, size=(t, n, 3, 3)), axis=0)
+    w = np.concatenate([rng.normal(size=(n, t, 3)), np.swapaxes(rv, 0, 1).reshape(n, t, 9)], axis=2)
+    for ref in (t - 1, 12, 0):
+        out, changed = shorter_rotvecs(w, layout, ref)
+        np.testing.assert_array_equal(out[..., :6], w[..., :6])
+        for sl in (slice(6, 9), slice(9, 12)):
+            np.testing.assert_allclose(Rotation.from_rotvec(out[..., sl].reshape(-1, 3)).as_matrix(),
+                                       Rotation.from_rotvec(w[..., sl].reshape(-1, 3)).as_matrix(), atol=1e-9)
+            assert np.linalg.norm(out[:, ref, sl], axis=-1).max() <= LONG_ROTVEC_RAD
+            long = np.linalg.norm(w[:, ref, sl], axis=-1) > LONG_ROTVEC_RAD
+            assert long.any() and not long.all()
+            np.testing.assert_array_equal(out[~long][..., sl], w[~long][..., sl])
+            steps_in = np.linalg.norm(np.diff(w[long][..., sl], axis=1), axis=-1)
+            steps_out = np.linalg.norm(np.diff(out[long][..., sl], axis=1), axis=-1)
+            assert steps_out.max() < 1.5 * steps_in.max() < 0.5
+        assert changed == ["a", "b"]
+    one, _ = shorter_rotvecs(w[0], layout, -1)
+    np.testing.assert_array_equal(one, shorter_rotvecs(w[:1], layout, -1)[0][0])
+    with pytest.raises(ValueError, match="windows must be"):
+        shorter_rotvecs(w[..., :9], layout, -1)
 
 
 # ============================================================================ online prediction

@@ -4,17 +4,31 @@ The GRU sees each window in this frame (base at the origin in x-y, heading along
 observed frame), which makes it invariant to where and which way the person stands by
 construction. Predictions are mapped back to the world frame afterwards, and a goal is mapped
 into the canonical frame before optimising, so the NLP never needs a symbolic log map.
+
+A rotation θ·n is also (θ − 2π)·n. Loaders keep a clip's exp-maps continuous, so a joint that turns
+through a half turn keeps the long representative; the GRU, fed either, predicts differently.
+:func:`shorter_rotvecs` takes a window whose joint is longer than :data:`LONG_ROTVEC_RAD` at its
+reference frame to the shorter one, the representatives the model is trained on.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 from trajopt_nlp.rotations import make_rotvec_continuous
 
+if TYPE_CHECKING:
+    from trajopt_nlp.data.skeleton import StateLayout
+
+#: rad: a joint's rotation vector longer than this at a window's reference frame (its last observed one) is
+#: re-expressed by its shorter representative. Well past π, so that a joint near a half turn does not switch
+#: between its two representatives from one window to the next. In the HDM05 train actors' clips at 24 Hz one
+#: joint frame in 90360 is longer (3.82 rad at most), so a window beyond it is outside what the GRU was trained on.
+LONG_ROTVEC_RAD = np.pi + 0.5
 MODES = ("none", "translation", "yaw_translation")
 _FORWARD = np.array([1.0, 0.0, 0.0])  # a base-frame axis that is never vertical in a standing pose
 
@@ -70,11 +84,14 @@ class BaseFrame:
         return Rotation.from_euler("z", self.yaw).apply(np.asarray(p, dtype=float)) + np.array([self.tx, self.ty, 0.0])
 
 
-def canonicalize_windows(windows: np.ndarray, ref_index: int, mode: str) -> np.ndarray:
-    """Each window [N, T, D] expressed in the base frame of its own frame ``ref_index`` (vectorised)."""
+def canonicalize_windows(windows: np.ndarray, ref_index: int, mode: str,
+                         layout: StateLayout | None = None) -> np.ndarray:
+    """Each window [N, T, D] expressed in the base frame of its own frame ``ref_index`` (vectorised); with the
+    state ``layout``, its joints' exp-maps also taken to :func:`shorter_rotvecs` at that frame, as the predictor
+    takes a window (training and its statistics pass it)."""
     if mode not in MODES:
         raise ValueError(f"canonical mode must be one of {MODES}, got {mode!r}")
-    w = np.array(windows, dtype=float, copy=True)
+    w = np.array(windows, dtype=float, copy=True) if layout is None else shorter_rotvecs(windows, layout, ref_index)[0]
     if mode == "none":
         return w
     n, t, _ = w.shape
@@ -86,3 +103,38 @@ def canonicalize_windows(windows: np.ndarray, ref_index: int, mode: str) -> np.n
         rv = (rz * Rotation.from_rotvec(w[:, :, 3:6].reshape(-1, 3))).as_rotvec().reshape(n, t, 3)
         w[:, :, 3:6] = np.swapaxes(make_rotvec_continuous(np.swapaxes(rv, 0, 1)), 0, 1)
     return w
+
+
+def shorter_rotvecs(windows: np.ndarray, layout: StateLayout, ref_index: int) -> tuple[np.ndarray, list[str]]:
+    """Windows [N, T, D] or [T, D] whose joints' rotation vectors at frame ``ref_index`` are at most
+    :data:`LONG_ROTVEC_RAD` long, with the same rotations.
+
+    A joint's vector longer than that at ``ref_index`` is replaced there by the shorter representative of
+    the same rotation (at most π), and the window's other frames of that joint continue from it, backward
+    and forward (:func:`make_rotvec_continuous`), so the window stays continuous in time. The base rotation
+    is left alone (the canonical frame handles it). Returns the new windows (a copy; the input is not
+    changed) and the names of the joints changed in any window.
+    """
+    w = np.array(windows, dtype=float, copy=True)
+    one = w.ndim == 2
+    if one:
+        w = w[None]
+    if w.ndim != 3 or w.shape[-1] != layout.dim:
+        raise ValueError(f"windows must be [N, T, {layout.dim}] or [T, {layout.dim}], got {np.shape(windows)}")
+    t = w.shape[1]
+    ref = ref_index % t
+    changed = []
+    for b in layout.blocks:
+        if b.kind != "rotvec" or b.name.startswith("base"):
+            continue
+        long = np.flatnonzero(np.linalg.norm(w[:, ref, b.slice], axis=-1) > LONG_ROTVEC_RAD)
+        if long.size == 0:
+            continue
+        changed.append(b.name)
+        rv = np.swapaxes(w[long][:, :, b.slice], 0, 1)  # [T, k, 3]
+        start = Rotation.from_rotvec(rv[ref]).as_rotvec()[None]  # norm <= π
+        out = np.empty_like(rv)
+        out[ref:] = make_rotvec_continuous(np.concatenate([start, rv[ref + 1:]]))
+        out[:ref + 1] = make_rotvec_continuous(np.concatenate([start, rv[:ref][::-1]]))[::-1]
+        w[long[:, None], np.arange(t)[None, :], b.slice.start:b.slice.stop] = np.swapaxes(out, 0, 1)
+    return (w[0] if one else w), changed

@@ -19,6 +19,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from trajopt_nlp.canonical import shorter_rotvecs
 from trajopt_nlp.checkpoint import Checkpoint
 from trajopt_nlp.data import Motion
 from trajopt_nlp.dataset import TEST_ACTORS, check_disjoint, load_resampled, short_clips, source_file, test_clips
@@ -66,8 +67,10 @@ def constant_velocity(observed: np.ndarray, steps: int) -> np.ndarray:
 
 
 def gru_batch(ck: Checkpoint, observed: np.ndarray, steps: int) -> np.ndarray:
-    """Unconditioned GRU predictions for a batch of observed windows [B, t, D] → [B, steps, D] (world)."""
-    return ck.model.predict_world(observed, steps)
+    """Unconditioned GRU predictions for a batch of observed windows [B, t, D] → [B, steps, D] (world), the
+    windows' joint exp-maps taken to the representatives the model reads (``canonical.shorter_rotvecs``, as
+    the predictor does)."""
+    return ck.model.predict_world(shorter_rotvecs(observed, ck.layout, -1)[0], steps)
 
 
 def test_windows(motions: list[Motion], observed: int, predicted: int, stride: int) -> list[tuple[Motion, int]]:

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from trajopt_nlp.canonical import BaseFrame
+from trajopt_nlp.canonical import LONG_ROTVEC_RAD, BaseFrame, shorter_rotvecs
 from trajopt_nlp.checkpoint import Checkpoint, load_checkpoint
 from trajopt_nlp.data import Motion, Skeleton
 from trajopt_nlp.export import decoder_carry, export_decoder
@@ -96,9 +96,6 @@ FALLBACK_ARM_M = 0.6
 #: the ankles plus the arm plus a jump of this much (m) over that floor.
 GOAL_BELOW_FLOOR_M = 0.4
 MAX_JUMP_M = 0.5
-#: rad: a joint's rotation vector in the last observed frame longer than this (well past π, where its other,
-#: shorter representative points the other way) is warned about.
-LONG_ROTVEC_RAD = np.pi + 0.5
 #: A horizon longer than this many times the model's training horizon is warned about.
 LONG_HORIZON_FACTOR = 2.0
 #: A prediction whose ankles sink more than this (m) below the floor (the lowest ankle observed or predicted by the
@@ -885,12 +882,15 @@ class Predictor:
             warns.append(f"only {n_obs} observed frames ({n_obs / self.fps:.2f} s) where the model was trained on "
                          f"{n_model} ({n_model / self.fps:.2f} s): the prediction may be poor; observe more")
             log_once("short window", warns[-1])
+        # the joints' exp-maps as the GRU was trained on them: a joint continued through a half turn is taken to the
+        # shorter representative of its last observed rotation (the same rotations; the prediction continues it)
+        states, shortened = shorter_rotvecs(np.stack([st for st, _ in checked]), self.ck.layout, -1)
+        if shortened:
+            log.debug("rotation vectors longer than %.2f rad at the last observed frame taken to their shorter "
+                      "representatives: %s", LONG_ROTVEC_RAD, ", ".join(shortened))
+        checked = [(st, sk) for st, (_, sk) in zip(states, checked, strict=True)]
         bases = [BaseFrame.of_state(st[-1], self.model.cfg.canonical) for st, _ in checked]
         canon = np.stack([b.to_canonical(st) for b, (st, _) in zip(bases, checked, strict=True)])
-        long = self._long_rotvecs(canon[:, -1])
-        if long:
-            warns.append(long)
-            log_once("long rotation vector", long)
         with torch.no_grad():
             h, x0_t, off_t, xp_t = self.model.prepare(torch.as_tensor(canon))
             h0 = decoder_carry(self.model, h, xp_t).numpy()
@@ -907,24 +907,6 @@ class Predictor:
                                self.key_joint_positions(sk, gru_w), self.floor_height(sk, st),
                                {"warnings": warns} if warns else {}))
         return out
-
-    def _long_rotvecs(self, last: np.ndarray) -> str | None:
-        """A warning where a joint's rotation vector in a last observed state (canonical frame, [B, D]) is longer
-        than :data:`LONG_ROTVEC_RAD`: the same rotation is a shorter vector the other way, and the GRU, fed
-        either, predicts differently (an exp-map continued through a half turn, e.g. after a flip in the data)."""
-        found = {}
-        for b in self.ck.layout.blocks:
-            if b.kind == "rotvec" and not b.name.startswith("base"):
-                n = float(np.linalg.norm(last[:, b.slice], axis=-1).max())
-                if n > LONG_ROTVEC_RAD:
-                    found[b.name] = n
-        if not found:
-            return None
-        return ("rotation vectors longer than a half turn in the last observed frame ("
-                + ", ".join(f"{k} {v:.2f} rad" for k, v in found.items())
-                + "): the same rotations are shorter vectors the other way, and the GRU's prediction depends on "
-                  "which it is given (an exp-map continued through a half turn, e.g. a flip in the data); check "
-                  "those joints")
 
     def _goal_and_frame(self, goal, hand: str, frame: str | None, skeleton: Skeleton, lam: float, solver: str,
                         stop: str) -> tuple[np.ndarray, str]:

@@ -41,7 +41,8 @@ def training_statistics(model, motions: list, source: str = "") -> tuple[Process
     """
     cfg = model.cfg
     length = cfg.observed_frames + cfg.predicted_frames
-    windows = canonicalize_windows(sliding_windows(motions, length), cfg.observed_frames - 1, cfg.canonical)
+    windows = canonicalize_windows(sliding_windows(motions, length), cfg.observed_frames - 1, cfg.canonical,
+                                   motions[0].skeleton.layout() if motions else None)
     return estimate_process_noise(model, windows, source=source), PlausibilityStats.from_motions(motions)
 
 

@@ -286,9 +286,6 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     check_topology(train_m + val_m, "training and validation clips")
     train_w = sliding_windows(train_m, length)
     ref = cfg.observed_frames - 1
-    val_w = canonicalize_windows(random_base_transform(sliding_windows(val_m, length),
-                                                       np.random.default_rng(cfg.seed + 1), cfg.max_shift),
-                                 ref, cfg.canonical)
     skeletons = {}  # one per body geometry: per HDM05 actor, per subject of a BVH folder (file names may repeat)
     for m in train_m:
         skeletons.setdefault(_geometry_key(m.skeleton), m.skeleton)
@@ -299,8 +296,12 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
         raise ValueError(f"the training skeleton ({source_file(train_m[0])}) lacks the key frames {missing}: "
                          + frames.missing_message(missing[0]))
     layout = ref_skeleton.layout()
+    val_w = canonicalize_windows(random_base_transform(sliding_windows(val_m, length),
+                                                       np.random.default_rng(cfg.seed + 1), cfg.max_shift),
+                                 ref, cfg.canonical, layout)
     canon_train = canonicalize_windows(
-        random_base_transform(train_w, np.random.default_rng(cfg.seed + 2), cfg.max_shift), ref, cfg.canonical)
+        random_base_transform(train_w, np.random.default_rng(cfg.seed + 2), cfg.max_shift), ref, cfg.canonical,
+        layout)
     mean, std = normalisation(canon_train)
     out_scale = output_scale(canon_train, std) if cfg.scale_output else None
 
@@ -327,7 +328,8 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     for it in bar:
         idx = rng.integers(0, len(train_w), size=cfg.batch_size)
         batch = random_base_transform(train_w[idx], rng, cfg.max_shift)
-        batch = torch.as_tensor(canonicalize_windows(batch, ref, cfg.canonical), dtype=torch.float32, device=device)
+        batch = torch.as_tensor(canonicalize_windows(batch, ref, cfg.canonical, layout), dtype=torch.float32,
+                                device=device)
         obs = batch[:, :cfg.observed_frames]
         if cfg.input_noise > 0:
             obs = obs + cfg.input_noise * model.std * torch.randn_like(obs)
