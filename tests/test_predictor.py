@@ -525,30 +525,46 @@ def test_the_same_rotations_as_long_exp_maps_give_the_same_prediction(pred: Pred
                                                                       obs: np.ndarray) -> None:
     """A window whose joint is continued past a half turn is read as the model was trained (the shorter
     representative at the last observed frame, the window continued from it): the prediction, goal-conditioned
-    and the GRU's own, is the one of the short exp-maps (before, the GRU's hand moved by centimetres), and its
-    states continue that window, without a jump; the caller's array is not changed."""
+    and the GRU's own, is the one of the short exp-maps (before, the key joints moved), with joint-limit reports
+    alike; its states continue the window as given, without a 2π jump; the caller's array is not changed."""
     from scipy.spatial.transform import Rotation
 
-    from trajopt_nlp.evaluate import gru_batch
+    from trajopt_nlp.evaluate import gru_batch, key_joint_positions
 
     longer, name = _long_representative(pred, obs)
     given = longer.copy()
     goal = reachable_goal(unconditioned)
-    short = pred.predict(obs, goal=goal, horizon_s=HORIZON_S)
-    long = pred.predict(longer, goal=goal, horizon_s=HORIZON_S)
+    sl = pred.ck.layout.block(name).slice
+    rest = np.ones(pred.ck.layout.dim, dtype=bool)
+    rest[sl] = False
+
+    def same(a: np.ndarray, b: np.ndarray, atol: float) -> None:  # a continues `longer`, b continues `obs`
+        np.testing.assert_allclose(a[:, rest], b[:, rest], atol=atol)
+        np.testing.assert_allclose(Rotation.from_rotvec(a[:, sl]).as_matrix(),
+                                   Rotation.from_rotvec(b[:, sl]).as_matrix(), atol=atol)
+        assert np.linalg.norm(a[0, sl] - longer[-1, sl]) < 0.5  # no 2π jump after the window as given
+        assert np.linalg.norm(b[0, sl] - obs[-1, sl]) < 0.5
+
+    free_short = pred.predict(obs, horizon_s=HORIZON_S)
+    free_long = pred.predict(longer, horizon_s=HORIZON_S)
+    same(free_long.states, free_short.states, 1e-9)
+    short = pred.predict(obs, goal=goal, horizon_s=HORIZON_S, solver="newton", joint_limits=True)
+    long = pred.predict(longer, goal=goal, horizon_s=HORIZON_S, solver="newton", joint_limits=True)
     np.testing.assert_array_equal(longer, given)
     assert long.status == short.status == "solved"
     for f in KEY_FRAMES:
         np.testing.assert_allclose(long.key_joints[f], short.key_joints[f], atol=1e-6)
         np.testing.assert_allclose(long.gru_key_joints[f], short.gru_key_joints[f], atol=1e-9)
-    np.testing.assert_allclose(long.states, short.states, atol=1e-6)
-    sl = pred.ck.layout.block(name).slice
-    assert np.linalg.norm(long.states[0, sl] - obs[-1, sl]) < 0.5  # continues the short window, no 2π jump
-    np.testing.assert_allclose(Rotation.from_rotvec(long.states[:, sl]).as_matrix(),
-                               Rotation.from_rotvec(short.states[:, sl]).as_matrix(), atol=1e-6)
+    same(long.states, short.states, 1e-6)
+    same(long.gru_states, short.gru_states, 1e-9)
+    for k in ("max_violation", "gru_max_violation"):
+        assert long.extra["joint_limits"][k] == pytest.approx(short.extra["joint_limits"][k], abs=1e-6)
     assert not any("half turn" in w for w in long.extra.get("warnings", []))
     T = int(round(HORIZON_S * pred.fps))
-    np.testing.assert_allclose(gru_batch(pred.ck, longer[None], T), gru_batch(pred.ck, obs[None], T), atol=1e-9)
+    (g_long,), (g_short,) = gru_batch(pred.ck, longer[None], T), gru_batch(pred.ck, obs[None], T)
+    same(g_long, g_short, 1e-9)
+    np.testing.assert_allclose(key_joint_positions(pred.skeleton, g_long), key_joint_positions(pred.skeleton, g_short),
+                               atol=1e-9)
 
 
 def test_shorter_rotvecs_keeps_rotations_and_continuity() -> None:

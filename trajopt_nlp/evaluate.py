@@ -21,7 +21,7 @@ import numpy as np
 
 from trajopt_nlp.canonical import shorter_rotvecs
 from trajopt_nlp.checkpoint import Checkpoint
-from trajopt_nlp.data import Motion
+from trajopt_nlp.data import Motion, continue_states
 from trajopt_nlp.dataset import TEST_ACTORS, check_disjoint, load_resampled, short_clips, source_file, test_clips
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
 from trajopt_nlp.kinematics.pinocchio_model import world_positions
@@ -67,10 +67,16 @@ def constant_velocity(observed: np.ndarray, steps: int) -> np.ndarray:
 
 
 def gru_batch(ck: Checkpoint, observed: np.ndarray, steps: int) -> np.ndarray:
-    """Unconditioned GRU predictions for a batch of observed windows [B, t, D] → [B, steps, D] (world), the
-    windows' joint exp-maps taken to the representatives the model reads (``canonical.shorter_rotvecs``, as
-    the predictor does)."""
-    return ck.model.predict_world(shorter_rotvecs(observed, ck.layout, -1)[0], steps)
+    """Unconditioned GRU predictions for a batch of observed windows [B, t, D] → [B, steps, D] (world), as the
+    predictor makes them: each window's joint exp-maps taken to the representatives the model reads
+    (``canonical.shorter_rotvecs``), the prediction's continuing the window given."""
+    observed = np.asarray(observed, dtype=float)
+    short, changed = shorter_rotvecs(observed, ck.layout, -1)
+    pred = ck.model.predict_world(short, steps)
+    if changed:
+        for i in np.flatnonzero(np.any(short != observed, axis=(1, 2))):
+            pred[i] = continue_states(ck.layout, observed[i, -1], pred[i])
+    return pred
 
 
 def test_windows(motions: list[Motion], observed: int, predicted: int, stride: int) -> list[tuple[Motion, int]]:

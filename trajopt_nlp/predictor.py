@@ -22,7 +22,7 @@ import torch
 
 from trajopt_nlp.canonical import LONG_ROTVEC_RAD, BaseFrame, shorter_rotvecs
 from trajopt_nlp.checkpoint import Checkpoint, load_checkpoint
-from trajopt_nlp.data import Motion, Skeleton
+from trajopt_nlp.data import Motion, Skeleton, continue_states
 from trajopt_nlp.export import decoder_carry, export_decoder
 from trajopt_nlp.kinematics import (
     ANKLE_FRAMES,
@@ -236,6 +236,8 @@ class _Window:
     gru_key_joints: dict[str, np.ndarray]
     observed_floor: float | None  # the lowest observed ankle (world z), None without ankle frames
     extra: dict = field(default_factory=dict)  # "warnings": what the caller should know (also logged)
+    # the caller's last observed state where ``states`` took a joint to its shorter exp-map (canonical.shorter_rotvecs)
+    given_last: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -596,8 +598,8 @@ class Predictor:
                              "give a goal (the unconditioned GRU has nothing to solve)")
         (win,) = self._windows([observed], skeleton, horizon_s)  # canonical frame, encoder, the GRU's own
         if goal is None:
-            return Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints, win.gru_key_joints,
-                              extra=dict(win.extra))
+            return self._as_given(win, Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints,
+                                                  win.gru_key_joints, extra=dict(win.extra)))
         (pred,) = self._solve_goals(win, [goal], [warm_start], t_start, hand=hand, frame=frame, solver=solver,
                                     lam=lam, horizon_s=horizon_s, constraint=constraint, formulation=formulation,
                                     tol=tol, goal_tol=goal_tol, metric=metric, ramp=ramp, stop=stop,
@@ -651,7 +653,7 @@ class Predictor:
                 from trajopt_nlp.terms import term_summaries
 
                 pred.message = "; ".join([*term_summaries(reports), pred.message])
-            out.append(pred)
+            out.append(self._as_given(win, pred))
         return out
 
     def prepare(self, observed: Motion | np.ndarray, goal: tuple[float, float, float] | np.ndarray,
@@ -848,7 +850,7 @@ class Predictor:
                 done.solver = f"{r.solver} + {DEFAULT_SOLVER}"
                 results[i] = done
         per = (time.perf_counter() - t_start) / len(wins)
-        return [self._prediction(w, r, g, frame, r.solver, horizon_s, goal_tol, per, c)
+        return [self._as_given(w, self._prediction(w, r, g, frame, r.solver, horizon_s, goal_tol, per, c))
                 for w, r, (g, _), (_, c) in zip(wins, results, checked, plaus, strict=True)]
 
     # -- the stages of a prediction ------------------------------------------------------------
@@ -884,7 +886,8 @@ class Predictor:
             log_once("short window", warns[-1])
         # the joints' exp-maps as the GRU was trained on them: a joint continued through a half turn is taken to the
         # shorter representative of its last observed rotation (the same rotations; the prediction continues it)
-        states, shortened = shorter_rotvecs(np.stack([st for st, _ in checked]), self.ck.layout, -1)
+        given = [st for st, _ in checked]
+        states, shortened = shorter_rotvecs(np.stack(given), self.ck.layout, -1)
         if shortened:
             log.debug("rotation vectors longer than %.2f rad at the last observed frame taken to their shorter "
                       "representatives: %s", LONG_ROTVEC_RAD, ", ".join(shortened))
@@ -905,8 +908,18 @@ class Predictor:
             gru_w = base.to_world(np.concatenate([canon[i, -1:], gru_c]))[1:]
             out.append(_Window(st, sk, steps, base, canon[i], h0[i], x0_t[i].numpy(), off_t[i].numpy(), gru_w,
                                self.key_joint_positions(sk, gru_w), self.floor_height(sk, st),
-                               {"warnings": warns} if warns else {}))
+                               {"warnings": warns} if warns else {},
+                               given[i][-1] if shortened and not np.array_equal(st, given[i]) else None))
         return out
+
+    def _as_given(self, win: _Window, pred: Prediction) -> Prediction:
+        """``pred`` with its states' and the GRU's rotation vectors continuing the caller's window, where the window
+        was read with shorter ones (:func:`~trajopt_nlp.canonical.shorter_rotvecs`): the same rotations, no 2π jump
+        after the states the caller gave. Term reports are made before, on the states as solved."""
+        if win.given_last is not None:
+            pred.states = continue_states(self.ck.layout, win.given_last, pred.states)
+            pred.gru_states = continue_states(self.ck.layout, win.given_last, pred.gru_states)
+        return pred
 
     def _goal_and_frame(self, goal, hand: str, frame: str | None, skeleton: Skeleton, lam: float, solver: str,
                         stop: str) -> tuple[np.ndarray, str]:
