@@ -14,6 +14,7 @@ reference frame to the shorter one, the representatives the model is trained on.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -123,13 +124,14 @@ def shorter_rotvecs(windows: np.ndarray, layout: StateLayout, ref_index: int) ->
         raise ValueError(f"windows must be [N, T, {layout.dim}] or [T, {layout.dim}], got {np.shape(windows)}")
     t = w.shape[1]
     ref = ref_index % t
+    names, cols = _joint_rotvecs(layout)
     changed = []
-    for b in layout.blocks:
-        if b.kind != "rotvec" or b.name.startswith("base"):
-            continue
-        long = np.flatnonzero(np.linalg.norm(w[:, ref, b.slice], axis=-1) > LONG_ROTVEC_RAD)
-        if long.size == 0:
-            continue
+    if not names:
+        return (w[0] if one else w), changed
+    too_long = np.linalg.norm(w[:, ref, cols], axis=-1) > LONG_ROTVEC_RAD  # [N, joints], one pass for all
+    for j in np.flatnonzero(too_long.any(axis=0)):
+        b = layout.block(names[j])
+        long = np.flatnonzero(too_long[:, j])
         changed.append(b.name)
         rv = np.swapaxes(w[long][:, :, b.slice], 0, 1)  # [T, k, 3]
         start = Rotation.from_rotvec(rv[ref]).as_rotvec()[None]  # norm <= π
@@ -138,3 +140,10 @@ def shorter_rotvecs(windows: np.ndarray, layout: StateLayout, ref_index: int) ->
         out[:ref + 1] = make_rotvec_continuous(np.concatenate([start, rv[:ref][::-1]]))[::-1]
         w[long[:, None], np.arange(t)[None, :], b.slice.start:b.slice.stop] = np.swapaxes(out, 0, 1)
     return (w[0] if one else w), changed
+
+
+@cache
+def _joint_rotvecs(layout: StateLayout) -> tuple[tuple[str, ...], np.ndarray]:
+    """The names of the layout's joint (non-base) rotation-vector blocks and their columns [joints, 3]."""
+    blocks = [b for b in layout.blocks if b.kind == "rotvec" and not b.name.startswith("base")]
+    return tuple(b.name for b in blocks), np.array([[b.start, b.start + 1, b.start + 2] for b in blocks], dtype=int)
