@@ -308,9 +308,23 @@ def test_evaluate_all_on_test_files(folder: Path, trained: Path, tmp_path: Path,
     nums = _finite_numbers({k: res[k] for k in ("body", "body_sum", "wrist", "body_sem", "wrist_sem")})
     assert len(nums) == 5 * 3 * 8 and all(math.isfinite(v) and v >= 0 for v in nums)
     assert res["body"]["zerovel"][0] < res["body"]["zerovel"][-1]  # errors grow with the horizon
+    assert f"on {res['n_windows']} windows of 1 test files in" in capsys.readouterr().out
     # a training or validation file as a test file is refused
     assert main(["evaluate", "--data", str(folder), "--test-files", "val/*.bvh", "--model", str(trained)]) == 2
     assert "also training or validation files" in capsys.readouterr().err
+    # a clip too short for one window is left out, and the header counts the files used (it counted it too)
+    from trajopt_nlp.data import Motion
+    from trajopt_nlp.data.bvh import write_bvh
+
+    other = tmp_path / "other"
+    (other / "test").mkdir(parents=True)
+    e = load_motion(folder / "test" / "e.bvh")
+    write_bvh(other / "test" / "e.bvh", e)
+    write_bvh(other / "test" / "short.bvh", Motion(e.skeleton, e.fps, e.states[:int(e.fps)]))
+    assert main(["evaluate", "--set", "all", "--data", str(other), "--test-files", "test/*.bvh", "--model",
+                 str(trained), "--json", str(tmp_path / "all2.json")]) == 0
+    assert (f"on {res['n_windows']} windows of 1 test files (1 of 2 left out, shorter than 2 s) in"
+            in capsys.readouterr().out)
 
 
 def test_evaluate_reaching_on_test_files_and_a_goal_conditioned_reach(folder: Path, trained: Path,

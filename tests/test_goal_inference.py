@@ -165,8 +165,12 @@ def test_a_posterior_over_unsolved_candidates_says_so(pred, caplog) -> None:
     assert [p.status for p in gs.predictions] == ["goal_not_reached"] * 2
     assert abs(gs.probabilities.sum() - 1) < 1e-12
     (w,) = gs.extra["warnings"]
-    assert w.startswith("no candidate was solved (0 (goal_not_reached), 1 (goal_not_reached))")
+    assert w.startswith("no candidate was solved (goal 0 (goal_not_reached), goal 1 (goal_not_reached))")
     assert gs.to_dict()["warnings"] == [w] and f"warning: {w}" in gs.summary() and w in caplog.text
+    # the JSON's top-level warnings also carry the most probable goal's own (a user found them only under best)
+    rounded = predict_goal_set(pred, obs, np.stack([own + [0.1, 0, 0], own - [0.1, 0, 0]]), horizon_s=0.1)
+    (r,) = [x for x in rounded.best.extra["warnings"] if "a horizon of 0.1 s" in x]
+    assert r in rounded.to_dict()["warnings"] and r in rounded.to_dict()["best"]["warnings"]
 
 
 def test_implausible_candidates_get_no_probability() -> None:

@@ -496,6 +496,28 @@ def test_motion_input_is_resampled(pred: Predictor, unconditioned) -> None:
     assert_same_states(longer.states, unconditioned.states, atol=1e-12)
 
 
+def test_bare_states_at_another_rate_are_resampled_with_fps(pred: Predictor) -> None:
+    """States [t, D] at the file's rate, with ``fps=``, give the prediction of the Motion they came from (a user's
+    30 fps states were read as 24 Hz, silently, the wrist 13 cm elsewhere); a Motion's own rate is not overridden."""
+    from trajopt_nlp.demo import demo_motion
+
+    m = demo_motion()  # 120 Hz
+    goal = pred.predict(m).key_joints["right_wrist"][-1] + [0.1, 0.0, 0.05]
+    want = pred.predict(m, goal=goal)
+    got = pred.predict(m.states, goal=goal, skeleton=m.skeleton, fps=m.fps)
+    assert got.status == want.status == "solved"
+    np.testing.assert_allclose(got.states, want.states, atol=1e-9)
+    (batch,) = pred.predict_batch(m.states[None], goal[None], skeleton=m.skeleton, fps=m.fps)
+    np.testing.assert_allclose(batch.key_joints["right_wrist"], want.key_joints["right_wrist"], atol=1e-6)
+    (goals,) = pred.predict_goals(m.states, goal[None], skeleton=m.skeleton, fps=m.fps)
+    np.testing.assert_allclose(goals.states, want.states, atol=1e-9)
+    assert np.linalg.norm(pred.predict(m.states, goal=goal, skeleton=m.skeleton).states - want.states) > 1e-3
+    with pytest.raises(ValueError, match="carries its own rate"):
+        pred.predict(m, goal=goal, fps=30)
+    with pytest.raises(ValueError, match="fps must be a positive number"):
+        pred.predict(m.states, skeleton=m.skeleton, fps=0)
+
+
 def test_a_rounded_or_a_long_horizon_is_warned_about(pred: Predictor, obs: np.ndarray) -> None:
     """horizon_s is a whole number of model frames: 2.5 frames predicts 2, with a warning (it was silent); a horizon
     beyond twice the one the model was trained on is warned about too; a whole one within it is not."""

@@ -128,3 +128,24 @@ def test_tiny_training_run_with_the_full_recipe(tmp_path) -> None:
     assert ck.info["train_config"]["speeds"] == [0.8, 1.0, 1.2]
     alpha = ck.model.damping().detach().numpy()
     assert np.all((alpha > 0) & (alpha < 1)) and not np.allclose(alpha, 0.85)  # α was learned
+
+
+def test_the_training_summary_names_the_kept_iteration_the_curves_and_overfitting(tmp_path) -> None:
+    """The end of ``train``: the kept iteration of how many, why it stopped, where the loss curves are, and a hint
+    where the training loss fell far below the validation loss (a user's 22x went without a word); the shipped
+    model's own history gives no hint."""
+    from pathlib import Path
+
+    from trajopt_nlp.training import OVERFIT_RATIO, training_summary
+
+    info = {"best_val": 0.0791, "best_iter": 1000, "stop_reason": "early_stop", "minutes": 4.0,
+            "n_train_windows": 5000, "train_config": {"patience": 6},
+            "history": {"iter": [500, 1000, 1500, 3966], "train": [0.05, 0.02, 0.01, 0.0036],
+                        "val": [0.09, 0.0791, 0.08, 0.082]}}
+    text = training_summary(info, Path("m.pt"))
+    assert "at iteration 1000 of 3966 (kept; early stop: no better validation loss in 6 evaluations" in text
+    assert "m.loss.png, m.history.json" in text and "22 times below" in text
+    info["history"]["train"][-1] = info["best_val"] / OVERFIT_RATIO * 1.01
+    assert "times below" not in training_summary(info, Path("m.pt"))
+    shipped = load_checkpoint(Path(__file__).resolve().parents[1] / "models" / "hdm05_gru.pt").info
+    assert "times below" not in training_summary(shipped, Path("m.pt"))

@@ -207,8 +207,13 @@ def _run_evaluate(args: argparse.Namespace) -> int:
     if args.eval_set == "all":
         ck = load_checkpoint(args.model)
         res = evaluate_all(ck, data, test_files=args.test_files)
-        title = (f"Unconditioned prediction on {res['n_windows']} windows of {len(res['clips'])} test files in {data}"
-                 if args.test_files else "Unconditioned prediction on all test-actor clips (mm, tr)")
+        if args.test_files:
+            used = len(res["clips"]) - len(res["clips_too_short"])
+            short = (f" ({len(res['clips_too_short'])} of {len(res['clips'])} left out, shorter than "
+                     f"{res['observed_s'] + res['predicted_s']:g} s)" if res["clips_too_short"] else "")
+            title = f"Unconditioned prediction on {res['n_windows']} windows of {used} test files{short} in {data}"
+        else:
+            title = "Unconditioned prediction on all test-actor clips (mm, tr)"
         write_results(res, args.json, args.markdown, title)
         print(markdown_table(res, title))
         return 0

@@ -126,8 +126,13 @@ class GoalSetPrediction:
         return {"goals": self.goals.tolist(), "goal_probabilities": self.probabilities.tolist(),
                 "costs": [float(v) if np.isfinite(v) else None for v in self.costs], "tau": self.tau,
                 "best_index": self.best_index, "statuses": [p.status for p in self.predictions],
-                "excluded": self.extra.get("excluded", []), "warnings": self.extra.get("warnings", []),
-                "best": self.best.to_dict()}
+                "excluded": self.extra.get("excluded", []), "warnings": self.warnings, "best": self.best.to_dict()}
+
+    @property
+    def warnings(self) -> list[str]:
+        """The set's own warnings (unsolved candidates), then those of its most probable goal's prediction."""
+        own = list(self.extra.get("warnings", []))
+        return own + [w for w in self.best.extra.get("warnings", []) if w not in own]
 
     def summary(self) -> str:
         lines = [f"goal posterior (tau = {self.tau:g}):"]
@@ -135,7 +140,7 @@ class GoalSetPrediction:
             mark = "  <- most probable" if k == self.best_index else ""
             lines.append(f"  goal {k}: {np.round(g, 3).tolist()} m  V = {v:.4g}  P = {p:.3f}"
                          f"  ({self.predictions[k].status}){mark}")
-        lines += [f"  warning: {w}" for w in self.extra.get("warnings", [])]
+        lines += [f"  warning: {w}" for w in self.extra.get("warnings", [])]  # the best's: in its own summary
         return "\n".join(lines)
 
 
@@ -176,11 +181,12 @@ def predict_goal_set(predictor, observed, goals: np.ndarray, tau: float = DEFAUL
         kind = "goal set: uniform"
         extra["warnings"].append("no candidate could be solved as a plausible reach: uniform probabilities")
     elif unsolved:  # their V is a best effort's: it counts what they missed (goal, stage terms) as cost
-        which = ", ".join(f"{k} ({statuses[k]})" for k in unsolved)
+        which = ", ".join(f"goal {k} ({statuses[k]})" for k in unsolved)  # numbered as listed, from 0
         none = len(unsolved) + len(excluded) == len(goals)
         kind = "goal set: none solved" if none else "goal set: some unsolved"
         head = (f"no candidate was solved ({which}): the probabilities compare best efforts" if none else
-                f"candidates {which} were not solved: the probabilities compare their best efforts with solves")
+                f"{which} {'was' if len(unsolved) == 1 else 'were'} not solved (goals counted from 0, as listed): "
+                "the probabilities compare their best efforts with solves")
         extra["warnings"].append(head + "; a best effort's V counts what it missed (the goal, a stage term) as "
                                         "cost: check the statuses")
     if kind is not None:  # each kind once per warning block (a stream, an evaluation)

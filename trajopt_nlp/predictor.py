@@ -22,7 +22,7 @@ import torch
 
 from trajopt_nlp.canonical import LONG_ROTVEC_RAD, BaseFrame, shorter_rotvecs
 from trajopt_nlp.checkpoint import Checkpoint, load_checkpoint
-from trajopt_nlp.data import Motion, Skeleton, continue_states
+from trajopt_nlp.data import Motion, Skeleton, check_fps, continue_states
 from trajopt_nlp.export import decoder_carry, export_decoder
 from trajopt_nlp.kinematics import (
     ANKLE_FRAMES,
@@ -506,7 +506,24 @@ class Predictor:
         return shoulder + REACH_FRACTION * arm * (np.cos(e) * forward + np.array([0.0, 0.0, np.sin(e)]))
 
     # -- inputs --------------------------------------------------------------------------------
-    def _observed(self, observed: Motion | np.ndarray, skeleton: Skeleton | None) -> tuple[np.ndarray, Skeleton]:
+    def _observed(self, observed: Motion | np.ndarray, skeleton: Skeleton | None,
+                  fps: float | None = None) -> tuple[np.ndarray, Skeleton]:
+        """A window's states at the model's rate and its skeleton: a Motion resampled from its own rate, bare
+        states [t, D] from ``fps`` (``None``: taken to be at the model's :attr:`fps`)."""
+        if fps is not None:
+            fps = check_fps(fps)
+            if isinstance(observed, Motion):
+                if abs(observed.fps - fps) > 1e-9:
+                    raise ValueError(f"fps={fps:g} for a Motion at {observed.fps:g} Hz: a Motion carries its own "
+                                     "rate; give fps= for bare states only")
+            elif abs(fps - self.fps) > 1e-9:
+                states = np.asarray(observed, dtype=float)
+                if states.ndim != 2 or states.shape[1] != self.ck.layout.dim:
+                    raise ValueError(f"observed states must be [t, {self.ck.layout.dim}], got {states.shape}")
+                if not np.all(np.isfinite(states)):
+                    raise ValueError("observed states contain NaN or inf")
+                self._warn_mean_skeleton(skeleton)
+                observed = Motion(skeleton or self.ck.skeleton, fps, states, "the observed states")
         if isinstance(observed, Motion):
             self._check_skeleton(observed.skeleton, observed.source or "the observed motion")
             if abs(observed.fps - self.fps) > 1e-9:
@@ -514,11 +531,7 @@ class Predictor:
             states, skeleton = observed.states, observed.skeleton
         else:
             states = np.asarray(observed, dtype=float)
-            if skeleton is None and not self._warned_mean_skeleton:
-                self._warned_mean_skeleton = True
-                log.warning("observed states without a skeleton: the model's mean skeleton is used for the "
-                            "kinematics, not the person's own bone lengths; pass skeleton=motion.skeleton (or a "
-                            "Motion); said once per Predictor")
+            self._warn_mean_skeleton(skeleton)
             skeleton = skeleton or self.ck.skeleton
             self._check_skeleton(skeleton)
         skeleton = self.model_skeleton(skeleton)
@@ -530,6 +543,13 @@ class Predictor:
             raise ValueError("observed states contain NaN or inf")
         n = self.model.cfg.observed_frames
         return states[-n:], skeleton
+
+    def _warn_mean_skeleton(self, skeleton: Skeleton | None) -> None:
+        if skeleton is None and not self._warned_mean_skeleton:
+            self._warned_mean_skeleton = True
+            log.warning("observed states without a skeleton: the model's mean skeleton is used for the "
+                        "kinematics, not the person's own bone lengths; pass skeleton=motion.skeleton (or a "
+                        "Motion); said once per Predictor")
 
     def _check_skeleton(self, skeleton: Skeleton, what: str = "the given skeleton") -> None:
         """The checkpoint's topology check, once per skeleton object (it compares every bone's axes)."""
@@ -565,14 +585,16 @@ class Predictor:
                 goal_tol: float = GOAL_TOL, metric: str | None = None, ramp: float | None = None,
                 stop: str = DEFAULT_STOP, warm_start: np.ndarray | None = None,
                 obstacles: list[Obstacle] | tuple[Obstacle, ...] | None = (), margin: float = DEFAULT_MARGIN,
-                joint_limits: bool = False, terms: list[TermRequest] | tuple[TermRequest, ...] = ()) -> Prediction:
+                joint_limits: bool = False, terms: list[TermRequest] | tuple[TermRequest, ...] = (),
+                fps: float | None = None) -> Prediction:
         """Predict ``horizon_s`` seconds after ``observed``; with a ``goal``, reach it with the hand.
 
         ``observed`` is a :class:`Motion` (resampled to the model's fps if needed) or a state array
-        [t, D] on ``skeleton`` (default: the checkpoint's mean skeleton, warned once). The last
-        ``observed_frames`` are used. ``goal``: a point (x, y, z) in the observed clip's world frame, metres;
-        ``None``: the unconditioned GRU only. ``hand``: ``"right"`` or ``"left"``, whose wrist reaches it
-        (``frame``: any other semantic frame instead). ``solver``: one of :data:`ALL_SOLVERS` (default
+        [t, D] on ``skeleton`` (default: the checkpoint's mean skeleton, warned once) at ``fps`` frames a
+        second (default: the model's :attr:`fps`; another is resampled, as a Motion is). The last
+        ``observed_frames`` (at the model's rate) are used. ``goal``: a point (x, y, z) in the observed clip's
+        world frame, metres; ``None``: the unconditioned GRU only. ``hand``: ``"right"`` or ``"left"``, whose
+        wrist reaches it (``frame``: any other semantic frame instead). ``solver``: one of :data:`ALL_SOLVERS` (default
         :data:`DEFAULT_SOLVER`, or :data:`DEFAULT_OBSTACLE_SOLVER` with stage terms). ``lam``: the goal weight λ
         of V = ‖δ‖²_M + λ‖φ(s_T) − p*‖². ``constraint``: ``"penalty"`` (that V) or ``"hard"`` (min ‖δ‖²_M subject
         to reaching the goal). ``formulation``: ``"single"`` or ``"multiple"`` shooting, or ``"ocp"`` (default:
@@ -596,7 +618,7 @@ class Predictor:
         if goal is None and (obstacles or joint_limits or terms):
             raise ValueError("obstacles, joint limits and other stage terms shape a goal-conditioned prediction: "
                              "give a goal (the unconditioned GRU has nothing to solve)")
-        (win,) = self._windows([observed], skeleton, horizon_s)  # canonical frame, encoder, the GRU's own
+        (win,) = self._windows([observed], skeleton, horizon_s, fps)  # canonical frame, encoder, the GRU's own
         if goal is None:
             return self._as_given(win, Prediction(self.fps, win.gru_states, win.gru_states, win.gru_key_joints,
                                                   win.gru_key_joints, extra=dict(win.extra)))
@@ -608,7 +630,7 @@ class Predictor:
 
     def predict_goals(self, observed: Motion | np.ndarray, goals: np.ndarray,
                       warm_starts: list[np.ndarray | None] | None = None, skeleton: Skeleton | None = None,
-                      horizon_s: float = 1.0, **predict_kw) -> list[Prediction]:
+                      horizon_s: float = 1.0, fps: float | None = None, **predict_kw) -> list[Prediction]:
         """:meth:`predict` of one window for each of ``goals`` [K, 3] (world frame), each from its own
         ``warm_starts[k]`` (or δ = 0): the window's encoder, the GRU's own prediction and the checks that depend
         on the window alone are computed once. ``predict_kw``: the other keywords of :meth:`predict`, the same
@@ -623,7 +645,7 @@ class Predictor:
         warm_starts = [None] * len(goals) if warm_starts is None else list(warm_starts)
         if len(warm_starts) != len(goals):
             raise ValueError(f"{len(warm_starts)} warm starts for {len(goals)} goals")
-        (win,) = self._windows([observed], skeleton, horizon_s)
+        (win,) = self._windows([observed], skeleton, horizon_s, fps)
         return self._solve_goals(win, goals, warm_starts, t_start, horizon_s=horizon_s, **predict_kw)
 
     def _solve_goals(self, win: _Window, goals, warm_starts: list, t_start: float, hand: str = "right",
@@ -659,11 +681,11 @@ class Predictor:
     def prepare(self, observed: Motion | np.ndarray, goal: tuple[float, float, float] | np.ndarray,
                 skeleton: Skeleton | None = None, horizon_s: float = 1.0, hand: str = "right",
                 solver: str | None = None, lam: float = DEFAULT_LAMBDA, tol: float = DEFAULT_TOL,
-                stop: str = DEFAULT_STOP) -> PreparedSolve:
+                stop: str = DEFAULT_STOP, fps: float | None = None) -> PreparedSolve:
         """What :meth:`predict` would solve for this goal (the goal term alone), without solving it: the
         window, the checked task with its (cached) solver, and the packed parameters. For selections and
         benchmarks that run a solver themselves (``task.solver.solve(parameters)``)."""
-        (win,) = self._windows([observed], skeleton, horizon_s)
+        (win,) = self._windows([observed], skeleton, horizon_s, fps)
         task = self._task(win, goal, hand, None, solver, lam, horizon_s, "penalty", None, tol, None, None, stop, ())
         return PreparedSolve(win, task, self._parameters(win, task))
 
@@ -772,11 +794,13 @@ class Predictor:
                       metric: str | None = None, ramp: float | None = None, stop: str = DEFAULT_STOP,
                       max_iter: int = 100, obstacles: list[Obstacle] | tuple[Obstacle, ...] | None = (),
                       margin: float = DEFAULT_MARGIN, joint_limits: bool = False,
-                      terms: list[TermRequest] | tuple[TermRequest, ...] = ()) -> list[Prediction]:
+                      terms: list[TermRequest] | tuple[TermRequest, ...] = (), fps: float | None = None
+                      ) -> list[Prediction]:
         """Goal-conditioned predictions of B windows (or of one window for B goals) in one call.
 
         ``observed``: B windows ([B, t, D] states on ``skeleton``, or a list of states / Motions of one
         skeleton), or one window (a Motion or [t, D] states) for B goals; ``goals`` [B, 3] (world frame).
+        ``fps``: the rate of bare states (default: the model's), as in :meth:`predict`.
         The encoder and the unconditioned decoder run on the
         whole batch (matrix–matrix products). The solves: with the compiled kernel, each window by the
         default solver (measured faster than a batched iteration, see the comment below); without it, the
@@ -801,11 +825,11 @@ class Predictor:
                                  f"got {goals.shape}")
             kw = dict(hand=hand, frame=frame, lam=lam, horizon_s=horizon_s, skeleton=skeleton, tol=tol,
                       goal_tol=goal_tol, metric=metric, ramp=ramp, stop=stop, obstacles=obstacles, margin=margin,
-                      joint_limits=joint_limits, terms=terms)
+                      joint_limits=joint_limits, terms=terms, fps=fps)
             if one:
                 return self.predict_goals(observed[0], goals, **kw)
             return [self.predict(o, goal=g, **kw) for o, g in zip(observed, goals, strict=True)]
-        wins = self._windows(list(observed), skeleton, horizon_s)
+        wins = self._windows(list(observed), skeleton, horizon_s, fps)
         goals = np.asarray(goals, dtype=float)
         if len(wins) == 1 and goals.ndim == 2 and goals.shape[1:] == (3,):
             wins = wins * len(goals)  # one window for B goals
@@ -854,7 +878,8 @@ class Predictor:
                 for w, r, (g, _), (_, c) in zip(wins, results, checked, plaus, strict=True)]
 
     # -- the stages of a prediction ------------------------------------------------------------
-    def _windows(self, observed: list, skeleton: Skeleton | None, horizon_s: float) -> list[_Window]:
+    def _windows(self, observed: list, skeleton: Skeleton | None, horizon_s: float,
+                 fps: float | None = None) -> list[_Window]:
         """Validate each observed window, map it to its canonical frame, run the encoder on all of them at
         once, and the GRU's own prediction (the exported decoder at δ = 0) of each."""
         if not np.isfinite(horizon_s):
@@ -864,7 +889,7 @@ class Predictor:
             raise ValueError(f"horizon_s={horizon_s} is shorter than one frame at {self.fps} Hz")
         if not observed:
             raise ValueError("no observed window")
-        checked = [self._observed(o, skeleton) for o in observed]
+        checked = [self._observed(o, skeleton, fps) for o in observed]
         if len({len(st) for st, _ in checked}) != 1:
             raise ValueError("the observed windows of a batch must have the same length")
         n_obs, n_model = len(checked[0][0]), self.model.cfg.observed_frames

@@ -500,9 +500,33 @@ def run(args: argparse.Namespace) -> int:
                       file_fps=args.file_fps, position_tolerance=args.position_tolerance,
                       root_position=args.root_position)
     info = train(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
-    print(f"saved {args.out}: best validation loss {info['best_val']:.5g} at iteration {info['best_iter']} "
-          f"({info['stop_reason']}, {info['minutes']:.1f} min)")
+    print(training_summary(info, Path(args.out)))
     return 0
+
+
+#: A final training loss this many times below the best validation loss is called out: the model fits its training
+#: clips far better than held-out ones (the shipped model's ratio at its best iteration is 1.7).
+OVERFIT_RATIO = 5.0
+STOP_REASONS = {"early_stop": "early stop: no better validation loss in {patience} evaluations",
+                "time_budget": "time budget", "max_iters": "iteration budget"}
+
+
+def training_summary(info: dict, out: Path) -> str:
+    """What ``train`` prints at the end: the kept (best-validation) iteration and why training stopped, where the
+    loss curves are, and a hint where the training loss fell far below the validation loss."""
+    hist, cfg = info["history"], info.get("train_config", {})
+    why = STOP_REASONS.get(info["stop_reason"], info["stop_reason"]).format(patience=cfg.get("patience", "?"))
+    last = hist["iter"][-1] if hist.get("iter") else info["best_iter"]
+    lines = [f"saved {out}: best validation loss {info['best_val']:.5g} at iteration {info['best_iter']} of {last} "
+             f"(kept; {why}; {info['minutes']:.1f} min)",
+             f"loss curves: {out.with_suffix('.loss.png')}, {out.with_suffix('.history.json')}"]
+    train_loss = hist["train"][-1] if hist.get("train") else None
+    if train_loss is not None and train_loss * OVERFIT_RATIO < info["best_val"]:
+        lines.append(f"the training loss fell to {train_loss:.3g}, {info['best_val'] / train_loss:.0f} times below the "
+                     "best validation loss: the model fits its training clips far better than the held-out ones; "
+                     "more, or more varied, training clips help more than more time "
+                     f"({info['n_train_windows']} training windows)")
+    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:
