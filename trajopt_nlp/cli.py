@@ -105,11 +105,16 @@ def add_reader_arguments(p: argparse.ArgumentParser) -> None:
                    help="BVH: the root's position channels added to its OFFSET (the BVH definition), or its "
                         "absolute position (Blender's exporter); auto: absolute where the OFFSET is raised and "
                         "only that reading puts the body's lowest point at the floor, with a warning")
+    p.add_argument("--urdf", type=Path, default=None, metavar="URDF",
+                   help="humoro (MoGaze) .hdf5 files: their human URDF (humoro's humoro/data/human.urdf; default: a "
+                        "human.urdf beside the files or in the two folders above)")
 
 
 def _bvh_options(args: argparse.Namespace) -> dict:
     """:func:`~trajopt_nlp.data.bvh.read_bvh`'s options from :func:`add_reader_arguments`' arguments."""
     opts = {"units": args.units, "up": args.up, "root_position": args.root_position}
+    if args.urdf is not None:
+        opts["urdf"] = args.urdf
     if args.position_tolerance is not None:
         opts["position_tolerance"] = args.position_tolerance
     return opts
@@ -123,7 +128,8 @@ def _add_frame_map(p: argparse.ArgumentParser) -> None:
 
 
 def _add_show(p: argparse.ArgumentParser) -> None:
-    p.add_argument("file", type=Path, help="motion file: .amc (with its .asf) or .bvh")
+    p.add_argument("file", type=Path,
+                   help="motion file: .amc (with its .asf), .bvh, or .hdf5 (humoro/MoGaze, with its URDF)")
     p.add_argument("--out", type=_image_path, required=True,
                    help="PNG (or .pdf, .svg, ...) to write; the key joints of the shown frames are printed")
     p.add_argument("--frames", type=_frame_list, default=None,
@@ -233,7 +239,8 @@ def _run_evaluate_reading(args: argparse.Namespace) -> int:
     from trajopt_nlp.dataset import reader_options
     from trajopt_nlp.predictor import each_warning_once
 
-    with reader_options(args.units, args.up, args.file_fps, args.position_tolerance, args.root_position), \
+    with reader_options(args.units, args.up, args.file_fps, args.position_tolerance, args.root_position,
+                        args.urdf), \
             each_warning_once():
         return _run_evaluate(args)
 
@@ -245,7 +252,7 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     from trajopt_nlp.terms import DEFAULT_FLOOR_SLACK, obstacle_help  # the shapes' registry
 
     p.add_argument("file", type=Path, nargs="?", default=None,
-                   help="observed motion (.amc/.bvh); default: the shipped demo, 1 s of a person stepping to a "
+                   help="observed motion (.amc/.bvh/.hdf5); default: the shipped demo, 1 s of a person stepping to a "
                         "shelf and reaching (HDM05, CC BY-SA 3.0; trajopt_nlp/demo/README.md)")
     p.add_argument("--model", type=Path, default=None, help="checkpoint (default: the shipped model)")
     p.add_argument("--asf", type=Path, default=None, help="ASF skeleton for an AMC (default: found beside it)")

@@ -31,8 +31,9 @@ from trajopt_nlp.rotations import make_rotvec_continuous
 TRAIN_ACTORS = ("bd", "bk", "dg")
 TEST_ACTORS = ("mm", "tr")
 REACH_CLASSES = ("grabHighR", "depositFloorR")
-#: File suffixes a clip pattern selects (``.amc`` with its ``.asf`` beside it).
-MOTION_SUFFIXES = (".bvh", ".amc")
+#: File suffixes a clip pattern selects (``.amc`` with its ``.asf`` beside it; ``.hdf5``/``.h5``: humoro / MoGaze
+#: trajectories, with their URDF).
+MOTION_SUFFIXES = (".bvh", ".amc", ".hdf5", ".h5")
 _CLIP = re.compile(r"^HDM_(?P<actor>[a-z]+)_(?P<cls>[A-Za-z0-9]+)_(?P<id>\d+)_(?P<fps>\d+)\.amc$")
 
 
@@ -87,7 +88,7 @@ def hdm05_clips(root: str | Path, actors: tuple[str, ...] | list[str],
 
 
 def folder_clips(root: str | Path, patterns: str | list[str] | tuple[str, ...], what: str = "files") -> list[ClipInfo]:
-    """The ``.bvh``/``.amc`` files under ``root`` matched by glob ``patterns`` (relative to ``root``).
+    """The motion files (:data:`MOTION_SUFFIXES`) under ``root`` matched by glob ``patterns`` (relative to ``root``).
 
     ``**`` matches any number of folders (``"**/*.bvh"``: every BVH below ``root``). Files come in
     pattern order, sorted within a pattern, each once. Every pattern must match at least one motion
@@ -220,13 +221,16 @@ _READER: ContextVar[tuple[tuple[str, str | float], ...]] = ContextVar("trajopt_n
 
 @contextmanager
 def reader_options(units: str | float = "auto", up: str = "auto", fps: float | None = None,
-                   position_tolerance: float | None = None, root_position: str | None = None) -> Iterator[None]:
+                   position_tolerance: float | None = None, root_position: str | None = None,
+                   urdf: str | Path | None = None) -> Iterator[None]:
     """Within the block, :func:`load_clip` (so :func:`load_resampled`, the reaching loaders and
     everything built on them) reads BVH files with these ``units``, ``up``, ``position_tolerance`` and
-    ``root_position`` (:func:`~trajopt_nlp.data.bvh.read_bvh`'s) unless given others, and every file at
+    ``root_position`` (:func:`~trajopt_nlp.data.bvh.read_bvh`'s) unless given others, humoro (MoGaze) files on
+    ``urdf`` (:func:`~trajopt_nlp.data.humoro.read_humoro`'s), and every file at
     ``fps`` (:func:`load_motion`'s); ``None``: the readers' defaults. The CLI wraps ``evaluate`` and
     training in it; from Python, pass them directly."""
-    extra = (("fps", fps), ("position_tolerance", position_tolerance), ("root_position", root_position))
+    extra = (("fps", fps), ("position_tolerance", position_tolerance), ("root_position", root_position),
+             ("urdf", None if urdf is None else str(urdf)))
     token = _READER.set((("units", units), ("up", up), *((k, v) for k, v in extra if v is not None)))
     try:
         yield
@@ -239,7 +243,7 @@ def training_reader_options(config) -> AbstractContextManager[None]:
     ``train_config``): its clips read again as the training read them."""
     get = config.get if isinstance(config, Mapping) else (lambda k, d=None: getattr(config, k, d))
     return reader_options(get("units", "auto"), get("up", "auto"), get("file_fps"), get("position_tolerance"),
-                          get("root_position"))
+                          get("root_position"), get("urdf"))
 
 
 def load_clip(path: str | Path, frame_map=None, units: str | float | None = None, up: str | None = None,

@@ -81,6 +81,7 @@ class TrainConfig:
     file_fps: float | None = None  # the files' frame rate where they do not carry one (AMC); None: as they say
     position_tolerance: float | None = None  # BVH: how far position channels may vary (m); None: the reader's
     root_position: str = "auto"  # BVH: the root's channels added to its OFFSET, or absolute (read_bvh)
+    urdf: str | None = None  # humoro (MoGaze) .hdf5 files: their human URDF; None: a human.urdf beside them
     val_fraction: float = 0.15
     fps: float = 24.0
     observed_frames: int = 24
@@ -498,7 +499,7 @@ def run(args: argparse.Namespace) -> int:
                       val_files=tuple(args.val_files) if args.val_files else None,
                       frame_map=str(args.frame_map) if args.frame_map else None, units=args.units, up=args.up,
                       file_fps=args.file_fps, position_tolerance=args.position_tolerance,
-                      root_position=args.root_position)
+                      root_position=args.root_position, urdf=str(args.urdf) if args.urdf else None)
     info = train(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     print(training_summary(info, Path(args.out)))
     return 0

@@ -17,7 +17,9 @@ __all__ = ["Bone", "Motion", "MotionFileError", "Skeleton", "StateBlock", "State
 
 def load_motion(path: str | Path, *, asf: str | Path | None = None, fps: float | None = None,
                 frame_map: str | Path | Mapping | None = None, **kwargs) -> Motion:
-    """Load a motion file, dispatching on its extension: ``.amc`` (Acclaim, with its ASF) or ``.bvh``.
+    """Load a motion file, dispatching on its extension: ``.amc`` (Acclaim, with its ASF), ``.bvh``, or ``.hdf5`` /
+    ``.h5`` (a humoro trajectory, MoGaze's ``*_human_data.hdf5``, with its human URDF: ``urdf=``, default a
+    ``human.urdf`` beside it; :func:`~trajopt_nlp.data.humoro.read_humoro`).
 
     ``kwargs`` go to :func:`~trajopt_nlp.data.bvh.read_bvh` (``units``, ``up``, ``position_tolerance``).
     ``fps``: the file's frame rate where it does not carry one (an AMC, see
@@ -28,17 +30,21 @@ def load_motion(path: str | Path, *, asf: str | Path | None = None, fps: float |
     """
     p = Path(path)
     if p.is_dir():
-        raise IsADirectoryError(f"{p} is a directory, not a motion file (.amc with its .asf, or .bvh); give one "
+        raise IsADirectoryError(f"{p} is a directory, not a motion file (.amc with its .asf, .bvh or .hdf5); give one "
                                 "file (train and evaluate take folders: --data DIR with --train-files/--test-files)")
     ext = p.suffix.lower()
     if ext == ".amc":
         from trajopt_nlp.data.asf_amc import read_amc
 
         motion = read_amc(p, asf=asf, fps=fps)
+    elif ext in (".hdf5", ".h5"):
+        from trajopt_nlp.data.humoro import read_humoro
+
+        motion = read_humoro(p, urdf=kwargs.get("urdf"), fps=fps)
     elif ext == ".bvh":
         from trajopt_nlp.data.bvh import read_bvh
 
-        motion = read_bvh(p, **kwargs)
+        motion = read_bvh(p, **{k: v for k, v in kwargs.items() if k != "urdf"})
         if fps is not None:  # the user's rate over the file's Frame Time (some exporters write a wrong one)
             fps = check_fps(fps)
             if abs(fps - motion.fps) > 1e-3 * motion.fps:
@@ -48,7 +54,8 @@ def load_motion(path: str | Path, *, asf: str | Path | None = None, fps: float |
     else:
         hint = {".c3d": "marker positions", ".trc": "marker positions", ".fbx": "a scene", ".npz": "an array file",
                 ".csv": "a table"}.get(ext)
-        raise ValueError(f"unsupported motion format {ext!r} for {p} (supported: .amc with .asf, .bvh)"
+        raise ValueError(f"unsupported motion format {ext!r} for {p} (supported: .amc with .asf, .bvh, .hdf5 as "
+                         "humoro/MoGaze writes it)"
                          + (f"; it holds {hint}: solve or retarget it to a skeleton and export BVH (your capture "
                             "software, MotionBuilder or Blender write it)" if hint else ""))
     if frame_map is None:
