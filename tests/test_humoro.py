@@ -22,14 +22,16 @@ import trajopt_nlp as tn
 from trajopt_nlp.data import MotionFileError
 from trajopt_nlp.kinematics import KEY_FRAMES, kinematic_model
 
-#: Bone lengths (m) of a plausible body, MoGaze's prismatic joints (keys_fixed / values_fixed).
-LENGTHS = {"lHipTransX": 0.09, "rHipTransX": -0.09, "lKneeTransZ": -0.42, "rKneeTransZ": -0.42,
-           "lAnkleTransZ": -0.40, "rAnkleTransZ": -0.40, "lToeTransY": 0.12, "rToeTransY": 0.12,
-           "lToeTransZ": -0.07, "rToeTransZ": -0.07, "pelvisTransZ": 0.10, "torsoTransZ": 0.25,
-           "linnerShoulderTransX": 0.04, "linnerShoulderTransZ": 0.20, "rinnerShoulderTransX": -0.04,
-           "rinnerShoulderTransZ": 0.20, "lShoulderTransX": 0.13, "rShoulderTransX": -0.13,
-           "lElbowTransX": 0.28, "rElbowTransX": -0.28, "lWristTransX": 0.25, "rWristTransX": -0.25,
-           "neckTransZ": 0.08, "headTransZ": 0.12}
+#: Bone lengths (m) of one MoGaze participant (keys_fixed / values_fixed; the numbers as published with the
+#: GazeMotion preprocessing of MoGaze): Z up, left +x, forward -y.
+LENGTHS = {"pelvisTransZ": 0.074, "torsoTransZ": 0.201, "neckTransZ": 0.234, "headTransY": -0.018,
+           "headTransZ": 0.140, "linnerShoulderTransX": 0.036, "linnerShoulderTransZ": 0.183,
+           "lShoulderTransX": 0.153, "lElbowTransX": 0.243, "lWristTransX": 0.267, "lWristTransY": -0.002,
+           "rinnerShoulderTransX": -0.036, "rinnerShoulderTransZ": 0.183, "rShoulderTransX": -0.153,
+           "rElbowTransX": -0.243, "rWristTransX": -0.267, "rWristTransY": -0.002, "lHipTransX": 0.090,
+           "lKneeTransZ": -0.383, "lAnkleTransZ": -0.354, "lToeTransY": -0.135, "lToeTransZ": -0.059,
+           "rHipTransX": -0.090, "rKneeTransZ": -0.383, "rAnkleTransZ": -0.354, "rToeTransY": -0.135,
+           "rToeTransZ": -0.059}
 #: The URDF joint at each key frame (the ``urdf_mogaze`` convention: the chain's last rotation).
 URDF_FRAMES = {"base": "baseRotZ", "right_wrist": "rWristRotZ", "left_wrist": "lWristRotZ",
                "right_elbow": "rElbowRotZ", "left_elbow": "lElbowRotZ", "right_knee": "rKneeRotZ",
@@ -43,7 +45,7 @@ def urdf() -> Path:
 
 def write_trajectory(path: Path, urdf: Path, n: int = 240, seed: int = 0, drop: tuple[str, ...] = (),
                      amplitude: float = 0.4, lengths: dict | None = None) -> tuple[np.ndarray, list[str], dict]:
-    """A humoro trajectory at 120 Hz: the base walking in x at 0.3 m/s, every rotation a random sine (minus
+    """A humoro trajectory at 120 Hz: the base walking forward (-y) at 0.3 m/s, every rotation a random sine (minus
     ``drop``), the bone lengths fixed; written as humoro's ``storeTrajHDF5`` writes it."""
     model = pin.buildModelFromUrdf(str(urdf))
     rng = np.random.default_rng(seed)
@@ -51,7 +53,7 @@ def write_trajectory(path: Path, urdf: Path, n: int = 240, seed: int = 0, drop: 
     desc = ["baseTransX", "baseTransY", "baseTransZ", *rot]
     t = np.arange(n) / 120.0
     data = np.zeros((n, len(desc)))
-    data[:, 0], data[:, 1], data[:, 2] = 0.3 * t, 0.1 * np.sin(t), 0.95
+    data[:, 0], data[:, 1], data[:, 2] = 0.1 * np.sin(t), -0.3 * t, 0.85
     for i in range(3, len(desc)):
         data[:, i] = amplitude * rng.uniform(0.2, 1) * np.sin(2 * np.pi * rng.uniform(0.2, 1.0) * t
                                                               + rng.uniform(0, 2 * np.pi))
@@ -99,8 +101,8 @@ def test_a_humoro_trajectory_has_the_forward_kinematics_of_its_urdf(urdf: Path, 
     for i, frame in enumerate(URDF_FRAMES):
         np.testing.assert_allclose(pos[:, i], want[frame], atol=1e-9, err_msg=frame)
     assert m.skeleton.bone("lElbow").parent == "lShoulder" and m.skeleton.bone("pelvis").parent is None
-    np.testing.assert_allclose(m.skeleton.bone("lElbow").offset, [0.28, 0, 0])
-    np.testing.assert_allclose(m.skeleton.bone("lShoulder").end_offset, [0.28, 0, 0])  # its one child's joint
+    np.testing.assert_allclose(m.skeleton.bone("lElbow").offset, [0.243, 0, 0])
+    np.testing.assert_allclose(m.skeleton.bone("lShoulder").end_offset, [0.243, 0, 0])  # its one child's joint
 
 
 @pytest.mark.data
@@ -130,7 +132,7 @@ def test_bad_humoro_files_get_clear_errors(urdf: Path, tmp_path: Path) -> None:
     with pytest.raises(MotionFileError, match="NaN"):
         tn.load_motion(bad, urdf=urdf)
     with h5py.File(bad, "w") as h:  # a bone length given per frame, changing by 5 cm
-        cols = np.concatenate([data, np.linspace(-0.40, -0.45, 10)[:, None]], axis=1)
+        cols = np.concatenate([data, np.linspace(-0.383, -0.433, 10)[:, None]], axis=1)
         d = h.create_dataset("data", data=cols)
         d.attrs["description"] = [*desc, "lKneeTransZ"]
     with pytest.raises(MotionFileError, match="bone-length joint 'lKneeTransZ' varies by 0.050 m"):
