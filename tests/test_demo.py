@@ -200,6 +200,19 @@ def test_panels_keep_their_height_labels_inside_for_narrow_and_wide_scenes(demo_
     assert _overflow_px(wide) > 10
 
 
+def test_show_panels_keep_their_height_labels_inside_the_figure() -> None:
+    """``show``'s panels at the zoom they had (1.1) put the first panel's height label out of the figure on a
+    narrow (standing) body; the figure now takes the largest zoom up to 1.1 that fits."""
+    from trajopt_nlp.demo import demo_motion
+    from trajopt_nlp.plotting import skeleton_frames_figure
+
+    fig = skeleton_frames_figure(demo_motion(), None)
+    assert _overflow_px(fig) <= 1
+    for ax in (a for a in fig.axes if a.name == "3d"):
+        ax.set_box_aspect(ax.get_box_aspect(), zoom=1.1)
+    assert _overflow_px(fig) > 1
+
+
 def test_gif_frames_follow_observed_then_predicted(demo_prediction, tmp_path) -> None:
     sk, obs, res = demo_prediction
     short = obs[-6:]

@@ -149,12 +149,21 @@ def shown_frames(n: int, frames: Sequence[int] | None, n_default: int = 4) -> li
 def plot_skeleton_frames(motion: Motion, frames: Sequence[int] | None, out: str | Path,
                          title: str | None = None, *, view: tuple[float, float] | None = None,
                          n_default: int = 4) -> Path:
-    """Draw the skeleton at ``frames`` (default: ``n_default`` evenly spaced) as a row of 3D panels.
+    """Write :func:`skeleton_frames_figure` to ``out``; returns the written path."""
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    skeleton_frames_figure(motion, frames, title, view=view, n_default=n_default).savefig(out)
+    return out
+
+
+def skeleton_frames_figure(motion: Motion, frames: Sequence[int] | None, title: str | None = None, *,
+                           view: tuple[float, float] | None = None, n_default: int = 4) -> Figure:
+    """The skeleton at ``frames`` (default: ``n_default`` evenly spaced) as a row of 3D panels.
 
     ``view`` is ``(elevation, azimuth)`` in degrees; by default the camera is low, on the body's right
     and 10° towards its front (mean facing of the plotted frames), so a right-hand reach stands out
     against the sky and the right arm is on the near side.
-    Negative frame indices count from the end. Returns the written path.
+    Negative frame indices count from the end.
     """
     idx = shown_frames(len(motion), frames, n_default)
     states = motion.states[idx]
@@ -200,10 +209,8 @@ def plot_skeleton_frames(motion: Motion, frames: Sequence[int] | None, out: str 
     fig.legend(handles=handles, loc="lower center", ncol=len(handles) if one_row else 3, fontsize=8, frameon=False)
     fig.suptitle(title if title is not None else Path(motion.source).name or "motion", fontsize=11)
     fig.subplots_adjust(left=0.01, right=0.99, bottom=0.08 if one_row else 0.13, top=0.88, wspace=0.08)
-    out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
-    return out
+    fit_zoom(fig, [z for z in ZOOMS if z <= 1.1])  # the height labels inside the figure (they left the first panel)
+    return fig
 
 
 #: Colours of the prediction plots (as in the paper's Figure 3); the observed second is purple.
