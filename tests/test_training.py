@@ -8,6 +8,7 @@ import torch
 from _data import require_data
 
 from trajopt_nlp.checkpoint import load_checkpoint
+from trajopt_nlp.data import Motion
 from trajopt_nlp.dataset import hdm05_clips, load_resampled
 from trajopt_nlp.kinematics.frames import KEY_FRAMES
 from trajopt_nlp.kinematics.skeleton_fk import semantic_positions
@@ -149,3 +150,64 @@ def test_the_training_summary_names_the_kept_iteration_the_curves_and_overfittin
     assert "times below" not in training_summary(info, Path("m.pt"))
     shipped = load_checkpoint(Path(__file__).resolve().parents[1] / "models" / "hdm05_gru.pt").info
     assert "times below" not in training_summary(shipped, Path("m.pt"))
+
+
+def test_window_statistics_in_chunks_are_those_of_all_windows_at_once() -> None:
+    """Beyond ``STAT_CHUNK`` windows the normalisation and output scale are merged chunk by chunk; they equal
+    ``normalisation`` / ``output_scale`` of the same transformed windows in one array, and one chunk is the old
+    one-array computation itself."""
+    from trajopt_nlp.canonical import canonicalize_windows
+    from trajopt_nlp.dataset import WindowIndex, random_base_transform, sliding_windows
+    from trajopt_nlp.demo import demo_motion
+    from trajopt_nlp.training import normalisation, output_scale, window_statistics
+
+    m = demo_motion().resample(24.0)
+    motions = [m, Motion(m.skeleton, m.fps, m.states[::-1].copy(), "reversed")]
+    cfg = TrainConfig(observed_frames=6, predicted_frames=4, seed=5)
+    index = WindowIndex(motions, 10)
+    np.testing.assert_array_equal(index.take(), sliding_windows(motions, 10))
+    np.testing.assert_array_equal(index.take([3, 0]), sliding_windows(motions, 10)[[3, 0]])
+    layout = m.skeleton.layout()
+    rng = np.random.default_rng(cfg.seed + 2)
+    parts = [canonicalize_windows(random_base_transform(index.take(np.arange(i, min(i + 7, len(index)))), rng,
+                                                        cfg.max_shift), 5, cfg.canonical, layout)
+             for i in range(0, len(index), 7)]
+    full = np.concatenate(parts)
+    mean, std = normalisation(full)
+    got = window_statistics(index, cfg, layout, chunk=7)
+    np.testing.assert_allclose(got[0], mean, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got[1], std, rtol=1e-10)
+    np.testing.assert_allclose(got[2], output_scale(full, std), rtol=1e-10)
+    np.testing.assert_array_equal(got[3], parts[0])
+    one = window_statistics(index, cfg, layout, chunk=len(index))
+    whole = canonicalize_windows(random_base_transform(index.take(), np.random.default_rng(cfg.seed + 2),
+                                                       cfg.max_shift), 5, cfg.canonical, layout)
+    np.testing.assert_array_equal(one[0], normalisation(whole)[0])
+    np.testing.assert_array_equal(one[3], whole)
+
+
+def test_training_never_gathers_more_windows_than_a_chunk(tmp_path, monkeypatch) -> None:
+    """Training on more windows than ``STAT_CHUNK`` (here made 50) gathers at most a chunk at a time: batches,
+    statistics, validation and the Σ estimate (a data set of hours was copied window by window: 3.9 million
+    windows of MoGaze's three hours would have been about 100 GB)."""
+    import trajopt_nlp.stats as stats
+    import trajopt_nlp.training as training
+    from trajopt_nlp.dataset import WindowIndex
+
+    require_data("hdm05")
+    sizes = []
+    take = WindowIndex.take
+
+    def spy(self, idx=None):
+        sizes.append(len(self) if idx is None else len(idx))
+        return take(self, idx)
+
+    monkeypatch.setattr(WindowIndex, "take", spy)
+    monkeypatch.setattr(training, "STAT_CHUNK", 50)
+    monkeypatch.setattr(training, "MAX_VAL_WINDOWS", 20)
+    monkeypatch.setattr(stats, "MAX_NOISE_WINDOWS", 30)
+    cfg = TrainConfig(data=str(require_data("hdm05")), actors=("bd",), classes=("grabHighR",), hidden_size=16,
+                      max_iters=20, eval_every=10, batch_size=16, observed_frames=12, predicted_frames=6)
+    info = train(cfg, tmp_path / "chunked.pt", progress=False)
+    assert info["n_train_windows"] > 500 and info["n_val_windows"] == 20
+    assert max(sizes) <= 50 and sizes.count(16) >= 20

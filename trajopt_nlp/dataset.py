@@ -284,18 +284,48 @@ def load_resampled(clips: list[ClipInfo], fps: float, phases: bool = False,
     return out
 
 
+class WindowIndex:
+    """Every window of ``length`` frames, every ``stride`` frames, of ``motions``, as (motion, start) pairs over
+    the motions' own state arrays: the windows are gathered when asked for (:meth:`take`), never all copied at
+    once, so a training set of hours of mocap (MoGaze's three, tens of millions of window frames) fits in memory.
+    Windows are in motion order, then start order (what :func:`sliding_windows` returns)."""
+
+    def __init__(self, motions: list[Motion], length: int, stride: int = 1) -> None:
+        self.length = int(length)
+        self._states = [np.asarray(m.states, dtype=np.float64) for m in motions]
+        starts = [np.arange(0, len(st) - self.length + 1, stride) for st in self._states]
+        self.motion = np.concatenate([np.full(len(s), i, dtype=np.int64) for i, s in enumerate(starts)]) if starts \
+            else np.zeros(0, dtype=np.int64)
+        self.start = np.concatenate(starts).astype(np.int64) if starts else np.zeros(0, dtype=np.int64)
+        if len(self.start) == 0:
+            raise ValueError(f"no window of {length} frames fits in the given motions: "
+                             + short_clips(motions, length) + "; give longer clips, or fewer observed/predicted "
+                             "frames (--observed-frames, --predicted-frames)")
+        self.dim = self._states[0].shape[1]
+
+    def __len__(self) -> int:
+        return len(self.start)
+
+    def take(self, idx: np.ndarray | list[int] | None = None) -> np.ndarray:
+        """The windows ``idx`` (default: all) as a new array [len(idx), length, D]."""
+        idx = np.arange(len(self)) if idx is None else np.asarray(idx, dtype=np.int64)
+        out = np.empty((len(idx), self.length, self.dim))
+        for j, (m, s) in enumerate(zip(self.motion[idx], self.start[idx], strict=True)):
+            out[j] = self._states[m][s:s + self.length]
+        return out
+
+    def subset(self, n: int, rng: np.random.Generator) -> np.ndarray:
+        """Indices of at most ``n`` windows: all of them (in order) when there are no more, else a seeded random
+        choice without repeats, in order."""
+        if len(self) <= n:
+            return np.arange(len(self))
+        return np.sort(rng.choice(len(self), size=n, replace=False))
+
+
 def sliding_windows(motions: list[Motion], length: int, stride: int = 1) -> np.ndarray:
-    """All windows [N, length, D] of ``length`` frames, every ``stride`` frames, from each motion."""
-    wins = []
-    for m in motions:
-        s = m.states
-        for start in range(0, len(s) - length + 1, stride):
-            wins.append(s[start:start + length])
-    if not wins:
-        raise ValueError(f"no window of {length} frames fits in the given motions: "
-                         + short_clips(motions, length) + "; give longer clips, or fewer observed/predicted frames "
-                         "(--observed-frames, --predicted-frames)")
-    return np.stack(wins).astype(np.float64)
+    """All windows [N, length, D] of ``length`` frames, every ``stride`` frames, from each motion (one array;
+    :class:`WindowIndex` for data sets too large to copy)."""
+    return WindowIndex(motions, length, stride).take()
 
 
 def short_clips(motions: list[Motion], length: int, limit: int = 5) -> str:

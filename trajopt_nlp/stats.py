@@ -22,27 +22,33 @@ from trajopt_nlp.canonical import canonicalize_windows
 from trajopt_nlp.dataset import (
     TEST_ACTORS,
     ClipInfo,
+    WindowIndex,
     default_data_root,
     hdm05_clips,
     load_resampled,
     refuse_test_actors,
-    sliding_windows,
     training_reader_options,
 )
 from trajopt_nlp.metric import ProcessNoise, estimate_process_noise
 from trajopt_nlp.plausibility import PlausibilityStats
+
+#: Training windows the process noise Σ is estimated from (more: a seeded random choice of this many; HDM05's train
+#: actors give about 9000).
+MAX_NOISE_WINDOWS = 30_000
 
 
 def training_statistics(model, motions: list, source: str = "") -> tuple[ProcessNoise, PlausibilityStats]:
     """Σ and the plausibility statistics of ``model`` on training ``motions`` (world frame, model fps).
 
     The residual windows are the training windows (observed + predicted frames), in the model's
-    canonical frame; the statistics use every frame.
+    canonical frame (at most :data:`MAX_NOISE_WINDOWS` of them, a seeded random choice, beyond); the
+    plausibility statistics use every frame.
     """
     cfg = model.cfg
     length = cfg.observed_frames + cfg.predicted_frames
-    windows = canonicalize_windows(sliding_windows(motions, length), cfg.observed_frames - 1, cfg.canonical,
-                                   motions[0].skeleton.layout() if motions else None)
+    index = WindowIndex(motions, length)
+    windows = canonicalize_windows(index.take(index.subset(MAX_NOISE_WINDOWS, np.random.default_rng(0))),
+                                   cfg.observed_frames - 1, cfg.canonical, motions[0].skeleton.layout())
     return estimate_process_noise(model, windows, source=source), PlausibilityStats.from_motions(motions)
 
 

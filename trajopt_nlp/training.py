@@ -48,11 +48,11 @@ from trajopt_nlp.data.skeleton import Bone, Skeleton
 from trajopt_nlp.dataset import (
     TEST_ACTORS,
     TRAIN_ACTORS,
+    WindowIndex,
     check_topology,
     default_data_root,
     load_resampled,
     random_base_transform,
-    sliding_windows,
     source_file,
     split_clips,
     training_clips,
@@ -154,6 +154,52 @@ def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:
     if len(maps) > 1:
         raise ValueError("training skeletons carry different frame maps; load every clip with the same one")
     return Skeleton(name, tuple(bones), "mean of " + ", ".join(s.name for s in skeletons), ref.frame_map)
+
+
+#: Training windows put through the random base transform and the canonical frame at once for the normalisation
+#: and output scale (more: in chunks of this many, with the same random draws); HDM05's train actors give 27106.
+STAT_CHUNK = 30_000
+#: Validation windows evaluated at each check (more: a seeded random subset of this many).
+MAX_VAL_WINDOWS = 20_000
+
+
+def window_statistics(windows: WindowIndex, cfg: TrainConfig, layout, chunk: int = STAT_CHUNK
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
+    """(mean, std, output scale or None, the canonical windows of the first chunk) of the training windows,
+    each in a random base transform (seed ``cfg.seed + 2``) and its canonical frame. Up to ``chunk`` windows
+    in one array, as :func:`normalisation` and :func:`output_scale` take them; beyond, chunk by chunk (the same
+    random draws in both passes): the mean and variance merged exactly (Chan et al.), the output scale from the
+    mean squared one-frame change, so memory stays that of one chunk."""
+    ref = cfg.observed_frames - 1
+
+    def chunks():
+        rng = np.random.default_rng(cfg.seed + 2)
+        for i in range(0, len(windows), chunk):
+            w = windows.take(np.arange(i, min(i + chunk, len(windows))))
+            yield canonicalize_windows(random_base_transform(w, rng, cfg.max_shift), ref, cfg.canonical, layout)
+
+    if len(windows) <= chunk:
+        (canon,) = chunks()
+        mean, std = normalisation(canon)
+        return mean, std, (output_scale(canon, std) if cfg.scale_output else None), canon
+    n, mean, m2, first = 0, np.zeros(windows.dim), np.zeros(windows.dim), None
+    for canon in chunks():
+        first = canon if first is None else first
+        flat = canon.reshape(-1, canon.shape[-1])
+        k, mu = len(flat), flat.mean(axis=0)
+        delta = mu - mean
+        m2 += ((flat - mu) ** 2).sum(axis=0) + delta ** 2 * n * k / (n + k)
+        mean += delta * k / (n + k)
+        n += k
+    std = np.maximum(np.sqrt(m2 / n), 1e-2)  # normalisation's floor
+    if not cfg.scale_output:
+        return mean, std, None, first
+    sq, count = np.zeros(windows.dim), 0
+    for canon in chunks():
+        d = np.diff(canon, axis=1).reshape(-1, canon.shape[-1]) / std
+        sq += (d ** 2).sum(axis=0)
+        count += len(d)
+    return mean, std, np.maximum(np.sqrt(sq / count), 1e-3), first  # output_scale's floor
 
 
 def normalisation(windows: np.ndarray, floor: float = 1e-2) -> tuple[np.ndarray, np.ndarray]:
@@ -285,7 +331,7 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
                                  frame_map=cfg.frame_map)
         val_m = load_resampled(val_clips, cfg.fps, phases=False, frame_map=cfg.frame_map)
     check_topology(train_m + val_m, "training and validation clips")
-    train_w = sliding_windows(train_m, length)
+    train_w = WindowIndex(train_m, length)  # gathered per batch: hours of mocap are never copied window by window
     ref = cfg.observed_frames - 1
     skeletons = {}  # one per body geometry: per HDM05 actor, per subject of a BVH folder (file names may repeat)
     for m in train_m:
@@ -297,14 +343,12 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
         raise ValueError(f"the training skeleton ({source_file(train_m[0])}) lacks the key frames {missing}: "
                          + frames.missing_message(missing[0]))
     layout = ref_skeleton.layout()
-    val_w = canonicalize_windows(random_base_transform(sliding_windows(val_m, length),
+    val_i = WindowIndex(val_m, length)
+    val_w = canonicalize_windows(random_base_transform(val_i.take(val_i.subset(MAX_VAL_WINDOWS,
+                                                                              np.random.default_rng(cfg.seed + 3))),
                                                        np.random.default_rng(cfg.seed + 1), cfg.max_shift),
                                  ref, cfg.canonical, layout)
-    canon_train = canonicalize_windows(
-        random_base_transform(train_w, np.random.default_rng(cfg.seed + 2), cfg.max_shift), ref, cfg.canonical,
-        layout)
-    mean, std = normalisation(canon_train)
-    out_scale = output_scale(canon_train, std) if cfg.scale_output else None
+    mean, std, out_scale, canon_train = window_statistics(train_w, cfg, layout, STAT_CHUNK)
 
     mcfg = GRUConfig(state_dim=layout.dim, hidden_size=cfg.hidden_size, num_layers=cfg.num_layers, fps=cfg.fps,
                      observed_frames=cfg.observed_frames, predicted_frames=cfg.predicted_frames,
@@ -328,7 +372,7 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
     bar = tqdm(range(1, cfg.max_iters + 1), desc=f"train ({device.type})", disable=not progress, dynamic_ncols=True)
     for it in bar:
         idx = rng.integers(0, len(train_w), size=cfg.batch_size)
-        batch = random_base_transform(train_w[idx], rng, cfg.max_shift)
+        batch = random_base_transform(train_w.take(idx), rng, cfg.max_shift)
         batch = torch.as_tensor(canonicalize_windows(batch, ref, cfg.canonical, layout), dtype=torch.float32,
                                 device=device)
         obs = batch[:, :cfg.observed_frames]
