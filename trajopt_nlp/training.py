@@ -559,7 +559,7 @@ STOP_REASONS = {"early_stop": "early stop: no better validation loss in {patienc
 def training_summary(info: dict, out: Path) -> str:
     """What ``train`` prints at the end: the kept (best-validation) iteration and why training stopped, where the
     loss curves are, and a hint where the training loss fell far below the validation loss."""
-    hist, cfg = info["history"], info.get("train_config", {})
+    hist, cfg = info.get("history", {}), info.get("train_config", {})
     why = STOP_REASONS.get(info["stop_reason"], info["stop_reason"]).format(patience=cfg.get("patience", "?"))
     last = hist["iter"][-1] if hist.get("iter") else info["best_iter"]
     lines = [f"saved {out}: best validation loss {info['best_val']:.5g} at iteration {info['best_iter']} of {last} "
@@ -570,7 +570,7 @@ def training_summary(info: dict, out: Path) -> str:
         lines.append(f"the training loss fell to {train_loss:.3g}, {info['best_val'] / train_loss:.0f} times below the "
                      "best validation loss: the model fits its training clips far better than the held-out ones; "
                      "more, or more varied, training clips help more than more time "
-                     f"({info['n_train_windows']} training windows)")
+                     f"({info.get('n_train_windows', '?')} training windows)")
     return "\n".join(lines)
 
 
