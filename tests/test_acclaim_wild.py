@@ -188,5 +188,5 @@ def test_marker_and_scene_formats_get_a_way_forward(tmp_path) -> None:
         with pytest.raises(ValueError, match="supported: .amc with .asf, .bvh.*export BVH"):
             load_motion(path)
     (tmp_path / "take.xyz").write_bytes(b"\0")
-    with pytest.raises(ValueError, match=r"supported: \.amc with \.asf, \.bvh\)$"):
+    with pytest.raises(ValueError, match=r"supported: \.amc with \.asf, \.bvh, \.hdf5 as humoro/MoGaze writes it\)$"):
         load_motion(tmp_path / "take.xyz")

@@ -135,7 +135,19 @@ def test_bad_humoro_files_get_clear_errors(urdf: Path, tmp_path: Path) -> None:
         cols = np.concatenate([data, np.linspace(-0.383, -0.433, 10)[:, None]], axis=1)
         d = h.create_dataset("data", data=cols)
         d.attrs["description"] = [*desc, "lKneeTransZ"]
+        others = {k: v for k, v in fixed.items() if k != "lKneeTransZ"}
+        d.attrs["keys_fixed"], d.attrs["values_fixed"] = list(others), list(others.values())
     with pytest.raises(MotionFileError, match="bone-length joint 'lKneeTransZ' varies by 0.050 m"):
+        tn.load_motion(bad, urdf=urdf, fps=120)
+    with h5py.File(bad, "w") as h:  # no bone lengths at all (humoro writes no keys_fixed then): a collapsed body
+        d = h.create_dataset("data", data=data)
+        d.attrs["description"] = desc
+    with pytest.raises(MotionFileError, match="no bone length for segment 'lHip'"):
+        tn.load_motion(bad, urdf=urdf, fps=120)
+    with h5py.File(bad, "w") as h:  # one joint named twice
+        d = h.create_dataset("data", data=np.concatenate([data, data[:, 5:6]], axis=1))
+        d.attrs["description"] = [*desc, desc[5]]
+    with pytest.raises(MotionFileError, match=f"columns named twice in 'description': \\['{desc[5]}'\\]"):
         tn.load_motion(bad, urdf=urdf, fps=120)
     junk = tmp_path / "junk.h5"
     junk.write_bytes(b"not an hdf5 file at all" * 10)
@@ -168,8 +180,9 @@ def test_a_model_trains_evaluates_and_predicts_on_humoro_files(urdf: Path, tmp_p
     model = tmp_path / "m.pt"
     assert main(["train", "--data", str(data), "--train-files", "train/*_human_data.hdf5", "--out", str(model),
                  "--hidden-size", "16", "--max-minutes", "0.1", "--no-progress", *common]) == 0
+    # evaluate and predict read the test files on the URDF the model was trained with (not given again)
     assert main(["evaluate", "--set", "all", "--data", str(data), "--test-files", "test/*.hdf5", "--model",
-                 str(model), "--json", str(tmp_path / "all.json"), *common]) == 0
+                 str(model), "--json", str(tmp_path / "all.json"), "--file-fps", "120"]) == 0
     assert json.loads((tmp_path / "all.json").read_text())["n_windows"] >= 5
     pred = Predictor.load(model)
     m = tn.load_motion(data / "test" / "p9_1_human_data.hdf5", urdf=urdf, fps=120)
@@ -179,6 +192,6 @@ def test_a_model_trains_evaluates_and_predicts_on_humoro_files(urdf: Path, tmp_p
     assert res.status == "solved" and res.goal_error < 0.01
     out = tmp_path / "p.json"
     assert main(["predict", str(data / "test" / "p9_1_human_data.hdf5"), "--model", str(model), "--goal",
-                 *map(str, goal), "--json", str(out), "--out", str(tmp_path / "p.png"), *common]) == 0
+                 *map(str, goal), "--json", str(out), "--out", str(tmp_path / "p.png"), "--file-fps", "120"]) == 0
     got = json.loads(out.read_text())
     assert got["status"] == "solved" and got["goal_error_m"] < 0.01

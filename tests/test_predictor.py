@@ -512,6 +512,12 @@ def test_bare_states_at_another_rate_are_resampled_with_fps(pred: Predictor) -> 
     (goals,) = pred.predict_goals(m.states, goal[None], skeleton=m.skeleton, fps=m.fps)
     np.testing.assert_allclose(goals.states, want.states, atol=1e-9)
     assert np.linalg.norm(pred.predict(m.states, goal=goal, skeleton=m.skeleton).states - want.states) > 1e-3
+    # resampled back from the last frame given, which the prediction follows (from the first, the window had
+    # ended up to 4 frames of 120 Hz before it)
+    at_24 = pred.predict(Motion(m.skeleton, 24.0, m.states[4::5].copy()), goal=goal)
+    np.testing.assert_allclose(at_24.states, want.states, atol=1e-12)
+    with pytest.raises(ValueError, match=r"at the model's 24 Hz \(3 frames at 240 Hz are 1\)"):
+        pred.predict(m.states[:3], skeleton=m.skeleton, fps=240)
     with pytest.raises(ValueError, match="carries its own rate"):
         pred.predict(m, goal=goal, fps=30)
     with pytest.raises(ValueError, match="fps must be a positive number"):

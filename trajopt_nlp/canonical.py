@@ -26,9 +26,11 @@ if TYPE_CHECKING:
     from trajopt_nlp.data.skeleton import StateLayout
 
 #: rad: a joint's rotation vector longer than this at a window's reference frame (its last observed one) is
-#: re-expressed by its shorter representative. Well past π, so that a joint near a half turn does not switch
-#: between its two representatives from one window to the next. In the HDM05 train actors' clips at 24 Hz one
-#: joint frame in 90360 is longer (3.82 rad at most), so a window beyond it is outside what the GRU was trained on.
+#: re-expressed by its shorter representative. Well past π, where the training data has joints: in the HDM05 train
+#: actors' clips at 24 Hz one joint frame in 90360 is longer (3.82 rad at most), 20 longer than π; so a window
+#: beyond it is outside what the GRU was trained on. A joint that crosses it in a stream changes representative
+#: there, and the prediction with it once (a review's stream: the knee 11 cm against 5 cm between the updates of
+#: the same rotations written short); one that stays beyond keeps the shorter one.
 LONG_ROTVEC_RAD = np.pi + 0.5
 MODES = ("none", "translation", "yaw_translation")
 _FORWARD = np.array([1.0, 0.0, 0.0])  # a base-frame axis that is never vertical in a standing pose
@@ -123,6 +125,8 @@ def shorter_rotvecs(windows: np.ndarray, layout: StateLayout, ref_index: int) ->
     if w.ndim != 3 or w.shape[-1] != layout.dim:
         raise ValueError(f"windows must be [N, T, {layout.dim}] or [T, {layout.dim}], got {np.shape(windows)}")
     t = w.shape[1]
+    if t == 0:
+        raise ValueError("windows have no frames")
     ref = ref_index % t
     names, cols = _joint_rotvecs(layout)
     changed = []

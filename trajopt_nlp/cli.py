@@ -234,10 +234,24 @@ def _add_evaluate_reading(p: argparse.ArgumentParser) -> None:
     add_reader_arguments(p)
 
 
+def _trained_urdf(urdf: Path | None, info: dict) -> Path | str | None:
+    """``--urdf``, else the URDF the model was trained with (its training config), where that file still exists:
+    test files of a humoro-trained model are read on the body it was trained on."""
+    trained = info.get("train_config", {}).get("urdf")
+    if urdf is None and trained and Path(trained).is_file():
+        return trained
+    return urdf
+
+
 def _run_evaluate_reading(args: argparse.Namespace) -> int:
-    """:func:`_run_evaluate` with ``--units``/``--up`` applied to every clip it loads."""
+    """:func:`_run_evaluate` with ``--units``/``--up`` (and ``--urdf``, else the model's) applied to every clip it
+    loads."""
+    from trajopt_nlp.checkpoint import load_checkpoint
     from trajopt_nlp.dataset import reader_options
     from trajopt_nlp.predictor import each_warning_once
+
+    if args.urdf is None and args.model is not None:
+        args.urdf = _trained_urdf(None, load_checkpoint(args.model).info)
 
     with reader_options(args.units, args.up, args.file_fps, args.position_tolerance, args.root_position,
                         args.urdf), \
@@ -381,6 +395,7 @@ def _run_predict(args: argparse.Namespace) -> int:
         args.out = _free_path(Path(DEFAULT_PREDICT_PNG))
     _refuse_overwriting_inputs([args.out, args.gif, args.json, args.bvh], _predict_inputs(args))
     pred = Predictor.load(args.model, precision=args.precision)
+    args.urdf = _trained_urdf(args.urdf, pred.ck.info)
     fps = pred.fps
     n_obs = pred.model.cfg.observed_frames
     steps = int(round(args.horizon * fps)) if np.isfinite(args.horizon) else 0

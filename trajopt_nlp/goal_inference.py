@@ -140,7 +140,7 @@ class GoalSetPrediction:
             mark = "  <- most probable" if k == self.best_index else ""
             lines.append(f"  goal {k}: {np.round(g, 3).tolist()} m  V = {v:.4g}  P = {p:.3f}"
                          f"  ({self.predictions[k].status}){mark}")
-        lines += [f"  warning: {w}" for w in self.extra.get("warnings", [])]  # the best's: in its own summary
+        lines += [f"  warning: {w}" for w in self.extra.get("warnings", [])]  # the set's; the best's are logged
         return "\n".join(lines)
 
 

@@ -22,7 +22,7 @@ import torch
 
 from trajopt_nlp.canonical import LONG_ROTVEC_RAD, BaseFrame, shorter_rotvecs
 from trajopt_nlp.checkpoint import Checkpoint, load_checkpoint
-from trajopt_nlp.data import Motion, Skeleton, check_fps, continue_states
+from trajopt_nlp.data import Motion, Skeleton, check_fps, continue_states, resample_states
 from trajopt_nlp.export import decoder_carry, export_decoder
 from trajopt_nlp.kinematics import (
     ANKLE_FRAMES,
@@ -509,7 +509,8 @@ class Predictor:
     def _observed(self, observed: Motion | np.ndarray, skeleton: Skeleton | None,
                   fps: float | None = None) -> tuple[np.ndarray, Skeleton]:
         """A window's states at the model's rate and its skeleton: a Motion resampled from its own rate, bare
-        states [t, D] from ``fps`` (``None``: taken to be at the model's :attr:`fps`)."""
+        states [t, D] from ``fps`` (``None``: taken to be at the model's :attr:`fps`); resampled back from the
+        last given frame, which the prediction follows."""
         if fps is not None:
             fps = check_fps(fps)
             if isinstance(observed, Motion):
@@ -524,11 +525,13 @@ class Predictor:
                     raise ValueError("observed states contain NaN or inf")
                 self._warn_mean_skeleton(skeleton)
                 observed = Motion(skeleton or self.ck.skeleton, fps, states, "the observed states")
+        given = None
         if isinstance(observed, Motion):
             self._check_skeleton(observed.skeleton, observed.source or "the observed motion")
-            if abs(observed.fps - self.fps) > 1e-9:
-                observed = observed.resample(self.fps)
             states, skeleton = observed.states, observed.skeleton
+            if abs(observed.fps - self.fps) > 1e-9:
+                given = f"{len(states)} frames at {observed.fps:g} Hz"
+                states = resample_states(observed.layout, states, observed.fps, self.fps, align="end")
         else:
             states = np.asarray(observed, dtype=float)
             self._warn_mean_skeleton(skeleton)
@@ -538,7 +541,8 @@ class Predictor:
         if states.ndim != 2 or states.shape[1] != self.ck.layout.dim:
             raise ValueError(f"observed states must be [t, {self.ck.layout.dim}], got {states.shape}")
         if len(states) < 2:
-            raise ValueError("need at least 2 observed frames")
+            raise ValueError("need at least 2 observed frames" + (f" at the model's {self.fps:g} Hz ({given} are "
+                                                                  f"{len(states)})" if given else ""))
         if not np.all(np.isfinite(states)):
             raise ValueError("observed states contain NaN or inf")
         n = self.model.cfg.observed_frames

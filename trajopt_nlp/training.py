@@ -543,7 +543,7 @@ def run(args: argparse.Namespace) -> int:
                       val_files=tuple(args.val_files) if args.val_files else None,
                       frame_map=str(args.frame_map) if args.frame_map else None, units=args.units, up=args.up,
                       file_fps=args.file_fps, position_tolerance=args.position_tolerance,
-                      root_position=args.root_position, urdf=str(args.urdf) if args.urdf else None)
+                      root_position=args.root_position, urdf=str(Path(args.urdf).resolve()) if args.urdf else None)
     info = train(cfg, args.out, overwrite=args.overwrite, progress=not args.no_progress)
     print(training_summary(info, Path(args.out)))
     return 0

@@ -42,6 +42,7 @@ URDF_NAMES = ("human.urdf",)
 LENGTH_TOLERANCE_M = 0.01
 _JOINT = re.compile(r"^(?P<segment>.+?)(?P<kind>Trans|Rot)(?P<axis>[XYZ])$")
 _BASE = "base"
+_WARNED_FPS: set[str] = set()
 
 
 @dataclass(frozen=True)
@@ -139,6 +140,9 @@ def read_trajectory(path: str | Path) -> tuple[np.ndarray, list[str], dict[str, 
         raise MotionFileError(str(p), None, f"{len(keys)} fixed joints for {len(vals)} values")
     if len(data) == 0:
         raise MotionFileError(str(p), None, "no frames")
+    twice = sorted({n for n in desc if desc.count(n) > 1})
+    if twice:
+        raise MotionFileError(str(p), None, f"columns named twice in 'description': {twice}")
     if not (np.all(np.isfinite(data)) and np.all(np.abs(data) < MAX_ABS_VALUE) and np.all(np.isfinite(vals))):
         raise MotionFileError(str(p), None, "NaN, inf or absurd values in the data")
     return data, desc, dict(zip(keys, vals.tolist(), strict=True))
@@ -155,11 +159,13 @@ def read_humoro(path: str | Path, urdf: str | Path | None = None, fps: float | N
     urdf_path = Path(urdf) if urdf is not None else find_urdf(p)
     if urdf_path is None:
         raise FileNotFoundError(f"{p}: a humoro trajectory needs its human URDF (humoro's humoro/data/human.urdf, "
-                                f"as MoGaze uses): put {URDF_NAMES[0]} beside the file, or pass urdf=")
+                                f"as MoGaze uses): put {URDF_NAMES[0]} beside the file, or pass --urdf (urdf=)")
     check_file(urdf_path, "URDF")
     if fps is None:
-        log.warning("%s: humoro files carry no frame rate: read at %g Hz (MoGaze's); pass fps= (--file-fps) for "
-                    "another", p, DEFAULT_FPS)
+        if str(p.resolve()) not in _WARNED_FPS:  # once per file, not at every reload (training reads twice)
+            _WARNED_FPS.add(str(p.resolve()))
+            log.warning("%s: humoro files carry no frame rate: read at %g Hz (MoGaze's); pass --file-fps (fps=) for "
+                        "another", p, DEFAULT_FPS)
         fps = DEFAULT_FPS
     fps = check_fps(fps)
     segments = _segments(urdf_path)
@@ -190,6 +196,10 @@ def read_humoro(path: str | Path, urdf: str | Path | None = None, fps: float | N
     base_rotation = _rotation(base, values)
     bones, euler = [], {}
     for s in segments[1:]:
+        if s.prismatic and not any(j in column or j in fixed for j, _ in s.prismatic):
+            raise MotionFileError(str(p), None, f"no bone length for segment {s.name!r}: none of "
+                                                f"{[j for j, _ in s.prismatic]} is a column of 'data' or a fixed value "
+                                                "(keys_fixed/values_fixed); the bone would have length 0")
         offset = np.zeros(3)
         for joint, axis in s.prismatic:
             offset[axis] += length(joint)

@@ -76,8 +76,15 @@ class Motion:
         return Motion(self.skeleton, fps, resample_states(self.layout, self.states, self.fps, fps), self.source)
 
 
-def resample_states(layout: StateLayout, states: np.ndarray, fps_in: float, fps_out: float) -> np.ndarray:
-    """Rotation-correct resampling of a state sequence [N, D] from ``fps_in`` to ``fps_out``."""
+def resample_states(layout: StateLayout, states: np.ndarray, fps_in: float, fps_out: float,
+                    align: str = "start") -> np.ndarray:
+    """Rotation-correct resampling of a state sequence [N, D] from ``fps_in`` to ``fps_out``: samples every
+    1 / ``fps_out`` s from the first frame (``align="start"``), or back from the last (``"end"``: an observed
+    window, whose prediction starts after its last frame)."""
+    if align not in ("start", "end"):
+        raise ValueError(f"align must be 'start' or 'end', got {align!r}")
+    if align == "end":
+        return resample_states(layout, states[::-1], fps_in, fps_out)[::-1].copy()
     n = states.shape[0]
     t_in = np.arange(n) / fps_in
     n_out = int(np.floor(t_in[-1] * fps_out + 1e-9)) + 1
