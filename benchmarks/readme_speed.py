@@ -65,10 +65,13 @@ def speed_section(out: dict) -> str:
            f"{nt['max_key_joint_dev_mm']:.2f} | {nt['failures']} |"] if (nt := pr.get("without_last_step_trial"))
           else []),
         *double_row("one prediction in float64 (`precision=\"double\"`; interleaved, same run)", pr, 2),
-        f"| online, warm-started ({on['updates']} updates of {on['clips']} clips) | {on['median_ms']:.1f} | "
-        f"{on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | {on['iterations_median']:.0f} | "
-        f"{on['max_key_joint_dev_mm']:.2f} | {on['failures']} |",
-        *double_row("online in float64 (interleaved, same run)", on, 2), "",
+        f"| online, warm-started ({on['updates']} updates of {on['clips']} clips, each clip's back to back) | "
+        f"{on['median_ms']:.1f} | {on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | "
+        f"{on['iterations_median']:.0f} | {on['max_key_joint_dev_mm']:.2f} | {on['failures']} |",
+        *double_row("online in float64 (the same streams, after them)", on, 2),
+        *([f"| online, each update after a tol-1e-9 reference solve (caches cold; how it was measured before) | "
+           f"{c['median_ms']:.1f} | {c['p90_ms']:.1f} | | {c['iterations_median']:.0f} | "
+           f"{c['max_key_joint_dev_mm']:.2f} | {c['failures']} |"] if (c := on.get("caches_cold")) else []), "",
         *([f"The default solve takes the decoder's weight products in float32 (one iterate "
            f"{pf['iterate_single_ms']:.2f} ms against {pf['iterate_ms']:.2f}); the float64 rows are the same solves "
            "with `precision=\"double\"`.",

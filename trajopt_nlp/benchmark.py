@@ -231,30 +231,45 @@ def run(args: argparse.Namespace) -> int:
     print(f"practical: {practical}", flush=True)
 
     # -- online: replay consecutive frames of several clips, with a fixed goal ------------------------
+    # Each clip's stream runs its updates back to back, as a sensor drives them; then the same stream in float64;
+    # then the references (and a third stream, each of whose updates follows a reference solve: the caches cold,
+    # as the updates were measured until this stop).
     orows = []
     n_up = args.online_updates
     long_enough = [(m, s) for m, s in wins if s + steps + n_up + steps <= len(m.states)]
     replayed = long_enough[:args.online_clips]
-    drows = []  # the same updates in float64, interleaved
-    for m, s in replayed:
-        goal = goal_of(m, s + n_up)  # the wrist 1 s after the last update's window
-        op = OnlinePredictor(pred, goal=goal, skeleton=m.skeleton, lam=lam)
-        op64 = OnlinePredictor(pred64, goal=goal, skeleton=m.skeleton, lam=lam)
+    drows, crows = [], []  # the same updates in float64, and after a reference solve each
+
+    def stream(p: Predictor, m, s: int, goal: np.ndarray):
+        op = OnlinePredictor(p, goal=goal, skeleton=m.skeleton, lam=lam)
         for f in m.states[s:s + steps - 1]:
             op.frames.append(f)
-            op64.frames.append(f)
-        for k in range(n_up):
-            r = op.update(m.states[s + steps - 1 + k])
-            d = op64.update(m.states[s + steps - 1 + k])
-            ref = pred.predict(np.stack(op.frames), goal=goal, solver="newton", skeleton=m.skeleton, lam=lam, tol=1e-9)
+        return op
+
+    for m, s in replayed:
+        goal = goal_of(m, s + n_up)  # the wrist 1 s after the last update's window
+        frames = m.states[s + steps - 1:s + steps - 1 + n_up]
+        op, op64, cold = stream(pred, m, s, goal), stream(pred64, m, s, goal), stream(pred, m, s, goal)
+        singles, windows = [], []
+        for f in frames:
+            singles.append(op.update(f))
+            windows.append(np.stack(op.frames))
+        doubles = [op64.update(f) for f in frames]
+        for f, r, d, window in zip(frames, singles, doubles, windows, strict=True):
+            ref = pred.predict(window, goal=goal, solver="newton", skeleton=m.skeleton, lam=lam, tol=1e-9)
+            c = cold.update(f)
             orows.append((1e3 * r.wall_time_s, 1e3 * r.extra["predict_s"], r.iterations, r.status,
                           _max_dev_mm(r, ref)))
             drows.append((1e3 * d.wall_time_s, d.iterations, d.status, _max_dev_mm(d, ref), d.extra["evaluations"]))
+            crows.append((1e3 * c.wall_time_s, c.iterations, c.status, _max_dev_mm(c, ref), c.extra["evaluations"]))
     online = {**_timing([r[0] for r in orows]), "predict_median_ms": float(np.median([r[1] for r in orows])),
               "iterations_median": float(np.median([r[2] for r in orows])),
               "max_key_joint_dev_mm": float(np.max([r[4] for r in orows])),
               "failures": int(sum(r[3] != "solved" for r in orows)), "updates": len(orows),
-              "clips": len(replayed), "double_precision": _rows_summary(drows)}
+              "clips": len(replayed), "double_precision": _rows_summary(drows), "caches_cold": _rows_summary(crows),
+              "note": "each clip's updates back to back, as a stream runs; the float64 stream after it; caches_cold: "
+                      "the same updates, each after a tol-1e-9 reference solve (how the online rows were measured "
+                      "before)"}
     print(f"online: {online}", flush=True)
 
     # -- batch: many windows of one skeleton in one call, against one at a time ---------------------
@@ -355,7 +370,10 @@ def markdown(out: dict) -> str:
               f"| online, warm-started ({on['updates']} updates, {on['clips']} clips) | {on['median_ms']:.1f} | "
               f"{on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | {on['iterations_median']:.0f} | "
               f"{on['max_key_joint_dev_mm']:.3f} | {on['failures']} |",
-              *double_row("online in float64, interleaved", on), "",
+              *double_row("online in float64, the same clips' streams after them", on),
+              *([f"| online, each update after a reference solve (caches cold) | {c['median_ms']:.1f} | "
+                 f"{c['p90_ms']:.1f} | | {c['iterations_median']:.0f} | {c['max_key_joint_dev_mm']:.3f} | "
+                 f"{c['failures']} |"] if (c := on.get("caches_cold")) else []), "",
               "The default solves of the goal term take the decoder's weight products in float32 (`Predictor(precision="
               "\"auto\")`, everything else float64); the float64 rows are the same solves with `precision=\"double\"`.",
               "",
