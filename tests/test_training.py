@@ -178,7 +178,11 @@ def test_window_statistics_in_chunks_are_those_of_all_windows_at_once() -> None:
     np.testing.assert_allclose(got[0], mean, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(got[1], std, rtol=1e-10)
     np.testing.assert_allclose(got[2], output_scale(full, std), rtol=1e-10)
-    np.testing.assert_array_equal(got[3], parts[0])
+    # the step weights' windows come from all of them (the first chunk alone is the first clips only)
+    picked = index.take(index.subset(4000, np.random.default_rng(cfg.seed + 4)))
+    np.testing.assert_array_equal(got[3], canonicalize_windows(
+        random_base_transform(picked, np.random.default_rng(cfg.seed + 5), cfg.max_shift), 5, cfg.canonical, layout))
+    assert len(got[3]) == len(index)
     one = window_statistics(index, cfg, layout, chunk=len(index))
     whole = canonicalize_windows(random_base_transform(index.take(), np.random.default_rng(cfg.seed + 2),
                                                        cfg.max_shift), 5, cfg.canonical, layout)
@@ -205,6 +209,7 @@ def test_training_never_gathers_more_windows_than_a_chunk(tmp_path, monkeypatch)
     monkeypatch.setattr(WindowIndex, "take", spy)
     monkeypatch.setattr(training, "STAT_CHUNK", 50)
     monkeypatch.setattr(training, "MAX_VAL_WINDOWS", 20)
+    monkeypatch.setattr(training, "STEP_WEIGHT_WINDOWS", 40)
     monkeypatch.setattr(stats, "MAX_NOISE_WINDOWS", 30)
     cfg = TrainConfig(data=str(require_data("hdm05")), actors=("bd",), classes=("grabHighR",), hidden_size=16,
                       max_iters=20, eval_every=10, batch_size=16, observed_frames=12, predicted_frames=6)

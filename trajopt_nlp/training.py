@@ -161,15 +161,19 @@ def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:
 STAT_CHUNK = 30_000
 #: Validation windows evaluated at each check (more: a seeded random subset of this many).
 MAX_VAL_WINDOWS = 20_000
+#: Windows the step weights are estimated from when the training windows are more than a chunk (a seeded choice
+#: from all of them; :func:`step_weights` itself uses at most 4000).
+STEP_WEIGHT_WINDOWS = 4000
 
 
 def window_statistics(windows: WindowIndex, cfg: TrainConfig, layout, chunk: int = STAT_CHUNK
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray]:
-    """(mean, std, output scale or None, the canonical windows of the first chunk) of the training windows,
+    """(mean, std, output scale or None, canonical windows for :func:`step_weights`) of the training windows,
     each in a random base transform (seed ``cfg.seed + 2``) and its canonical frame. Up to ``chunk`` windows
-    in one array, as :func:`normalisation` and :func:`output_scale` take them; beyond, chunk by chunk (the same
-    random draws in both passes): the mean and variance merged exactly (Chan et al.), the output scale from the
-    mean squared one-frame change, so memory stays that of one chunk."""
+    in one array, as :func:`normalisation` and :func:`output_scale` take them (and all of them go to the step
+    weights, which draw their own subset); beyond, chunk by chunk (the same random draws in both passes): the
+    mean and variance merged exactly (Chan et al.), the output scale from the mean squared one-frame change, so
+    memory stays that of one chunk, and the step weights get a seeded choice of windows from all of them."""
     ref = cfg.observed_frames - 1
 
     def chunks():
@@ -182,9 +186,11 @@ def window_statistics(windows: WindowIndex, cfg: TrainConfig, layout, chunk: int
         (canon,) = chunks()
         mean, std = normalisation(canon)
         return mean, std, (output_scale(canon, std) if cfg.scale_output else None), canon
-    n, mean, m2, first = 0, np.zeros(windows.dim), np.zeros(windows.dim), None
+    picked = windows.take(windows.subset(STEP_WEIGHT_WINDOWS, np.random.default_rng(cfg.seed + 4)))
+    sample = canonicalize_windows(random_base_transform(picked, np.random.default_rng(cfg.seed + 5), cfg.max_shift),
+                                  ref, cfg.canonical, layout)
+    n, mean, m2 = 0, np.zeros(windows.dim), np.zeros(windows.dim)
     for canon in chunks():
-        first = canon if first is None else first
         flat = canon.reshape(-1, canon.shape[-1])
         k, mu = len(flat), flat.mean(axis=0)
         delta = mu - mean
@@ -193,13 +199,13 @@ def window_statistics(windows: WindowIndex, cfg: TrainConfig, layout, chunk: int
         n += k
     std = np.maximum(np.sqrt(m2 / n), 1e-2)  # normalisation's floor
     if not cfg.scale_output:
-        return mean, std, None, first
+        return mean, std, None, sample
     sq, count = np.zeros(windows.dim), 0
     for canon in chunks():
         d = np.diff(canon, axis=1).reshape(-1, canon.shape[-1]) / std
         sq += (d ** 2).sum(axis=0)
         count += len(d)
-    return mean, std, np.maximum(np.sqrt(sq / count), 1e-3), first  # output_scale's floor
+    return mean, std, np.maximum(np.sqrt(sq / count), 1e-3), sample  # output_scale's floor
 
 
 def normalisation(windows: np.ndarray, floor: float = 1e-2) -> tuple[np.ndarray, np.ndarray]:
@@ -430,7 +436,8 @@ def train(cfg: TrainConfig, out: Path, overwrite: bool = False, progress: bool =
         "val_files": [str(Path(c.path).resolve()) for c in val_clips],
         "device": device.type,
         "n_train_windows": int(len(train_w)),
-        "n_val_windows": int(len(val_w)),
+        "n_val_windows": int(len(val_w)),  # evaluated at each check: at most MAX_VAL_WINDOWS of
+        "n_val_windows_total": int(len(val_i)),
         "best_val": float(best[0]),
         "best_iter": int(best[2]),
         "stop_reason": stop_reason,

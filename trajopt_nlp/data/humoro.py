@@ -143,6 +143,9 @@ def read_trajectory(path: str | Path) -> tuple[np.ndarray, list[str], dict[str, 
     twice = sorted({n for n in desc if desc.count(n) > 1})
     if twice:
         raise MotionFileError(str(p), None, f"columns named twice in 'description': {twice}")
+    twice = sorted({n for n in keys if keys.count(n) > 1})
+    if twice:
+        raise MotionFileError(str(p), None, f"fixed joints named twice in 'keys_fixed': {twice}")
     if not (np.all(np.isfinite(data)) and np.all(np.abs(data) < MAX_ABS_VALUE) and np.all(np.isfinite(vals))):
         raise MotionFileError(str(p), None, "NaN, inf or absurd values in the data")
     return data, desc, dict(zip(keys, vals.tolist(), strict=True))
