@@ -280,6 +280,9 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
     p.add_argument("--goals", type=float, nargs="+", metavar="X Y Z", default=None,
                    help="several candidate goals (three numbers each): predicts for each and infers which one the "
                         "person reaches for (goal_probabilities in the JSON); the PNG shows the most probable")
+    p.add_argument("--goal-box", type=float, nargs=6, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"), default=None,
+                   help="a goal region: the hand ends anywhere in this axis-aligned box (world metres, two corners), "
+                        "at the point the GRU reaches most cheaply (goal_region in the JSON)")
     p.add_argument("--tau", type=float, default=None,
                    help="temperature of the goal posterior P ∝ exp(-V/τ) (default: 3.16, chosen on the train "
                         "actors)")
@@ -449,14 +452,14 @@ def _run_predict(args: argparse.Namespace) -> int:
     if args.floor:
         terms.append(Floor())
     goals = None
+    if sum(x is not None and x is not False for x in (args.goal, args.goals, args.goal_box, args.no_goal or None)) > 1:
+        raise ValueError("give one of --goal, --goals, --goal-box, --no-goal")
     if args.goals is not None:
-        if args.goal is not None or args.no_goal:
-            raise ValueError("--goals replaces --goal (and needs goals): give one of --goal, --goals, --no-goal")
         if len(args.goals) % 3 or not args.goals:
             raise ValueError(f"--goals takes three numbers per goal (x y z), got {len(args.goals)} numbers")
         goals = np.reshape(args.goals, (-1, 3))
     goal = None
-    if goals is None and not args.no_goal:
+    if goals is None and args.goal_box is None and not args.no_goal:
         if args.goal is not None:
             goal = np.asarray(args.goal, dtype=float)
         elif truth is not None:
@@ -468,18 +471,25 @@ def _run_predict(args: argparse.Namespace) -> int:
               lam=DEFAULT_LAMBDA if args.lam is None else args.lam, constraint=args.constraint,
               horizon_s=args.horizon, metric=args.metric, ramp=args.ramp, obstacles=obstacles, margin=margin,
               joint_limits=args.joint_limits, terms=terms)
-    goal_set = None
+    goal_set = region = None
     if goals is not None:
         from trajopt_nlp.goal_inference import DEFAULT_TAU, predict_goal_set
 
         goal_set = predict_goal_set(pred, observed, goals, DEFAULT_TAU if args.tau is None else args.tau, **kw)
         result = goal_set.best
+    elif args.goal_box is not None:
+        from trajopt_nlp.goal_region import GoalBox, predict_goal_region
+
+        region = predict_goal_region(pred, observed, GoalBox.from_corners(args.goal_box), **kw)
+        result = region.prediction
     else:
         result = pred.predict(observed, goal=goal, **kw)
     print(f"observed: {source}")
     if goal_set is not None:
         print(goal_set.summary())
         print("most probable goal:")
+    if region is not None:
+        print(region.summary())
     print(result.summary())
     for line in term_summaries(result.extra):
         print(line)
@@ -505,7 +515,8 @@ def _run_predict(args: argparse.Namespace) -> int:
               + (f", {style['up'].upper()} up like the input)" if style else ", cm, Y up)"))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        out = result.to_dict() if goal_set is None else goal_set.to_dict()
+        out = goal_set.to_dict() if goal_set is not None else region.to_dict() if region is not None else \
+            result.to_dict()
         args.json.write_text(json.dumps(out, indent=1))
         print(f"wrote {args.json}")
     return 0 if result.status in ("solved", "unconditioned") else 1

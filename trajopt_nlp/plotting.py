@@ -301,11 +301,14 @@ class _PredictionScene:
 
         self.obstacles = [Obstacle(o["kind"], tuple(o["values"]))
                           for o in prediction.extra.get("obstacles", {}).get("obstacles", [])]
+        region = prediction.extra.get("goal_region")  # a goal box (trajopt_nlp.goal_region), drawn like a box
+        self.region = None if region is None else Obstacle("box", (*region["lo"], *region["hi"]))
         self.observed = self._layer(skeleton, "observed", OBSERVED_COLOUR, observed)
         self.n_obs = len(observed)
         pts = [np.concatenate([a, b]) for layer in (self.observed, *self.layers) for _, a, b in layer.segs]
         pts = np.concatenate(pts + ([self.goal[None]] if self.goal is not None else [])
-                             + [o.outline().reshape(-1, 3) for o in self.obstacles])
+                             + [o.outline().reshape(-1, 3) for o in self.obstacles]
+                             + ([self.region.outline().reshape(-1, 3)] if self.region is not None else []))
         self.lo, self.hi = pts.min(axis=0), pts.max(axis=0)
         self.view = (12.0, facing_azimuth(skeleton, observed[-1:]) - 70.0)
 
@@ -338,10 +341,13 @@ class _PredictionScene:
         self.draw_goal(ax)
 
     def draw_goal(self, ax) -> None:
-        """The goal star and the obstacles."""
+        """The goal star, the goal region and the obstacles."""
         for o in self.obstacles:
             for line in o.outline():
                 ax.plot(*line.T, color=OBSTACLE_COLOUR, lw=0.8, alpha=0.6)
+        if self.region is not None:
+            for line in self.region.outline():
+                ax.plot(*line.T, color=GOAL_COLOUR, lw=1.0, alpha=0.8)
         if self.goal is not None:
             ax.scatter(*self.goal, marker="*", s=160, color=GOAL_COLOUR, edgecolor="black", zorder=10)
 
@@ -351,6 +357,8 @@ class _PredictionScene:
         if self.goal is not None:
             handles.append(Line2D([], [], marker="*", ls="", color=GOAL_COLOUR, markeredgecolor="black",
                                   markersize=12, label="goal"))
+        if self.region is not None:
+            handles.append(Line2D([], [], color=GOAL_COLOUR, lw=1.5, label="goal region"))
         if self.obstacles:
             handles.append(Line2D([], [], color=OBSTACLE_COLOUR, lw=1.5, label="obstacle"))
         fig.legend(handles=handles, loc="lower center", ncol=ncol or len(handles), fontsize=9, frameon=False)
