@@ -26,9 +26,11 @@ def test_a_goal_box_projects_measures_and_refuses_bad_corners() -> None:
     assert box.lo == (0.0, 0.0, 1.0) and box.hi == (1.0, 1.0, 2.0)
     np.testing.assert_array_equal(box.project([2.0, 0.5, 0.0]), [1.0, 0.5, 1.0])
     assert box.distance([2.0, 0.5, 0.0]) == pytest.approx(np.sqrt(2)) and box.distance([0.5, 0.5, 1.5]) == 0
-    with pytest.raises(ValueError, match="6 numbers"):
+    with pytest.raises(ValueError, match="6 finite numbers"):
         GoalBox.from_corners([0, 0, 0, 1, 1])
-    with pytest.raises(ValueError, match="lower then upper"):
+    with pytest.raises(ValueError, match=r"got \[0.0, 0.0, 0.0, 1.0, 1.0, nan\]"):  # as typed
+        GoalBox.from_corners([0, 0, 0, 1, 1, np.nan])
+    with pytest.raises(ValueError, match="lower than upper"):
         GoalBox((1, 0, 0), (0, 1, 1))
     with pytest.raises(ValueError, match="finite"):
         GoalBox((0, 0, np.nan), (1, 1, 1))
@@ -89,3 +91,7 @@ def test_predict_goal_box_cli(setup, tmp_path, capsys) -> None:
     assert got["status"] == "solved" and got["goal_region"]["distance_m"] <= GOAL_TOL
     assert "goal region" in capsys.readouterr().out
     assert main(["predict", "--goal-box", *map(str, [*lo, *hi]), "--goal", "0", "0", "1"]) == 2
+    # a flat box (a table top, Z0 = Z1) is drawn too (its plot refused the box as an obstacle's)
+    flat = [*lo[:2], lo[2], *hi[:2], lo[2]]
+    assert main(["predict", "--goal-box", *map(str, flat), "--json", str(out), "--out", str(tmp_path / "f.png")]) == 0
+    assert (tmp_path / "f.png").is_file() and json.loads(out.read_text())["goal_region"]["hi"][2] == lo[2]

@@ -281,8 +281,9 @@ def _add_predict(p: argparse.ArgumentParser) -> None:
                    help="several candidate goals (three numbers each): predicts for each and infers which one the "
                         "person reaches for (goal_probabilities in the JSON); the PNG shows the most probable")
     p.add_argument("--goal-box", type=float, nargs=6, metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"), default=None,
-                   help="a goal region: the hand ends anywhere in this axis-aligned box (world metres, two corners), "
-                        "at the point the GRU reaches most cheaply (goal_region in the JSON)")
+                   help="a goal region: the hand ends anywhere in this axis-aligned box (world metres, two opposite "
+                        "corners in any order; Z0 = Z1 for a table top), at the point the GRU reaches most cheaply "
+                        "(goal_region in the JSON)")
     p.add_argument("--tau", type=float, default=None,
                    help="temperature of the goal posterior P ∝ exp(-V/τ) (default: 3.16, chosen on the train "
                         "actors)")

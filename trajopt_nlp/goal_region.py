@@ -38,18 +38,22 @@ class GoalBox:
     def __post_init__(self) -> None:
         lo, hi = np.asarray(self.lo, dtype=float), np.asarray(self.hi, dtype=float)
         if lo.shape != (3,) or hi.shape != (3,) or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-            raise ValueError(f"a goal box takes two corners of 3 finite numbers (m), got {self.lo}, {self.hi}")
+            raise ValueError(f"a goal box takes two corners of 3 finite numbers (m), got {np.ravel(lo).tolist()}, "
+                             f"{np.ravel(hi).tolist()}")
         if np.any(hi < lo):
-            raise ValueError(f"goal box corners must be lower then upper on every axis, got {self.lo}, {self.hi}")
+            raise ValueError(f"goal box corners must be lower than upper on every axis, got {lo.tolist()}, "
+                             f"{hi.tolist()}")
         object.__setattr__(self, "lo", tuple(lo.tolist()))
         object.__setattr__(self, "hi", tuple(hi.tolist()))
 
     @classmethod
     def from_corners(cls, values) -> GoalBox:
-        """From six numbers X0 Y0 Z0 X1 Y1 Z1 (either corner order per axis)."""
+        """From six numbers X0 Y0 Z0 X1 Y1 Z1: two opposite corners, in any order per axis (a flat box, a table
+        top, has Z0 = Z1)."""
         v = np.asarray(values, dtype=float).ravel()
-        if v.shape != (6,):
-            raise ValueError(f"a goal box takes 6 numbers (X0 Y0 Z0 X1 Y1 Z1), got {len(v)}")
+        if v.shape != (6,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"a goal box takes 6 finite numbers (X0 Y0 Z0 X1 Y1 Z1, two opposite corners in any "
+                             f"order), got {v.tolist()}")
         return cls(tuple(np.minimum(v[:3], v[3:])), tuple(np.maximum(v[:3], v[3:])))
 
     def project(self, p: np.ndarray) -> np.ndarray:

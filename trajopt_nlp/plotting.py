@@ -297,18 +297,19 @@ class _PredictionScene:
         if truth is not None:
             runs.insert(0, ("ground truth", TRUTH_COLOUR, np.asarray(truth)[: self.steps]))
         self.layers = [self._layer(skeleton, n, c, st) for n, c, st in runs]
-        from trajopt_nlp.terms import Obstacle
+        from trajopt_nlp.terms import SHAPES, Obstacle
 
         self.obstacles = [Obstacle(o["kind"], tuple(o["values"]))
                           for o in prediction.extra.get("obstacles", {}).get("obstacles", [])]
-        region = prediction.extra.get("goal_region")  # a goal box (trajopt_nlp.goal_region), drawn like a box
-        self.region = None if region is None else Obstacle("box", (*region["lo"], *region["hi"]))
+        region = prediction.extra.get("goal_region")  # a goal box (trajopt_nlp.goal_region): a box's wireframe
+        self.region = None if region is None else np.stack(SHAPES["box"].outline(  # flat boxes too (a table top)
+            np.array([*region["lo"], *region["hi"]], dtype=float), 24))
         self.observed = self._layer(skeleton, "observed", OBSERVED_COLOUR, observed)
         self.n_obs = len(observed)
         pts = [np.concatenate([a, b]) for layer in (self.observed, *self.layers) for _, a, b in layer.segs]
         pts = np.concatenate(pts + ([self.goal[None]] if self.goal is not None else [])
                              + [o.outline().reshape(-1, 3) for o in self.obstacles]
-                             + ([self.region.outline().reshape(-1, 3)] if self.region is not None else []))
+                             + ([self.region.reshape(-1, 3)] if self.region is not None else []))
         self.lo, self.hi = pts.min(axis=0), pts.max(axis=0)
         self.view = (12.0, facing_azimuth(skeleton, observed[-1:]) - 70.0)
 
@@ -346,7 +347,7 @@ class _PredictionScene:
             for line in o.outline():
                 ax.plot(*line.T, color=OBSTACLE_COLOUR, lw=0.8, alpha=0.6)
         if self.region is not None:
-            for line in self.region.outline():
+            for line in self.region:
                 ax.plot(*line.T, color=GOAL_COLOUR, lw=1.0, alpha=0.8)
         if self.goal is not None:
             ax.scatter(*self.goal, marker="*", s=160, color=GOAL_COLOUR, edgecolor="black", zorder=10)
