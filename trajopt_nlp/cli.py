@@ -453,8 +453,10 @@ def _run_predict(args: argparse.Namespace) -> int:
     if args.floor:
         terms.append(Floor())
     goals = None
-    if sum(x is not None and x is not False for x in (args.goal, args.goals, args.goal_box, args.no_goal or None)) > 1:
-        raise ValueError("give one of --goal, --goals, --goal-box, --no-goal")
+    asked = [name for name, v in (("--goal", args.goal is not None), ("--goals", args.goals is not None),
+                                  ("--goal-box", args.goal_box is not None), ("--no-goal", args.no_goal)) if v]
+    if len(asked) > 1:
+        raise ValueError(f"give one of --goal, --goals, --goal-box, --no-goal (got {' and '.join(asked)})")
     if args.goals is not None:
         if len(args.goals) % 3 or not args.goals:
             raise ValueError(f"--goals takes three numbers per goal (x y z), got {len(args.goals)} numbers")

@@ -75,9 +75,12 @@ class RegionPrediction:
     region: GoalBox
     prediction: object  # the Prediction for ``goal``
     goal: np.ndarray  # the chosen point of the region (world, m)
-    solves: int  # point solves, the first included
-    history: list = field(default_factory=list)  # (goal, V, accepted) of every solve
+    history: list = field(default_factory=list)  # (goal, V, accepted) of every point solve
     wall_time_s: float = 0.0
+
+    @property
+    def solves(self) -> int:
+        return len(self.history)
 
     @property
     def distance_m(self) -> float:
@@ -85,11 +88,13 @@ class RegionPrediction:
         p = self.prediction
         return self.region.distance(p.key_joints[p.hand_frame][-1])
 
+    def report(self) -> dict:
+        """The JSON's ``goal_region`` (also the prediction's ``extra["goal_region"]``, which the plots draw)."""
+        return {**self.region.to_dict(), "goal": self.goal.tolist(), "distance_m": self.distance_m,
+                "solves": self.solves, "wall_time_s": self.wall_time_s, "costs": [float(v) for _, v, _ in self.history]}
+
     def to_dict(self) -> dict:
-        return {**self.prediction.to_dict(),
-                "goal_region": {**self.region.to_dict(), "goal": self.goal.tolist(), "distance_m": self.distance_m,
-                                "solves": self.solves, "wall_time_s": self.wall_time_s,
-                                "costs": [float(v) for _, v, _ in self.history]}}
+        return {**self.prediction.to_dict(), "goal_region": self.report()}
 
     def summary(self) -> str:
         return (f"goal region {self.region.to_dict()}: cheapest point {np.round(self.goal, 3).tolist()} m after "
@@ -114,8 +119,8 @@ def predict_goal_region(predictor, observed, region: GoalBox, lam: float | None 
     lam = DEFAULT_LAMBDA if lam is None else float(lam)
     t0 = time.perf_counter()
     history: list = []
-    terms = bool(predict_kw.get("obstacles") or predict_kw.get("joint_limits") or predict_kw.get("terms"))
-    warm = predictor.takes_warm_start(predict_kw.get("solver"), predict_kw.get("formulation"), terms)
+    warm = predictor.takes_warm_start(predict_kw.get("solver"), predict_kw.get("formulation"),
+                                      predictor.asks_for_terms(predict_kw))
     frame = predict_kw.get("frame") or HAND_FRAMES.get(predict_kw.get("hand", "right"))
     if frame is None:
         raise ValueError(f"hand must be one of {sorted(HAND_FRAMES)}, got {predict_kw.get('hand')!r}")
@@ -129,9 +134,8 @@ def predict_goal_region(predictor, observed, region: GoalBox, lam: float | None 
         p = region.project(end0)
         best = solve(p, None)
         history.append((p.copy(), float(best.cost), True))
-        solves = 1
         if region.distance(end0) == 0.0:  # the GRU's own hand ends in the region: that is the goal
-            return _done(region, best, p, solves, history, t0)
+            return _done(region, best, p, history, t0)
 
         def gradient(pred) -> np.ndarray:  # ∂W/∂p, world frame (the canonical frame is a rotation about z)
             return -2.0 * lam * (pred.key_joints[pred.hand_frame][-1] - pred.goal)
@@ -139,14 +143,13 @@ def predict_goal_region(predictor, observed, region: GoalBox, lam: float | None 
         g = gradient(best)
         kappa = FIRST_STEP_M / max(float(np.linalg.norm(g)), 1e-12)  # the stationarity measure's fixed step
         alpha = kappa
-        while solves < MAX_OUTER:
+        while len(history) < MAX_OUTER:
             if np.linalg.norm(region.project(p - kappa * g) - p) < GOAL_STEP_TOL_M:
                 break  # stationary on the region: the projected gradient step stays in place
             trial = region.project(p - alpha * g)
             if np.linalg.norm(trial - p) < 1e-3 * GOAL_STEP_TOL_M:
                 break  # the step has shrunk to nothing
             cand = solve(trial, best.delta)
-            solves += 1
             ok = np.isfinite(cand.cost) and cand.cost <= best.cost + 1e-4 * float(g @ (trial - p))
             history.append((trial.copy(), float(cand.cost), bool(ok)))
             if ok:
@@ -154,11 +157,10 @@ def predict_goal_region(predictor, observed, region: GoalBox, lam: float | None 
                 alpha *= 2.0
             else:
                 alpha *= 0.5
-    return _done(region, best, p, solves, history, t0)
+    return _done(region, best, p, history, t0)
 
 
-def _done(region: GoalBox, best, p: np.ndarray, solves: int, history: list, t0: float) -> RegionPrediction:
-    out = RegionPrediction(region, best, p, solves, history, time.perf_counter() - t0)
-    best.extra["goal_region"] = {**region.to_dict(), "goal": p.tolist(), "distance_m": out.distance_m,
-                                 "solves": solves}  # the plots draw it
+def _done(region: GoalBox, best, p: np.ndarray, history: list, t0: float) -> RegionPrediction:
+    out = RegionPrediction(region, best, p, history, time.perf_counter() - t0)
+    best.extra["goal_region"] = out.report()
     return out

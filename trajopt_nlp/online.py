@@ -41,17 +41,13 @@ def _goal(goal, predict_kw: dict) -> np.ndarray | None:
     from trajopt_nlp.goal_inference import check_goals
 
     if goal is None:
-        if _has_terms(predict_kw):
+        if Predictor.asks_for_terms(predict_kw):
             raise ValueError("obstacles, joint limits and other stage terms shape a goal-conditioned prediction: give "
                              "a goal")
         return None
     if isinstance(goal, str) or np.size(goal) != 3:
         raise ValueError(f"goal must be 3 finite numbers (x, y, z in metres, world frame) or None, got {goal!r}")
     return check_goals(np.reshape(goal, (1, 3)))[0]
-
-
-def _has_terms(predict_kw: dict) -> bool:
-    return bool(predict_kw.get("obstacles") or predict_kw.get("joint_limits") or predict_kw.get("terms"))
 
 
 class _Stream:
@@ -80,7 +76,7 @@ class _Stream:
         self._restarted = False  # a new goal was set: the next frame predicts, model frame or not
         # a warm start is a δ of the single-shooting solvers; the others start from their own guess
         self._warm = warm and predictor.takes_warm_start(predict_kw.get("solver"), predict_kw.get("formulation"),
-                                                         _has_terms(predict_kw))
+                                                         predictor.asks_for_terms(predict_kw))
 
     def _model_frames(self, frame: np.ndarray) -> list[np.ndarray]:
         """The model-rate frames that ``frame`` (the stream's next) completes."""

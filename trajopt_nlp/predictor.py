@@ -518,11 +518,7 @@ class Predictor:
                     raise ValueError(f"fps={fps:g} for a Motion at {observed.fps:g} Hz: a Motion carries its own "
                                      "rate; give fps= for bare states only")
             elif abs(fps - self.fps) > 1e-9:
-                states = np.asarray(observed, dtype=float)
-                if states.ndim != 2 or states.shape[1] != self.ck.layout.dim:
-                    raise ValueError(f"observed states must be [t, {self.ck.layout.dim}], got {states.shape}")
-                if not np.all(np.isfinite(states)):
-                    raise ValueError("observed states contain NaN or inf")
+                states = self._check_states(observed)  # before resampling, which would spread a NaN
                 self._warn_mean_skeleton(skeleton)
                 observed = Motion(skeleton or self.ck.skeleton, fps, states, "the observed states")
         given = None
@@ -538,15 +534,21 @@ class Predictor:
             skeleton = skeleton or self.ck.skeleton
             self._check_skeleton(skeleton)
         skeleton = self.model_skeleton(skeleton)
-        if states.ndim != 2 or states.shape[1] != self.ck.layout.dim:
-            raise ValueError(f"observed states must be [t, {self.ck.layout.dim}], got {states.shape}")
+        states = self._check_states(states)
         if len(states) < 2:
             raise ValueError("need at least 2 observed frames" + (f" at the model's {self.fps:g} Hz ({given} are "
                                                                   f"{len(states)})" if given else ""))
-        if not np.all(np.isfinite(states)):
-            raise ValueError("observed states contain NaN or inf")
         n = self.model.cfg.observed_frames
         return states[-n:], skeleton
+
+    def _check_states(self, states) -> np.ndarray:
+        """``states`` as a finite [t, D] array of the model's layout, else ValueError."""
+        states = np.asarray(states, dtype=float)
+        if states.ndim != 2 or states.shape[1] != self.ck.layout.dim:
+            raise ValueError(f"observed states must be [t, {self.ck.layout.dim}], got {states.shape}")
+        if not np.all(np.isfinite(states)):
+            raise ValueError("observed states contain NaN or inf")
+        return states
 
     def _warn_mean_skeleton(self, skeleton: Skeleton | None) -> None:
         if skeleton is None and not self._warned_mean_skeleton:
@@ -754,6 +756,11 @@ class Predictor:
             ctx = self._context(win)
         return self.problem(win.skeleton, task.spec).parameters(
             win.h0, win.x0, task.goal_canonical, task.lam, win.offset, {t.name: t.values(ctx) for t in task.terms})
+
+    @staticmethod
+    def asks_for_terms(predict_kw: dict) -> bool:
+        """Whether :meth:`predict` keywords ask for stage terms (obstacles, joint limits or other terms)."""
+        return bool(predict_kw.get("obstacles") or predict_kw.get("joint_limits") or predict_kw.get("terms"))
 
     def takes_warm_start(self, solver: str | None = None, formulation: str | None = None, terms: bool = False) -> bool:
         """Whether a solve with ``solver`` (default: the predictor's, for stage ``terms`` or not) and

@@ -156,6 +156,8 @@ def mean_skeleton(skeletons: list[Skeleton], name: str) -> Skeleton:
     return Skeleton(name, tuple(bones), "mean of " + ", ".join(s.name for s in skeletons), ref.frame_map)
 
 
+#: The smallest per-DOF standard deviation of the normalisation, and output scale of the decoder (normalised units).
+NORM_FLOOR, OUTPUT_SCALE_FLOOR = 1e-2, 1e-3
 #: Training windows put through the random base transform and the canonical frame at once for the normalisation
 #: and output scale (more: in chunks of this many, with the same random draws); HDM05's train actors give 27106.
 STAT_CHUNK = 30_000
@@ -197,7 +199,7 @@ def window_statistics(windows: WindowIndex, cfg: TrainConfig, layout, chunk: int
         m2 += ((flat - mu) ** 2).sum(axis=0) + delta ** 2 * n * k / (n + k)
         mean += delta * k / (n + k)
         n += k
-    std = np.maximum(np.sqrt(m2 / n), 1e-2)  # normalisation's floor
+    std = np.maximum(np.sqrt(m2 / n), NORM_FLOOR)
     if not cfg.scale_output:
         return mean, std, None, sample
     sq, count = np.zeros(windows.dim), 0
@@ -205,15 +207,15 @@ def window_statistics(windows: WindowIndex, cfg: TrainConfig, layout, chunk: int
         d = np.diff(canon, axis=1).reshape(-1, canon.shape[-1]) / std
         sq += (d ** 2).sum(axis=0)
         count += len(d)
-    return mean, std, np.maximum(np.sqrt(sq / count), 1e-3), sample  # output_scale's floor
+    return mean, std, np.maximum(np.sqrt(sq / count), OUTPUT_SCALE_FLOOR), sample
 
 
-def normalisation(windows: np.ndarray, floor: float = 1e-2) -> tuple[np.ndarray, np.ndarray]:
+def normalisation(windows: np.ndarray, floor: float = NORM_FLOOR) -> tuple[np.ndarray, np.ndarray]:
     flat = windows.reshape(-1, windows.shape[-1])
     return flat.mean(axis=0), np.maximum(flat.std(axis=0), floor)
 
 
-def output_scale(windows: np.ndarray, std: np.ndarray, floor: float = 1e-3) -> np.ndarray:
+def output_scale(windows: np.ndarray, std: np.ndarray, floor: float = OUTPUT_SCALE_FLOOR) -> np.ndarray:
     """Per-DOF RMS one-frame change in normalised units (the decoder's output scale)."""
     d = np.diff(windows, axis=1).reshape(-1, windows.shape[-1]) / std
     return np.maximum(np.sqrt((d ** 2).mean(axis=0)), floor)

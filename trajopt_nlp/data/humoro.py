@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -51,6 +51,16 @@ class _Segment:
     parent: str | None  # None: the URDF's root segment (the base)
     prismatic: tuple[tuple[str, int], ...]  # (joint, axis 0/1/2), in chain order
     revolute: tuple[tuple[str, int], ...]
+
+    @property
+    def dofs(self) -> tuple[str, ...]:
+        """The rotations as an extrinsic Euler chain: R1 R2 R3 about x, y, z is ``("z", "y", "x")``."""
+        return tuple("xyz"[a] for _, a in reversed(self.revolute))
+
+    def angles(self, values, frames: int) -> np.ndarray:
+        """[frames, len(dofs)] of the revolute joints, in :attr:`dofs` order (``values(joint)`` gives one)."""
+        return np.stack([values(j) for j, _ in reversed(self.revolute)], axis=1) if self.revolute \
+            else np.zeros((frames, 0))
 
 
 def find_urdf(path: Path) -> Path | None:
@@ -196,7 +206,7 @@ def read_humoro(path: str | Path, urdf: str | Path | None = None, fps: float | N
     translation = np.zeros((len(data), 3))
     for joint, axis in base.prismatic:
         translation[:, axis] += values(joint)
-    base_rotation = _rotation(base, values)
+    base_rotation = euler_to_matrix(base.angles(values, len(data)), base.dofs)
     bones, euler = [], {}
     for s in segments[1:]:
         if s.prismatic and not any(j in column or j in fixed for j, _ in s.prismatic):
@@ -206,25 +216,15 @@ def read_humoro(path: str | Path, urdf: str | Path | None = None, fps: float | N
         offset = np.zeros(3)
         for joint, axis in s.prismatic:
             offset[axis] += length(joint)
-        dofs = tuple("xyz"[a] for _, a in reversed(s.revolute))  # Rx Ry Rz = the extrinsic chain z, y, x
-        bones.append(Bone(s.name, None if s.parent == _BASE else s.parent, offset, dofs=dofs))
-        if dofs:
-            euler[s.name] = np.stack([values(j) for j, _ in reversed(s.revolute)], axis=1)
-    children: dict[str, list[Bone]] = {}
+        bones.append(Bone(s.name, None if s.parent == _BASE else s.parent, offset, dofs=s.dofs))
+        if s.revolute:
+            euler[s.name] = s.angles(values, len(data))
+    children: dict[str | None, list[Bone]] = {}
     for b in bones:
         children.setdefault(b.parent, []).append(b)
     # a bone's tip is its only child's joint (as BVH readers take it); leaves (head, toes, wrists) have none
-    bones = [Bone(b.name, b.parent, b.offset, dofs=b.dofs,
-                  end_offset=children[b.name][0].offset.copy() if len(children.get(b.name, ())) == 1 else None)
+    bones = [replace(b, end_offset=children[b.name][0].offset.copy()) if len(children.get(b.name, ())) == 1 else b
              for b in bones]
     skeleton = Skeleton(f"humoro_{p.stem}", tuple(bones), source=str(p))
     return motion_from_euler(skeleton, fps, translation, base_rotation, euler, source=str(p))
 
-
-def _rotation(segment: _Segment, values) -> np.ndarray:
-    """[frames, 3, 3]: the chain's rotations about its own axes in order (R = R1 R2 R3)."""
-    if not segment.revolute:
-        n = len(values(segment.prismatic[0][0])) if segment.prismatic else 1
-        return np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
-    order = "".join("xyz"[a] for _, a in reversed(segment.revolute))
-    return euler_to_matrix(np.stack([values(j) for j, _ in reversed(segment.revolute)], axis=1), order)
