@@ -34,7 +34,8 @@ With "kernel", :meth:`CasadiGRU.first_order_rollout` also builds the *fused* ste
 (products, gates, output) as one C function, and its adjoint for 1..8 directions as another, which
 reads the gates the forward kept (its third output) and multiplies several seeds by a
 register-blocked kernel; tanh is a branch-free polynomial (within 4e-16 of libm's) so the gate loops
-vectorise. It has first derivatives only (reverse mode), so it serves the Functions a first-order
+vectorise. The rollout of a horizon is one C call of those steps in a loop, and its reverse sweep one
+more (one library per horizon, cached on disk like the others). It has first derivatives only (reverse mode), so it serves the Functions a first-order
 solver evaluates per iterate (:class:`~trajopt_nlp.nlp.GoalNLP` inlines it there, so the reverse
 sweep reads the graph's own forward values); everything that needs second derivatives uses
 :meth:`CasadiGRU.rollout`. Its timing is the "kernel/fused" row of benchmarks/results/export.md.
@@ -286,7 +287,10 @@ class _LinearMaps:
         if backend == "kernel":
             self._lib = _build_with_weights(lambda binary: self._c_source(mats, binary))
 
-    def _c_source(self, mats: dict[str, np.ndarray], binary: bool) -> tuple[str, dict[str, bytes]]:
+    def _c_source(self, mats: dict[str, np.ndarray], binary: bool,
+                  wrappers: bool = True) -> tuple[str, dict[str, bytes]]:
+        """The weights as C arrays (``binary``: embedded by .incbin), and with ``wrappers`` the LINMAP Functions of
+        each product (the fused rollout's libraries take the arrays alone: fewer functions, a faster build)."""
         parts, blobs = [_C_HEADER], {}
         for k, w in mats.items():
             for trans, arr in ((False, w), (True, w.T)):
@@ -302,7 +306,7 @@ class _LinearMaps:
                 else:
                     lits = ",".join(float(v).hex() for v in data)
                     parts.append(f"static const double {cname}[{m * n}] = {{{lits}}};")
-                for width in range(1, CACHED_DIRECTIONS + 1):
+                for width in range(1, CACHED_DIRECTIONS + 1 if wrappers else 1):
                     parts.append(f"LINMAP({self._fname(k, trans, width)}, {cname}, {m}, {n}, {width})")
         return "\n".join(parts) + "\n", blobs
 
@@ -565,6 +569,52 @@ static void fused_adjoint(const double* x, const double* h, const double* fw, ca
   if (ax) for (j = 0; j < nk * FD; ++j) ax[j] = AX[j];
 }
 #define FUSED_WORK(NCOL, NK) (FUSED_AUX(NCOL) + (NK) * (10 * FH + 2 * FD))
+
+/* the rollout of nt steps (one window): x_t = x_next(x_{t-1}, h_{t-1}) + dl[:, t] from (x0, h0), S[:, t] = x_t and
+   aux[:, t] the step's intermediates; one call for the whole horizon, so CasADi's virtual machine runs one node
+   instead of a few per step (NULL: zeros in, not wanted out) */
+#define ROLL_WORK(NT) (FD * (NT) + FUSED_AUX(1) * (NT) + 2 * FC)
+static void fused_rollout(const double* h0, const double* x0, const double* dl, casadi_int nt, double* S,
+                          double* aux, double* ws) {
+  double *Sw = S ? S : ws, *A = aux ? aux : ws + FD * nt, *hb = ws + FD * nt + FUSED_AUX(1) * nt;
+  double* ha = hb + FC;
+  casadi_int t, i;
+  for (i = 0; i < FC; ++i) hb[i] = h0 ? h0[i] : 0;
+  for (t = 0; t < nt; ++t) {
+    const double* x = t ? Sw + (t - 1) * FD : x0;
+    double* xn = Sw + t * FD;
+    double z[FD];
+    if (!x) { for (i = 0; i < FD; ++i) z[i] = 0; x = z; }
+    fused_forward(x, hb, 1, xn, ha, 0, A + t * FUSED_AUX(1));  /* its intermediates are its work: no copy */
+    if (dl) for (i = 0; i < FD; ++i) xn[i] += dl[t * FD + i];
+    { double* sw = hb; hb = ha; ha = sw; }
+  }
+}
+/* its adjoint for nk directions of seeds on S (sS: direction j, step t at (j nt + t) FD, CasADi's layout of nk
+   horizontally stacked seeds): the adjoints of h0 (C x nk), x0 (D x nk) and dl (D x nt nk), reading the forward's
+   aux (recomputed when NULL) */
+#define ROLL_ADJ_WORK(NT, NK) (ROLL_WORK(NT) + 2 * (FD + FC) * (NK) + FUSED_WORK(1, NK))
+static void fused_rollout_adjoint(const double* h0, const double* x0, const double* dl, const double* aux,
+                                  casadi_int nt, casadi_int nk, const double* sS, double* ah0, double* ax0,
+                                  double* adl, double* ws) {
+  double *sx, *sh, *ax, *ah, *wk;
+  casadi_int t, j, i;
+  if (!aux) { fused_rollout(h0, x0, dl, nt, 0, ws + FD * nt, ws); aux = ws + FD * nt; }
+  sx = ws + ROLL_WORK(nt); sh = sx + FD * nk; ax = sh + FC * nk; ah = ax + FD * nk; wk = ah + FC * nk;
+  for (t = nt - 1; t >= 0; --t) {
+    /* the adjoint of x_t: the seed on S[:, t] plus what step t + 1 sent back; of h_t: what step t + 1 sent back */
+    for (j = 0; j < nk; ++j)
+      for (i = 0; i < FD; ++i) {
+        double a = (t < nt - 1 ? ax[j * FD + i] : 0) + (sS ? sS[(j * nt + t) * FD + i] : 0);
+        sx[j * FD + i] = a;
+        if (adl) adl[(j * nt + t) * FD + i] = a;  /* x_t = x_next + dl_t */
+      }
+    for (j = 0; j < nk * FC; ++j) sh[j] = t < nt - 1 ? ah[j] : 0;
+    fused_adjoint(0, 0, aux + t * FUSED_AUX(1), 1, nk, sx, sh, ax, ah, wk);
+  }
+  if (ax0) for (j = 0; j < nk * FD; ++j) ax0[j] = ax[j];
+  if (ah0) for (j = 0; j < nk * FC; ++j) ah0[j] = ah[j];
+}
 /* a structurally zero input (NULL) reads zeros placed after the work of the call */
 #define FUSED_ZEROS(NCOL, NK) \
   const double *x = arg[0], *h = arg[1]; \
@@ -581,31 +631,60 @@ EXPORT int NAME##_work(casadi_int* a, casadi_int* r, casadi_int* iw, casadi_int*
 
 def _mk_cols_c(name: str, scalar: str, vec: str, lanes: int) -> str:
     """C of ``name``: Y (+)= W X for cw <= 4 columns (a compile-time constant once inlined) with W and X of type
-    ``scalar`` and Y double, rows in blocks of 2 ``vec`` (``lanes`` each), each block's cw columns of Y kept in
-    registers over all of n. W's columns are ``ldw`` apart, a multiple of 2 ``lanes`` >= m (the fused step's padded
-    weight copies, zero rows below m): every row is in a full block, and only the first m rows of Y are written.
-    The float64 and the float32 product of the fused step are this one kernel."""
-    return f"""/* {name}: see export._mk_cols_c */
-static inline __attribute__((always_inline)) void {name}(const {scalar}* W, casadi_int m, casadi_int ldw,
-    casadi_int n, const {scalar}* const* xs, const int cw, double* Y, casadi_int ldy, int acc) {{
-  casadi_int i0, j, q, nq;
-  int c;
-  for (i0 = 0; i0 + {2 * lanes} <= ldw; i0 += {2 * lanes}) {{
-    {vec} a0[4] = {{{{0}}}}, a1[4] = {{{{0}}}}, w0, w1;
-    for (j = 0; j < n; ++j) {{
-      __builtin_memcpy(&w0, W + j * ldw + i0, sizeof w0);
-      __builtin_memcpy(&w1, W + j * ldw + i0 + {lanes}, sizeof w1);
-      for (c = 0; c < cw; ++c) {{ const {scalar} x = xs[c][j]; a0[c] += w0 * x; a1[c] += w1 * x; }}
+    ``scalar`` and Y double; each block of rows keeps its cw columns of Y in registers over all of n. One column:
+    blocks of 4 ``vec`` (``lanes`` each) while they last, with two interleaved sums over j (8 independent chains
+    of fused multiply-adds, not 2: a chain waits for its last add; measured, float 384 x 128: 1.73 -> 1.46 us,
+    62 x 128: 0.34 -> 0.20 us). Several columns: blocks of 2 ``vec``, each weight load shared by the columns
+    (blocks of 4, or two sums, were slower there, measured). The rest in blocks of 2. W's columns are
+    ``ldw`` apart, a multiple of 2 ``lanes`` >= m (the fused step's padded weight copies, zero rows below m):
+    every row is in a full block, and only the first m rows of Y are written. The float64 and the float32
+    product of the fused step are this one kernel."""
+    def block(nb: int) -> str:
+        """One block of nb vectors of rows: accumulators a{k}[c] (row vector k, column c), written out per k (arrays
+        indexed by the column alone, as gcc keeps them in registers; a 2-D array of vectors went to memory)."""
+        ks = range(nb)
+        acc = " ".join(f"@VEC@ a{k}[4] = {{{{0}}}}, b{k} = {{0}}, w{k};" for k in ks)
+
+        def load(col: str) -> str:
+            return " ".join(f"__builtin_memcpy(&w{k}, W + ({col}) * ldw + i0 + {k} * @L@, sizeof w{k});" for k in ks)
+
+        one = " ".join(f"a{k}[0] += w{k} * x0;" for k in ks)
+        two = " ".join(f"b{k} += w{k} * x1;" for k in ks)
+        many = " ".join(f"a{k}[c] += w{k} * x;" for k in ks)
+        store = "\n".join(
+            f"      for (q = 0; q < @L@ && i0 + {k} * @L@ + q < m; ++q) y[{k} * @L@ + q] = acc ? y[{k} * @L@ + q] + "
+            f"a{k}[c][q] : a{k}[c][q];" for k in ks)
+        return f"""  for (; {"cw == 1 && " if nb == 4 else ""}i0 + {nb} * @L@ <= ldw; i0 += {nb} * @L@) {{
+    {acc}
+    if (cw == 1) {{  /* two interleaved sums over j */
+      for (j = 0; j + 2 <= n; j += 2) {{
+        const @S@ x0 = xs[0][j], x1 = xs[0][j + 1];
+        {load("j")} {one}
+        {load("j + 1")} {two}
+      }}
+      for (; j < n; ++j) {{ const @S@ x0 = xs[0][j]; {load("j")} {one} }}
+      {" ".join(f"a{k}[0] += b{k};" for k in ks)}
+    }} else {{
+      for (j = 0; j < n; ++j) {{
+        {load("j")}
+        for (c = 0; c < cw; ++c) {{ const @S@ x = xs[c][j]; {many} }}
+      }}
     }}
-    nq = m - i0 < {2 * lanes} ? m - i0 : {2 * lanes};  /* the padding's rows are not written */
-    for (c = 0; c < cw; ++c) {{
+    for (c = 0; c < cw; ++c) {{  /* the padding's rows are not written */
       double* y = Y + c * ldy + i0;
-      for (q = 0; q < nq && q < {lanes}; ++q) y[q] = acc ? y[q] + a0[c][q] : a0[c][q];
-      for (q = {lanes}; q < nq; ++q) y[q] = acc ? y[q] + a1[c][q - {lanes}] : a1[c][q - {lanes}];
+{store}
     }}
   }}
-}}
 """
+
+    src = f"""/* @NAME@: see export._mk_cols_c */
+static inline __attribute__((always_inline)) void @NAME@(const @S@* W, casadi_int m, casadi_int ldw,
+    casadi_int n, const @S@* const* xs, const int cw, double* Y, casadi_int ldy, int acc) {{
+  casadi_int i0 = 0, j, q;
+  int c;
+{block(4)}{block(2)}}}
+"""
+    return src.replace("@NAME@", name).replace("@S@", scalar).replace("@VEC@", vec).replace("@L@", str(lanes))
 
 
 _FUSED_C = (_FUSED_C
@@ -622,7 +701,8 @@ class _FusedStep:
 
     :class:`_LinearMaps` makes each product fast, but the rest of a step (gates, slices and their
     adjoints) stays ~30 CasADi nodes per step and direction; here the whole step and its reverse sweep
-    are one call each (``fused_forward``, ``fused_adjoint``). The step's third output ``aux`` holds its
+    are one call each (``fused_forward``, ``fused_adjoint``), and :meth:`rollout` runs the whole horizon
+    and its reverse sweep as one call each. The step's third output ``aux`` holds its
     gates, which the adjoint reads instead of recomputing them (``aux`` is internal: it has no derivatives, a
     seed on it is ignored, and the rollout discards it). Every product (any number of columns: one forward,
     several seeds) is one register-blocked kernel (``fprod``) on copies of the weights made when the library
@@ -643,13 +723,17 @@ class _FusedStep:
         self.tag = tag if precision == "double" else f"{tag}_f32"
         # the forward's intermediates: per layer [r; z; n], W_hh h + b_hh, h, h' (8 H), and W_out h'
         self.aux_size = 8 * weights.hidden_size * weights.num_layers + weights.state_dim
+        self._maps = maps
         self._lib = _build_with_weights(lambda binary: self._source(maps, binary))
         self.step = self._function()
+        self._rollouts: dict[int, ca.Function] = {}
 
-    def _source(self, maps: _LinearMaps, binary: bool) -> tuple[str, dict[str, bytes]]:
-        w, n = self.weights, 1  # one window (the C functions take any number of columns)
+    def _common(self, maps: _LinearMaps, binary: bool) -> tuple[list[str], dict[str, bytes]]:
+        """The C every library of this step shares: the weights (arrays only: the products' own Functions are the
+        linear maps' library), biases and sizes, and the fused kernels."""
+        w = self.weights
         D, H, L, C = w.state_dim, w.hidden_size, w.num_layers, w.carry_size
-        src, blobs = maps._c_source(w.matrices(), binary=binary)
+        src, blobs = maps._c_source(w.matrices(), binary=binary, wrappers=False)
         parts = [src, "#include <math.h>", f"#define FD {D}", f"#define FH {H}", f"#define FL {L}", f"#define FC {C}",
                  f"#define FVEL {int(w.velocity)}", f"#define FSINGLE {int(self.precision == 'single')}",
                  "static const double* const FW_ih[FL] = {" + ",".join(f"W_ih{i}" for i in range(L)) + "};",
@@ -663,6 +747,12 @@ class _FusedStep:
                  + ",".join("{" + ",".join(float(v).hex() for v in b) + "}" for b in w.b_hh) + "};",
                  _c_vector("FB_out", w.b_out), _c_vector("FC_out", w.out_scale),
                  _c_vector("FALPHA", w.damping if w.velocity else np.zeros(D)), _FUSED_C]
+        return parts, blobs
+
+    def _source(self, maps: _LinearMaps, binary: bool) -> tuple[str, dict[str, bytes]]:
+        w, n = self.weights, 1  # one window (the C functions take any number of columns)
+        D, C = w.state_dim, w.carry_size
+        parts, blobs = self._common(maps, binary)
         parts.append(f"static const casadi_int sp_x[3] = {{{D}, {n}, 1}}, sp_h[3] = {{{C}, {n}, 1}};")
         parts.append(f"static const casadi_int sp_aux[3] = {{{self.aux_size}, 1, 1}};")
         parts.append("static const casadi_int* spf(casadi_int i) { return i == 0 ? sp_x : i == 1 ? sp_h : 0; }")
@@ -685,7 +775,61 @@ class _FusedStep:
             parts.append(f"FUSED_IO({self.name(k)}, 5, 2, spa{k}, spo{k}, FUSED_WORK({n}, {nk}) + (FD + FC) * {n})")
         return "\n".join(parts) + "\n", blobs
 
-    def name(self, adjoint: int = 0) -> str:
+    def _rollout_source(self, steps: int, binary: bool) -> tuple[str, dict[str, bytes]]:
+        """The C of :meth:`rollout`: ``fused_rollout`` for ``steps`` steps and its adjoint for 1..8 directions."""
+        w = self.weights
+        D, C, A, T = w.state_dim, w.carry_size, self.aux_size, int(steps)
+        parts, blobs = self._common(self._maps, binary)
+        name = self.name(rollout=T)
+        parts += [f"static const casadi_int rp_h[3] = {{{C}, 1, 1}}, rp_x[3] = {{{D}, 1, 1}}, "
+                  f"rp_dl[3] = {{{D}, {T}, 1}}, rp_aux[3] = {{{A}, {T}, 1}};",
+                  "static const casadi_int* rspi(casadi_int i) { return i == 0 ? rp_h : i == 1 ? rp_x : "
+                  "i == 2 ? rp_dl : 0; }",
+                  "static const casadi_int* rspo(casadi_int i) { return i == 0 ? rp_dl : i == 1 ? rp_aux : 0; }",
+                  f"EXPORT int {name}(const double** arg, double** res, casadi_int* iw, double* w, int mem) {{ "
+                  f"fused_rollout(arg[0], arg[1], arg[2], {T}, res[0], res[1], w); return 0; }}",
+                  f"FUSED_IO({name}, 3, 2, rspi, rspo, ROLL_WORK({T}))"]
+        # CasADi's reverse derivative, adj{k}_NAME: (h0, x0_n, delta_n, out_S_n, out_aux, adj_S_n, adj_aux) -> (adj_h0,
+        # adj_x0_n, adj_delta_n); the nominal states and the seeds on aux are declared structurally zero (never read,
+        # never formed), the rest dense
+        def zeros(rows: int, cols: int) -> str:  # CasADi's compressed-column sparsity of an all-zero matrix
+            return "{" + ", ".join(map(str, [rows, cols, *[0] * (cols + 1)])) + "}"
+
+        parts.append(f"static const casadi_int rp_z[{T + 3}] = {zeros(D, T)};")
+        for k in range(1, CACHED_DIRECTIONS + 1):
+            parts += [f"static const casadi_int rp_s{k}[3] = {{{D}, {T * k}, 1}}, rp_h{k}[3] = {{{C}, {k}, 1}}, "
+                      f"rp_x{k}[3] = {{{D}, {k}, 1}}, rp_za{k}[{T * k + 3}] = {zeros(A, T * k)};",
+                      f"static const casadi_int* rspa{k}(casadi_int i) {{ return i == 0 ? rp_h : i == 1 ? rp_x : "
+                      f"i == 2 ? rp_dl : i == 3 ? rp_z : i == 4 ? rp_aux : i == 5 ? rp_s{k} : "
+                      f"i == 6 ? rp_za{k} : 0; }}",
+                      f"static const casadi_int* rspao{k}(casadi_int i) {{ return i == 0 ? rp_h{k} : "
+                      f"i == 1 ? rp_x{k} : i == 2 ? rp_s{k} : 0; }}",
+                      f"EXPORT int adj{k}_{name}(const double** arg, double** res, casadi_int* iw, double* w, "
+                      f"int mem) {{ fused_rollout_adjoint(arg[0], arg[1], arg[2], arg[4], {T}, {k}, arg[5], res[0], "
+                      "res[1], res[2], w); return 0; }",
+                      f"FUSED_IO(adj{k}_{name}, 7, 3, rspa{k}, rspao{k}, ROLL_ADJ_WORK({T}, {k}))"]
+        return "\n".join(parts) + "\n", blobs
+
+    def rollout(self, steps: int) -> ca.Function:
+        """``(h0, x0_n, delta_n [D x steps]) -> (S_n [D x steps], aux)``: the whole rollout as one C call, and its
+        reverse sweep for 1..8 directions as one more (``fused_rollout``, ``fused_rollout_adjoint``: the step and its
+        adjoint of :meth:`step` in a loop). Per step, the MX graph of :meth:`step` calls ran a few virtual-machine
+        nodes each way (the call, the column of δ, the sum, the seeds' slices); here the horizon is one node. One
+        library per horizon, built on first use and cached on disk like the step's."""
+        steps = int(steps)
+        if steps not in self._rollouts:
+            lib = str(_build_with_weights(lambda binary: self._rollout_source(steps, binary)))
+            base = self.name(rollout=steps)
+            # the externals themselves, no MX Function around them: one of those copies each input into its own work
+            # and each output out of it (the intermediates twice per iterate, 7 % of its time, measured)
+            cache = {f"adj{k}_{base}": ca.external(f"adj{k}_{base}", lib) for k in range(1, CACHED_DIRECTIONS + 1)}
+            self._rollouts[steps] = ca.external(base, lib, {"cache": cache, "max_num_dir": CACHED_DIRECTIONS,
+                                                            "enable_forward": False, "enable_fd": False})
+        return self._rollouts[steps]
+
+    def name(self, adjoint: int = 0, rollout: int = 0) -> str:
+        if rollout:
+            return f"{self.tag}_fused_rollout{rollout}"
         return f"{self.tag}_fused" + (f"_adj{adjoint}" if adjoint else "")
 
     def _function(self) -> ca.Function:
@@ -837,14 +981,9 @@ class CasadiGRU:
         if key not in self._rollouts:
             D, LH = self.state_dim, self.weights.carry_size
             h0, x0, dl = ca.MX.sym("h0", LH), ca.MX.sym("x0_n", D), ca.MX.sym("delta_n", D, steps)
-            x, h, cols = x0, h0, []
-            for k in range(steps):
-                xn, h, _ = fused.step(x, h)
-                x = xn + dl[:, k]
-                cols.append(x)
+            S, _ = fused.rollout(steps)(h0, x0, dl)  # (the step's library compiled: a failure here is loud)
             name = f"gru_rollout{steps}_fused" + ("_f32" if precision == "single" else "")
-            self._rollouts[key] = ca.Function(name, [h0, x0, dl], [ca.horzcat(*cols)],
-                                              ["h0", "x0_n", "delta_n"], ["S_n"])
+            self._rollouts[key] = ca.Function(name, [h0, x0, dl], [S], ["h0", "x0_n", "delta_n"], ["S_n"])
         return self._rollouts[key]
 
     # normalisation: s = (s_n + offset) * std + mean, column-wise for [D x T]
