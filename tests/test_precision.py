@@ -178,3 +178,25 @@ def test_without_the_float32_kernel_the_solve_is_float64_and_says_so(demo, monke
     assert task.spec.precision == "double" and fresh.decoder.fused and not fresh.decoder.has_fused("single")
     res = fresh.predict(obs, goal=goal, skeleton=sk)
     assert res.status == "solved" and res.to_dict()["precision"] == "double"
+
+
+def test_a_float32_rollout_that_fails_to_build_leaves_a_float64_problem_labelled_so(demo, monkeypatch) -> None:
+    """The rollout's library compiles per horizon on first use: if that build fails, the problem is the float64 one,
+    says so, and the next spec asks for float64 (no 'single' label on a float64 rollout)."""
+    from trajopt_nlp import export
+
+    pred, sk, obs, goal = demo
+    orig = export._FusedStep.rollout
+
+    def fail_single(self, steps):
+        if self.precision == "single":
+            raise RuntimeError("simulated: the float32 rollout did not compile")
+        return orig(self, steps)
+
+    monkeypatch.setattr(export._FusedStep, "rollout", fail_single)
+    fresh = Predictor(pred.ck)
+    with pytest.warns(RuntimeWarning, match="single-precision step unavailable"):
+        res = fresh.predict(obs, goal=goal, skeleton=sk)
+    assert res.status == "solved" and res.to_dict()["precision"] == "double"
+    assert fresh.decoder.fused and not fresh.decoder.has_fused("single")
+    assert fresh.prepare(obs, goal, sk).task.spec.precision == "double"

@@ -30,14 +30,14 @@ constant linear map; they differ only in how the dense mat-vecs and their deriva
   compiled once per model with gcc ``-O3 -march=native`` (cached on disk by content hash), loaded
   with ``ca.external``. Falls back to ``"blas"`` with a warning when no C compiler works.
 
-With "kernel", :meth:`CasadiGRU.first_order_rollout` also builds the *fused* step: the whole step
-(products, gates, output) as one C function, and its adjoint for 1..8 directions as another, which
-reads the gates the forward kept (its third output) and multiplies several seeds by a
-register-blocked kernel; tanh is a branch-free polynomial (within 4e-16 of libm's) so the gate loops
-vectorise. The rollout of a horizon is one C call of those steps in a loop, and its reverse sweep one
-more (one library per horizon, cached on disk like the others). It has first derivatives only (reverse mode), so it serves the Functions a first-order
-solver evaluates per iterate (:class:`~trajopt_nlp.nlp.GoalNLP` inlines it there, so the reverse
-sweep reads the graph's own forward values); everything that needs second derivatives uses
+With "kernel", :meth:`CasadiGRU.first_order_rollout` is the *fused* rollout: each step (products,
+gates, output) is one C function and its adjoint for 1..8 directions another, which reads the gates
+the forward kept and multiplies several seeds by a register-blocked kernel; tanh is a branch-free
+polynomial (within 4e-16 of libm's) so the gate loops vectorise. The rollout of a horizon is one C
+call of those steps in a loop, and its reverse sweep one more (one library per horizon, cached on disk
+like the others). It has first derivatives only (reverse mode), so it serves the Functions a
+first-order solver evaluates per iterate (:class:`~trajopt_nlp.nlp.GoalNLP` inlines it there, so the
+reverse sweep reads the graph's own forward values); everything that needs second derivatives uses
 :meth:`CasadiGRU.rollout`. Its timing is the "kernel/fused" row of benchmarks/results/export.md.
 
 Measured (``python -m benchmarks.bench_export``, D=62, T=24, 1 layer, float64, one thread, medians
@@ -615,11 +615,6 @@ static void fused_rollout_adjoint(const double* h0, const double* x0, const doub
   if (ax0) for (j = 0; j < nk * FD; ++j) ax0[j] = ax[j];
   if (ah0) for (j = 0; j < nk * FC; ++j) ah0[j] = ah[j];
 }
-/* a structurally zero input (NULL) reads zeros placed after the work of the call */
-#define FUSED_ZEROS(NCOL, NK) \
-  const double *x = arg[0], *h = arg[1]; \
-  if (!x || !h) { double* z = w + FUSED_WORK(NCOL, NK); casadi_int q; \
-    for (q = 0; q < (FD + FC) * (NCOL); ++q) z[q] = 0; if (!x) x = z; if (!h) h = z + FD * (NCOL); }
 #define FUSED_IO(NAME, NI, NO, SPI, SPO, WORK) \
 EXPORT casadi_int NAME##_n_in(void) { return NI; } \
 EXPORT casadi_int NAME##_n_out(void) { return NO; } \
@@ -697,18 +692,18 @@ def _c_vector(name: str, values: np.ndarray) -> str:
 
 
 class _FusedStep:
-    """The decoder step as one compiled C function, with its exact adjoint for 1..8 directions.
+    """The decoder's rollout of a horizon as one compiled C function, with its exact adjoint for 1..8 directions.
 
     :class:`_LinearMaps` makes each product fast, but the rest of a step (gates, slices and their
-    adjoints) stays ~30 CasADi nodes per step and direction; here the whole step and its reverse sweep
-    are one call each (``fused_forward``, ``fused_adjoint``), and :meth:`rollout` runs the whole horizon
-    and its reverse sweep as one call each. The step's third output ``aux`` holds its
-    gates, which the adjoint reads instead of recomputing them (``aux`` is internal: it has no derivatives, a
-    seed on it is ignored, and the rollout discards it). Every product (any number of columns: one forward,
-    several seeds) is one register-blocked kernel (``fprod``) on copies of the weights made when the library
-    loads, their columns zero-padded to whole row blocks and aligned. First
-    order only: the Function has reverse derivatives for 1..8 directions (its ``cache``) and no forward
-    or higher ones; see :meth:`CasadiGRU.first_order_rollout`.
+    adjoints) stays ~30 CasADi nodes per step and direction; here a step and its reverse sweep are one C
+    function each (``fused_forward``, ``fused_adjoint``), and :meth:`rollout` runs them over the whole
+    horizon in one call each way (``fused_rollout``, ``fused_rollout_adjoint``). Each step keeps its
+    gates (the rollout's second output ``aux``), which the adjoint reads instead of recomputing them (``aux``
+    is internal: it has no derivatives, a seed on it is ignored). Every product (any number of columns: one
+    forward, several seeds) is one register-blocked kernel (``fprod``) on copies of the weights made when
+    the library loads, their columns zero-padded to whole row blocks and aligned. First order only: reverse
+    derivatives for 1..8 directions and no forward or higher ones; see :meth:`CasadiGRU.first_order_rollout`.
+    One library per horizon, compiled on first use (:class:`~trajopt_nlp.native.CBuild`, cached on disk).
 
     ``precision="single"``: the weight products (forward and adjoint) in float32, the copies of the weights
     float and each product's input rounded to float; states, gates and seeds stay float64. Twice the SIMD
@@ -724,13 +719,11 @@ class _FusedStep:
         # the forward's intermediates: per layer [r; z; n], W_hh h + b_hh, h, h' (8 H), and W_out h'
         self.aux_size = 8 * weights.hidden_size * weights.num_layers + weights.state_dim
         self._maps = maps
-        self._lib = _build_with_weights(lambda binary: self._source(maps, binary))
-        self.step = self._function()
         self._rollouts: dict[int, ca.Function] = {}
 
     def _common(self, maps: _LinearMaps, binary: bool) -> tuple[list[str], dict[str, bytes]]:
-        """The C every library of this step shares: the weights (arrays only: the products' own Functions are the
-        linear maps' library), biases and sizes, and the fused kernels."""
+        """The C of every horizon's library: the weights (arrays only: the products' own Functions are the linear
+        maps' library), biases and sizes, and the fused kernels."""
         w = self.weights
         D, H, L, C = w.state_dim, w.hidden_size, w.num_layers, w.carry_size
         src, blobs = maps._c_source(w.matrices(), binary=binary, wrappers=False)
@@ -749,38 +742,12 @@ class _FusedStep:
                  _c_vector("FALPHA", w.damping if w.velocity else np.zeros(D)), _FUSED_C]
         return parts, blobs
 
-    def _source(self, maps: _LinearMaps, binary: bool) -> tuple[str, dict[str, bytes]]:
-        w, n = self.weights, 1  # one window (the C functions take any number of columns)
-        D, C = w.state_dim, w.carry_size
-        parts, blobs = self._common(maps, binary)
-        parts.append(f"static const casadi_int sp_x[3] = {{{D}, {n}, 1}}, sp_h[3] = {{{C}, {n}, 1}};")
-        parts.append(f"static const casadi_int sp_aux[3] = {{{self.aux_size}, 1, 1}};")
-        parts.append("static const casadi_int* spf(casadi_int i) { return i == 0 ? sp_x : i == 1 ? sp_h : 0; }")
-        parts.append("static const casadi_int* spfo(casadi_int i) { return i == 0 ? sp_x : i == 1 ? sp_h : "
-                     "i == 2 ? sp_aux : 0; }")
-        parts.append(f"EXPORT int {self.name()}(const double** arg, double** res, casadi_int* iw, double* w, "
-                     f"int mem) {{ FUSED_ZEROS({n}, 0); fused_forward(x, h, {n}, res[0], res[1], res[2], w); "
-                     "return 0; }")
-        parts.append(f"FUSED_IO({self.name()}, 2, 3, spf, spfo, FUSED_WORK({n}, 0) + (FD + FC) * {n})")
-        for k in range(1, CACHED_DIRECTIONS + 1):
-            nk = n * k
-            parts.append(f"static const casadi_int sp_x{k}[3] = {{{D}, {nk}, 1}}, sp_h{k}[3] = {{{C}, {nk}, 1}};")
-            parts.append(f"static const casadi_int* spa{k}(casadi_int i) {{ return i == 0 ? sp_x : i == 1 ? sp_h : "
-                         f"i == 2 ? sp_aux : i == 3 ? sp_x{k} : i == 4 ? sp_h{k} : 0; }}")
-            parts.append(f"static const casadi_int* spo{k}(casadi_int i) {{ return i == 0 ? sp_x{k} : "
-                         f"i == 1 ? sp_h{k} : 0; }}")
-            parts.append(f"EXPORT int {self.name(k)}(const double** arg, double** res, casadi_int* iw, double* w, "
-                         f"int mem) {{ FUSED_ZEROS({n}, {nk}); fused_adjoint(x, h, arg[2], {n}, {nk}, arg[3], arg[4], "
-                         "res[0], res[1], w); return 0; }")
-            parts.append(f"FUSED_IO({self.name(k)}, 5, 2, spa{k}, spo{k}, FUSED_WORK({n}, {nk}) + (FD + FC) * {n})")
-        return "\n".join(parts) + "\n", blobs
-
     def _rollout_source(self, steps: int, binary: bool) -> tuple[str, dict[str, bytes]]:
         """The C of :meth:`rollout`: ``fused_rollout`` for ``steps`` steps and its adjoint for 1..8 directions."""
         w = self.weights
         D, C, A, T = w.state_dim, w.carry_size, self.aux_size, int(steps)
         parts, blobs = self._common(self._maps, binary)
-        name = self.name(rollout=T)
+        name = self.name(T)
         parts += [f"static const casadi_int rp_h[3] = {{{C}, 1, 1}}, rp_x[3] = {{{D}, 1, 1}}, "
                   f"rp_dl[3] = {{{D}, {T}, 1}}, rp_aux[3] = {{{A}, {T}, 1}};",
                   "static const casadi_int* rspi(casadi_int i) { return i == 0 ? rp_h : i == 1 ? rp_x : "
@@ -812,14 +779,14 @@ class _FusedStep:
 
     def rollout(self, steps: int) -> ca.Function:
         """``(h0, x0_n, delta_n [D x steps]) -> (S_n [D x steps], aux)``: the whole rollout as one C call, and its
-        reverse sweep for 1..8 directions as one more (``fused_rollout``, ``fused_rollout_adjoint``: the step and its
-        adjoint of :meth:`step` in a loop). Per step, the MX graph of :meth:`step` calls ran a few virtual-machine
-        nodes each way (the call, the column of δ, the sum, the seeds' slices); here the horizon is one node. One
-        library per horizon, built on first use and cached on disk like the step's."""
+        reverse sweep for 1..8 directions as one more. An MX graph of one call per step ran a few virtual-machine
+        nodes per step each way (the call, the column of δ, the sum, the seeds' slices); here the horizon is one
+        node (measured, one Gauss-Newton iterate of the shipped model, with the kernel changes of the same commit:
+        0.36 -> 0.30 ms; docs/experiments.md). Built on first use (a RuntimeError where the compiler fails)."""
         steps = int(steps)
         if steps not in self._rollouts:
             lib = str(_build_with_weights(lambda binary: self._rollout_source(steps, binary)))
-            base = self.name(rollout=steps)
+            base = self.name(steps)
             # the externals themselves, no MX Function around them: one of those copies each input into its own work
             # and each output out of it (the intermediates twice per iterate, 7 % of its time, measured)
             cache = {f"adj{k}_{base}": ca.external(f"adj{k}_{base}", lib) for k in range(1, CACHED_DIRECTIONS + 1)}
@@ -827,32 +794,8 @@ class _FusedStep:
                                                             "enable_forward": False, "enable_fd": False})
         return self._rollouts[steps]
 
-    def name(self, adjoint: int = 0, rollout: int = 0) -> str:
-        if rollout:
-            return f"{self.tag}_fused_rollout{rollout}"
-        return f"{self.tag}_fused" + (f"_adj{adjoint}" if adjoint else "")
-
-    def _function(self) -> ca.Function:
-        w, n = self.weights, 1
-        D, C = w.state_dim, w.carry_size
-        x, h = ca.MX.sym("x", D, n), ca.MX.sym("h", C, n)
-        name = f"{self.name()}_step"
-        cache = {}
-        for k in range(1, CACHED_DIRECTIONS + 1):
-            ext = ca.external(self.name(k), str(self._lib))
-            xi, hi = ca.MX.sym("x", D, n), ca.MX.sym("h", C, n)
-            ox, oh = ca.MX.sym("out_x_next", ca.Sparsity(D, n)), ca.MX.sym("out_h_next", ca.Sparsity(C, n))
-            oa = ca.MX.sym("out_aux", self.aux_size)  # the forward's intermediates, read instead of recomputed
-            ax, ah = ca.MX.sym("adj_x_next", D, n * k), ca.MX.sym("adj_h_next", C, n * k)
-            aa = ca.MX.sym("adj_aux", ca.Sparsity(self.aux_size, k))  # aux is an internal output: no seed
-            fn = f"adj{k}_{name}"
-            cache[fn] = ca.Function(fn, [xi, hi, ox, oh, oa, ax, ah, aa], ext(xi, hi, oa, ax, ah),
-                                    ["x", "h", "out_x_next", "out_h_next", "out_aux", "adj_x_next", "adj_h_next",
-                                     "adj_aux"], ["adj_x", "adj_h"])
-        fwd = ca.external(self.name(), str(self._lib))
-        return ca.Function(name, [x, h], fwd(x, h), ["x", "h"], ["x_next", "h_next", "aux"],
-                           {"cache": cache, "max_num_dir": CACHED_DIRECTIONS, "enable_forward": False,
-                            "enable_fd": False})
+    def name(self, rollout: int) -> str:
+        return f"{self.tag}_fused_rollout{rollout}"
 
 
 # -- the exported decoder ------------------------------------------------------------------------
@@ -941,7 +884,8 @@ class CasadiGRU:
         return f
 
     def _fused_step(self, precision: str = "double") -> _FusedStep | None:
-        """The fused step of this precision (built once), or None without the compiled kernel."""
+        """The fused step of this precision (its libraries compile per horizon on first use), or None without the
+        compiled kernel or after its build failed."""
         if precision not in PRECISIONS:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         if self.variant != "kernel" or self._maps is None or precision in self._fused_failed:
@@ -981,7 +925,14 @@ class CasadiGRU:
         if key not in self._rollouts:
             D, LH = self.state_dim, self.weights.carry_size
             h0, x0, dl = ca.MX.sym("h0", LH), ca.MX.sym("x0_n", D), ca.MX.sym("delta_n", D, steps)
-            S, _ = fused.rollout(steps)(h0, x0, dl)  # (the step's library compiled: a failure here is loud)
+            try:
+                whole = fused.rollout(steps)
+            except RuntimeError as err:  # the linear maps compiled, so this is unlikely
+                warnings.warn(f"fused {precision}-precision step unavailable ({err}); using the float64 rollout",
+                              RuntimeWarning, stacklevel=2)
+                self._fused_failed.add(precision)  # has_fused says so from now on
+                return self.rollout(steps)
+            S, _ = whole(h0, x0, dl)
             name = f"gru_rollout{steps}_fused" + ("_f32" if precision == "single" else "")
             self._rollouts[key] = ca.Function(name, [h0, x0, dl], [S], ["h0", "x0_n", "delta_n"], ["S_n"])
         return self._rollouts[key]
