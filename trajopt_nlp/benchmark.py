@@ -238,7 +238,7 @@ def run(args: argparse.Namespace) -> int:
     n_up = args.online_updates
     long_enough = [(m, s) for m, s in wins if s + steps + n_up + steps <= len(m.states)]
     replayed = long_enough[:args.online_clips]
-    drows, crows = [], []  # the same updates in float64, and after a reference solve each
+    drows, crows, best = [], [], []  # the same updates in float64, after a reference solve each, best of 3 runs
 
     def stream(p: Predictor, m, s: int, goal: np.ndarray):
         op = OnlinePredictor(p, goal=goal, skeleton=m.skeleton, lam=lam)
@@ -254,6 +254,13 @@ def run(args: argparse.Namespace) -> int:
         for f in frames:
             singles.append(op.update(f))
             windows.append(np.stack(op.frames))
+        # the same stream twice more, back to back: the same work (asserted), each update's least time of the three
+        # (what this shared machine's other tenants let the code run at; the first run alone is the headline)
+        again = [[o.update(f) for f in frames] for o in (stream(pred, m, s, goal), stream(pred, m, s, goal))]
+        for r, *rs in zip(singles, *again, strict=True):
+            if any(x.iterations != r.iterations for x in rs):
+                raise RuntimeError("a replayed stream took other iterations: the best-of-3 rows are not the same work")
+            best.append(1e3 * min(x.wall_time_s for x in (r, *rs)))
         doubles = [op64.update(f) for f in frames]
         for f, r, d, window in zip(frames, singles, doubles, windows, strict=True):
             ref = pred.predict(window, goal=goal, solver="newton", skeleton=m.skeleton, lam=lam, tol=1e-9)
@@ -267,9 +274,11 @@ def run(args: argparse.Namespace) -> int:
               "max_key_joint_dev_mm": float(np.max([r[4] for r in orows])),
               "failures": int(sum(r[3] != "solved" for r in orows)), "updates": len(orows),
               "clips": len(replayed), "double_precision": _rows_summary(drows), "caches_cold": _rows_summary(crows),
+              "best_of_3": _timing(best),
               "note": "each clip's updates back to back, as a stream runs; the float64 stream after it; caches_cold: "
                       "the same updates, each after a tol-1e-9 reference solve (how the online rows were measured "
-                      "before)"}
+                      "before); best_of_3: each update's least time over the first stream and two replays of it (the "
+                      "same iterations), a measure of the machine's noise, not the headline"}
     print(f"online: {online}", flush=True)
 
     # -- batch: many windows of one skeleton in one call, against one at a time ---------------------
@@ -370,6 +379,8 @@ def markdown(out: dict) -> str:
               f"| online, warm-started ({on['updates']} updates, {on['clips']} clips) | {on['median_ms']:.1f} | "
               f"{on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | {on['iterations_median']:.0f} | "
               f"{on['max_key_joint_dev_mm']:.3f} | {on['failures']} |",
+              *([f"| the same updates, each one's least time over its stream and two replays of it | "
+                 f"{b['median_ms']:.1f} | {b['p90_ms']:.1f} | | | | |"] if (b := on.get("best_of_3")) else []),
               *double_row("online in float64, the same clips' streams after them", on),
               *([f"| online, each update after a reference solve (caches cold) | {c['median_ms']:.1f} | "
                  f"{c['p90_ms']:.1f} | | {c['iterations_median']:.0f} | {c['max_key_joint_dev_mm']:.3f} | "
