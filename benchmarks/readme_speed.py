@@ -68,6 +68,9 @@ def speed_section(out: dict) -> str:
         f"| online, warm-started ({on['updates']} updates of {on['clips']} clips, each clip's back to back) | "
         f"{on['median_ms']:.1f} | {on['p90_ms']:.1f} | {on['predict_median_ms']:.1f} | "
         f"{on['iterations_median']:.0f} | {on['max_key_joint_dev_mm']:.2f} | {on['failures']} |",
+        *([f"| online, each update's least time over its stream and two replays of it (the same iterations; a "
+           f"measure of this shared machine's noise, not the headline) | {b['median_ms']:.1f} | {b['p90_ms']:.1f} "
+           "| | | | |"] if (b := on.get("best_of_3")) else []),
         *double_row("online in float64 (the same streams, after them)", on, 2),
         *([f"| online, each update after a tol-1e-9 reference solve (caches cold; how it was measured before) | "
            f"{c['median_ms']:.1f} | {c['p90_ms']:.1f} | | {c['iterations_median']:.0f} | "

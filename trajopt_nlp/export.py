@@ -363,7 +363,7 @@ class _LinearMaps:
         return self.node(key)(v)
 
 
-# -- the fused step: one C function per step and one per adjoint sweep -------------------------------
+# -- the fused step: one C function per step and one per adjoint sweep, looped over a horizon in one call --
 _FUSED_C = r"""
 typedef double v8 __attribute__((vector_size(64)));
 @MK_COLS@
