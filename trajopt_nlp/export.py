@@ -628,9 +628,9 @@ def _mk_cols_c(name: str, scalar: str, vec: str, lanes: int) -> str:
     """C of ``name``: Y (+)= W X for cw <= 4 columns (a compile-time constant once inlined) with W and X of type
     ``scalar`` and Y double; each block of rows keeps its cw columns of Y in registers over all of n. One column:
     blocks of 4 ``vec`` (``lanes`` each) while they last, with two interleaved sums over j (8 independent chains
-    of fused multiply-adds, not 2: a chain waits for its last add; measured, float 384 x 128: 1.73 -> 1.46 us,
-    62 x 128: 0.34 -> 0.20 us). Several columns: blocks of 2 ``vec``, each weight load shared by the columns
-    (blocks of 4, or two sums, were slower there, measured). The rest in blocks of 2. W's columns are
+    of fused multiply-adds, not 2: a chain waits for its last add). Several columns: blocks of 2 ``vec``, each
+    weight load shared by the columns (blocks of 4, or two sums, were slower there; docs/experiments.md). The
+    rest in blocks of 2. W's columns are
     ``ldw`` apart, a multiple of 2 ``lanes`` >= m (the fused step's padded weight copies, zero rows below m):
     every row is in a full block, and only the first m rows of Y are written. The float64 and the float32
     product of the fused step are this one kernel."""
@@ -781,14 +781,14 @@ class _FusedStep:
         """``(h0, x0_n, delta_n [D x steps]) -> (S_n [D x steps], aux)``: the whole rollout as one C call, and its
         reverse sweep for 1..8 directions as one more. An MX graph of one call per step ran a few virtual-machine
         nodes per step each way (the call, the column of δ, the sum, the seeds' slices); here the horizon is one
-        node (measured, one Gauss-Newton iterate of the shipped model, with the kernel changes of the same commit:
-        0.36 -> 0.30 ms; docs/experiments.md). Built on first use (a RuntimeError where the compiler fails)."""
+        node (docs/experiments.md, "One C call per horizon"). Built on first use (a RuntimeError where the compiler
+        fails)."""
         steps = int(steps)
         if steps not in self._rollouts:
             lib = str(_build_with_weights(lambda binary: self._rollout_source(steps, binary)))
             base = self.name(steps)
             # the externals themselves, no MX Function around them: one of those copies each input into its own work
-            # and each output out of it (the intermediates twice per iterate, 7 % of its time, measured)
+            # and each output out of it (the intermediates twice per iterate)
             cache = {f"adj{k}_{base}": ca.external(f"adj{k}_{base}", lib) for k in range(1, CACHED_DIRECTIONS + 1)}
             self._rollouts[steps] = ca.external(base, lib, {"cache": cache, "max_num_dir": CACHED_DIRECTIONS,
                                                             "enable_forward": False, "enable_fd": False})
