@@ -158,28 +158,6 @@ def test_the_practical_stop_ends_below_the_gradient_noise(demo, trial: bool) -> 
     assert res.extra["evaluations"] <= 15
 
 
-def test_without_the_float32_kernel_the_solve_is_float64_and_says_so(demo, monkeypatch) -> None:
-    """If only the single-precision kernel fails to build, the float64 fused step stays, and the default solve is
-    a float64 problem labelled so (not a 'single' label on a float64 rollout, with its looser rounding level)."""
-    from trajopt_nlp import export
-
-    pred, sk, obs, goal = demo
-    orig = export._FusedStep.__init__
-
-    def fail_single(self, weights, maps, tag, precision="double"):
-        if precision == "single":
-            raise RuntimeError("simulated: no float32 kernel")
-        orig(self, weights, maps, tag, precision)
-
-    monkeypatch.setattr(export._FusedStep, "__init__", fail_single)
-    fresh = Predictor(pred.ck)
-    with pytest.warns(RuntimeWarning, match="single-precision step unavailable"):
-        task = fresh.prepare(obs, goal, sk).task
-    assert task.spec.precision == "double" and fresh.decoder.fused and not fresh.decoder.has_fused("single")
-    res = fresh.predict(obs, goal=goal, skeleton=sk)
-    assert res.status == "solved" and res.to_dict()["precision"] == "double"
-
-
 def test_a_float32_rollout_that_fails_to_build_leaves_a_float64_problem_labelled_so(demo, monkeypatch) -> None:
     """The rollout's library compiles per horizon on first use: if that build fails, the problem is the float64 one,
     says so, and the next spec asks for float64 (no 'single' label on a float64 rollout)."""
@@ -199,4 +177,8 @@ def test_a_float32_rollout_that_fails_to_build_leaves_a_float64_problem_labelled
         res = fresh.predict(obs, goal=goal, skeleton=sk)
     assert res.status == "solved" and res.to_dict()["precision"] == "double"
     assert fresh.decoder.fused and not fresh.decoder.has_fused("single")
-    assert fresh.prepare(obs, goal, sk).task.spec.precision == "double"
+    task = fresh.prepare(obs, goal, sk).task
+    assert task.spec.precision == "double"
+    nlp = fresh.problem(sk, task.spec)
+    assert nlp.precision == "double" and nlp.first_order_rollout is not None  # the float64 fused rollout
+    assert fresh.predict(obs, goal=goal, skeleton=sk).to_dict()["precision"] == "double"

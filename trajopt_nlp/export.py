@@ -306,8 +306,9 @@ class _LinearMaps:
                 else:
                     lits = ",".join(float(v).hex() for v in data)
                     parts.append(f"static const double {cname}[{m * n}] = {{{lits}}};")
-                for width in range(1, CACHED_DIRECTIONS + 1 if wrappers else 1):
-                    parts.append(f"LINMAP({self._fname(k, trans, width)}, {cname}, {m}, {n}, {width})")
+                if wrappers:
+                    parts += [f"LINMAP({self._fname(k, trans, width)}, {cname}, {m}, {n}, {width})"
+                              for width in range(1, CACHED_DIRECTIONS + 1)]
         return "\n".join(parts) + "\n", blobs
 
     def _cname(self, key: str, trans: bool) -> str:
@@ -794,8 +795,9 @@ class _FusedStep:
                                                             "enable_forward": False, "enable_fd": False})
         return self._rollouts[steps]
 
-    def name(self, rollout: int) -> str:
-        return f"{self.tag}_fused_rollout{rollout}"
+    def name(self, steps: int) -> str:
+        """The C name of the rollout of ``steps`` steps (its adjoints: ``adj{k}_`` + it)."""
+        return f"{self.tag}_fused_rollout{steps}"
 
 
 # -- the exported decoder ------------------------------------------------------------------------
@@ -824,7 +826,7 @@ class CasadiGRU:
         self.step = self._make_step()
         self._rollouts: dict[tuple, ca.Function] = {}
         self._fused: dict[str, _FusedStep] = {}
-        self._fused_failed: set[str] = set()  # the precisions whose fused step did not build
+        self._fused_failed: set[str] = set()  # the precisions whose fused rollout did not build
 
     # sizes
     @property
@@ -890,14 +892,8 @@ class CasadiGRU:
             raise ValueError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         if self.variant != "kernel" or self._maps is None or precision in self._fused_failed:
             return None
-        if precision not in self._fused:
-            try:
-                self._fused[precision] = _FusedStep(self.weights, self._maps, self._tag, precision)
-            except RuntimeError as err:  # the linear maps compiled, so this is unlikely
-                warnings.warn(f"fused {precision}-precision step unavailable ({err}); using the float64 rollout",
-                              RuntimeWarning, stacklevel=3)
-                self._fused_failed.add(precision)
-                return None
+        if precision not in self._fused:  # (nothing compiles here: each horizon's library on first use)
+            self._fused[precision] = _FusedStep(self.weights, self._maps, self._tag, precision)
         return self._fused[precision]
 
     @property

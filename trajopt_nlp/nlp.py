@@ -320,10 +320,13 @@ class GoalNLP:
                                              ["w", "p", "seeds"], ["JT_seeds"])
         self._hess_lag: ca.Function | None = None
         # the Functions a first-order solver evaluates per iterate may take a faster rollout with first derivatives
-        # only (export.CasadiGRU.first_order_rollout); the goal term alone, so that no function mixes two rollouts
+        # only (export.CasadiGRU.first_order_rollout); the goal term alone, so that no function mixes two rollouts.
+        # A first-order rollout that is the rollout itself (no compiled kernel, or its build failed) is none: the
+        # problem is then float64 and says so
         self.first_order_rollout = None
         residual_2nd = residual  # of rollout, which has every derivative
-        if first_order_rollout is not None and spec.formulation == "single" and self.clearance_stage is None:
+        if (first_order_rollout is not None and spec.formulation == "single" and self.clearance_stage is None
+                and first_order_rollout is not self.rollout):
             self.first_order_rollout = first_order_rollout
             # inlined: the reverse sweep then reads the forward values of this graph (a call node's reverse
             # would re-run the rollout)

@@ -331,14 +331,15 @@ class Predictor:
         with self._build:
             if key not in self._nlp:
                 _, sym = self.kinematics(skeleton)
-                fused = spec.formulation == "single" and self.decoder.has_fused(spec.precision)
-                first_order = self.decoder.first_order_rollout(spec.horizon, spec.precision) if fused else None
-                if not self.decoder.has_fused(spec.precision):  # its build failed just now: the float64 rollout
-                    first_order = None  # (GoalNLP then says "double")
+                single = spec.formulation == "single"
+                # without the compiled kernel (or if its build fails) the first-order rollout is the rollout itself,
+                # which GoalNLP takes as none: a float64 problem, labelled so
                 self._nlp[key] = GoalNLP(
                     self.decoder.step, sym, self.model.mean.numpy(), self.model.std.numpy(), spec,
-                    rollout=self.decoder.rollout(spec.horizon) if spec.formulation == "single" else None,
-                    metric=self.metric(spec.metric, spec.ramp), first_order_rollout=first_order)
+                    rollout=self.decoder.rollout(spec.horizon) if single else None,
+                    metric=self.metric(spec.metric, spec.ramp),
+                    first_order_rollout=self.decoder.first_order_rollout(spec.horizon, spec.precision) if single
+                    else None)
             return self._nlp[key]
 
     def solver(self, skeleton: Skeleton, spec: ProblemSpec, name: str, tol: float, stop: str = "strict"):
