@@ -471,6 +471,33 @@ static inline double ftanh(double a) {
 }
 static inline double sig(double a) { return 0.5 * (1 + ftanh(0.5 * a)); }
 
+/* the same on 8 lanes at once (GCC vector extensions, as the products: one 512-bit register, or two 256-bit ones),
+   lane for lane the arithmetic of fexp and ftanh; the gate loops below run on these, since the compiler's own
+   vectorisation of the scalar loop used half the width and versioned it for aliasing */
+typedef long long v8i __attribute__((vector_size(64)));
+typedef unsigned long long v8u __attribute__((vector_size(64)));
+static inline v8 vload(const double* p) { v8 v; __builtin_memcpy(&v, p, sizeof v); return v; }
+static inline void vstore(double* p, v8 v) { __builtin_memcpy(p, &v, sizeof v); }
+static inline v8 vsel(v8i m, v8 a, v8 b) { return (v8)(((v8i)a & m) | ((v8i)b & ~m)); }  /* m ? a : b */
+static inline v8 vexp(v8 x) {
+  const v8 shift = x * 0 + 0x1.8p52;
+  v8 t = x * 0x1.71547652b82fep0 + shift, n = t - shift;
+  v8 r = (x - n * 0x1.62e42fefa3800p-1) - n * 0x1.ef35793c76730p-45, p = r * 0 + 1.0 / 6227020800.0;
+  p = p * r + 1.0 / 479001600.0; p = p * r + 1.0 / 39916800.0; p = p * r + 1.0 / 3628800.0;
+  p = p * r + 1.0 / 362880.0; p = p * r + 1.0 / 40320.0; p = p * r + 1.0 / 5040.0; p = p * r + 1.0 / 720.0;
+  p = p * r + 1.0 / 120.0; p = p * r + 1.0 / 24.0; p = p * r + 1.0 / 6.0; p = p * r + 0.5; p = p * r + 1.0;
+  p = p * r + 1.0;
+  return (v8)((v8u)p + ((v8u)t << 52));
+}
+static inline v8 vtanh(v8 a) {
+  v8 x = 2 * a, y;
+  x = vsel(x > 40, x * 0 + 40, x);
+  x = vsel(x < -40, x * 0 - 40, x);
+  y = 1 - 2 / (vexp(x) + 1);
+  return vsel(a == a, y, a);
+}
+static inline v8 vsig(v8 a) { return 0.5 * (1 + vtanh(0.5 * a)); }
+
 /* the forward's intermediates (aux), per ncol columns */
 #define FUSED_AUX(NCOL) (FL * 8 * FH * (NCOL) + FD * (NCOL))
 /* forward of ncol columns; the intermediates of layer l go to ws + l * 8 H ncol:
@@ -489,7 +516,13 @@ static void fused_forward(const double* x, const double* h, casadi_int ncol, dou
       double *g = G + c * 3 * FH, *gh = GH + c * 3 * FH, *hp = HP + c * FH, *hnew = HN + c * FH;
       const double *bi = FB_ih[l], *bh = FB_hh[l];
       for (i = 0; i < 3 * FH; ++i) { g[i] += bi[i]; gh[i] += bh[i]; }
-      for (i = 0; i < FH; ++i) {
+      for (i = 0; i + 8 <= FH; i += 8) {
+        v8 r = vsig(vload(g + i) + vload(gh + i)), z = vsig(vload(g + FH + i) + vload(gh + FH + i));
+        v8 n = vtanh(vload(g + 2 * FH + i) + r * vload(gh + 2 * FH + i));
+        vstore(g + i, r); vstore(g + FH + i, z); vstore(g + 2 * FH + i, n);
+        vstore(hnew + i, (1 - z) * n + z * vload(hp + i));
+      }
+      for (; i < FH; ++i) {
         double r = sig(g[i] + gh[i]), z = sig(g[FH + i] + gh[FH + i]);
         double n = ftanh(g[2 * FH + i] + r * gh[2 * FH + i]);
         g[i] = r; g[FH + i] = z; g[2 * FH + i] = n;
