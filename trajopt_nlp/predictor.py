@@ -859,8 +859,9 @@ class Predictor:
         key = ("batch", id(wins[0].skeleton), spec, tol, stop, max_iter)
         nlp = self.problem(wins[0].skeleton, spec)
         # with the compiled kernel, each window by the default solver: its iterate is cheap (the fused step), and a
-        # batched CasADi evaluation of 4-8 windows, measured, saved a quarter of an iterate but no solve time (it
-        # has no last-step trial); without it, the default solver's algorithm batched in torch (matrix-matrix)
+        # batched C rollout of 2-16 windows, measured, cost as much per window (a window's Jacobian sweep has three
+        # seed columns already) and needed more iterates (no last-step trial; docs/experiments.md, "A batched
+        # evaluation"); without it, the default solver's algorithm batched in torch (matrix-matrix)
         sequential = self.decoder.fused
         with self._build:
             if key not in self._solvers:
