@@ -500,16 +500,16 @@ static inline v8 vsig(v8 a) { return 0.5 * (1 + vtanh(0.5 * a)); }
 
 /* the forward's intermediates (aux), per ncol columns */
 #define FUSED_AUX(NCOL) (FL * 8 * FH * (NCOL) + FD * (NCOL))
-/* forward of ncol columns; the intermediates of layer l go to ws + l * 8 H ncol:
+/* forward of ncol columns (x D x ncol, h C x ncol in; xn, hn out; none NULL: the rollout passes zeros); the
+   intermediates of layer l go to ws + l * 8 H ncol, where the adjoint reads them:
    G [r; z; n] (3H), GH (3H: W_hh h + b_hh), HP (H: the layer's previous hidden state), HN (H) */
-static void fused_forward(const double* x, const double* h, casadi_int ncol, double* xn, double* hn, double* aux,
-                          double* ws) {
+static void fused_forward(const double* x, const double* h, casadi_int ncol, double* xn, double* hn, double* ws) {
   casadi_int l, c, i;
   for (l = 0; l < FL; ++l) {
     double *G = ws + l * 8 * FH * ncol, *GH = G + 3 * FH * ncol, *HP = GH + 3 * FH * ncol, *HN = HP + FH * ncol;
     const double* inp = l == 0 ? x : ws + (l - 1) * 8 * FH * ncol + 7 * FH * ncol;
     casadi_int nin = l == 0 ? FD : FH, ldi = l == 0 ? FD : FH;
-    for (c = 0; c < ncol; ++c) for (i = 0; i < FH; ++i) HP[c * FH + i] = h ? h[c * FC + l * FH + i] : 0;
+    for (c = 0; c < ncol; ++c) for (i = 0; i < FH; ++i) HP[c * FH + i] = h[c * FC + l * FH + i];
     fprod(FF_ih[l], 3 * FH, nin, inp, ldi, ncol, G, 3 * FH, 0);
     fprod(FF_hh[l], 3 * FH, FH, HP, FH, ncol, GH, 3 * FH, 0);
     for (c = 0; c < ncol; ++c) {
@@ -535,44 +535,40 @@ static void fused_forward(const double* x, const double* h, casadi_int ncol, dou
     double* y = ws + FL * 8 * FH * ncol;
     fprod(FF_out, FD, FH, top, FH, ncol, y, FD, 0);
     for (c = 0; c < ncol; ++c) {
-      const double* xc = x ? x + c * FD : 0;
       for (i = 0; i < FD; ++i) {
-        double xi = xc ? xc[i] : 0, out = FC_out[i] * (y[c * FD + i] + FB_out[i]);
+        double xi = x[c * FD + i], out = FC_out[i] * (y[c * FD + i] + FB_out[i]);
 #if FVEL
-        double xp = h ? h[c * FC + FL * FH + i] : 0;
-        if (xn) xn[c * FD + i] = xi + FALPHA[i] * (xi - xp) + out;
-        if (hn) hn[c * FC + FL * FH + i] = xi;
+        xn[c * FD + i] = xi + FALPHA[i] * (xi - h[c * FC + FL * FH + i]) + out;
+        hn[c * FC + FL * FH + i] = xi;
 #else
-        if (xn) xn[c * FD + i] = xi + out;
+        xn[c * FD + i] = xi + out;
 #endif
       }
-      if (hn) for (l = 0; l < FL; ++l) for (i = 0; i < FH; ++i)
+      for (l = 0; l < FL; ++l) for (i = 0; i < FH; ++i)
         hn[c * FC + l * FH + i] = ws[l * 8 * FH * ncol + 7 * FH * ncol + c * FH + i];
     }
   }
-  if (aux) for (i = 0; i < FUSED_AUX(ncol); ++i) aux[i] = ws[i];
 }
 
-/* adjoint of nk = ncol * k columns of seeds (column j belongs to window j % ncol): (ax', ah') -> (ax, ah) */
-static void fused_adjoint(const double* x, const double* h, const double* fw, casadi_int ncol, casadi_int nk,
-                          const double* sx, const double* sh, double* ax, double* ah, double* ws) {
+/* adjoint of nk = ncol * k columns of seeds (column j belongs to window j % ncol): (ax', ah') -> (ax, ah), reading
+   the forward's intermediates fw (none NULL: the rollout's adjoint passes its buffers) */
+static void fused_adjoint(const double* fw, casadi_int ncol, casadi_int nk, const double* sx, const double* sh,
+                          double* ax, double* ah, double* ws) {
   casadi_int l, j, i;
-  double* base = ws + FUSED_AUX(ncol);
-  double *AH = base, *AB = AH + FH * nk, *AGI = AB + FH * nk, *AGH = AGI + 3 * FH * nk, *AHP = AGH + 3 * FH * nk;
+  double *AH = ws, *AB = AH + FH * nk, *AGI = AB + FH * nk, *AGH = AGI + 3 * FH * nk, *AHP = AGH + 3 * FH * nk;
   double *AY = AHP + FH * nk, *AX = AY + FD * nk;
-  if (!fw) { fused_forward(x, h, ncol, 0, 0, 0, ws); fw = ws; }  /* no stored intermediates: recompute */
   for (j = 0; j < nk; ++j)
     for (i = 0; i < FD; ++i) {
-      double s = sx ? sx[j * FD + i] : 0;
+      double s = sx[j * FD + i];
       AY[j * FD + i] = FC_out[i] * s;
 #if FVEL
-      AX[j * FD + i] = s + FALPHA[i] * s + (sh ? sh[j * FC + FL * FH + i] : 0);
-      if (ah) ah[j * FC + FL * FH + i] = -FALPHA[i] * s;
+      AX[j * FD + i] = s + FALPHA[i] * s + sh[j * FC + FL * FH + i];
+      ah[j * FC + FL * FH + i] = -FALPHA[i] * s;
 #else
       AX[j * FD + i] = s;
 #endif
     }
-  for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) AH[j * FH + i] = sh ? sh[j * FC + (FL - 1) * FH + i] : 0;
+  for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) AH[j * FH + i] = sh[j * FC + (FL - 1) * FH + i];
   fprod(FF_outT, FH, FD, AY, FD, nk, AH, FH, 1);
   for (l = FL - 1; l >= 0; --l) {
     const double *G = fw + l * 8 * FH * ncol, *GH = G + 3 * FH * ncol, *HP = GH + 3 * FH * ncol;
@@ -591,18 +587,18 @@ static void fused_adjoint(const double* x, const double* h, const double* fw, ca
       }
     }
     fprod(FF_hhT[l], FH, 3 * FH, AGH, 3 * FH, nk, AHP, FH, 1);
-    if (ah) for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) ah[j * FC + l * FH + i] = AHP[j * FH + i];
+    for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) ah[j * FC + l * FH + i] = AHP[j * FH + i];
     if (l > 0) {  /* the layer's input is the hidden state below: its adjoint joins that layer's seed */
-      for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) AB[j * FH + i] = sh ? sh[j * FC + (l - 1) * FH + i] : 0;
+      for (j = 0; j < nk; ++j) for (i = 0; i < FH; ++i) AB[j * FH + i] = sh[j * FC + (l - 1) * FH + i];
       fprod(FF_ihT[l], FH, 3 * FH, AGI, 3 * FH, nk, AB, FH, 1);
       { double* t = AH; AH = AB; AB = t; }
     } else {
       fprod(FF_ihT[0], FD, 3 * FH, AGI, 3 * FH, nk, AX, FD, 1);
     }
   }
-  if (ax) for (j = 0; j < nk * FD; ++j) ax[j] = AX[j];
+  for (j = 0; j < nk * FD; ++j) ax[j] = AX[j];
 }
-#define FUSED_WORK(NCOL, NK) (FUSED_AUX(NCOL) + (NK) * (10 * FH + 2 * FD))
+#define FUSED_WORK(NK) ((NK) * (10 * FH + 2 * FD))
 
 /* the rollout of nt steps (one window): x_t = x_next(x_{t-1}, h_{t-1}) + dl[:, t] from (x0, h0), S[:, t] = x_t and
    aux[:, t] the step's intermediates; one call for the whole horizon, so CasADi's virtual machine runs one node
@@ -619,7 +615,7 @@ static void fused_rollout(const double* h0, const double* x0, const double* dl, 
     double* xn = Sw + t * FD;
     double z[FD];
     if (!x) { for (i = 0; i < FD; ++i) z[i] = 0; x = z; }
-    fused_forward(x, hb, 1, xn, ha, 0, A + t * FUSED_AUX(1));  /* its intermediates are its work: no copy */
+    fused_forward(x, hb, 1, xn, ha, A + t * FUSED_AUX(1));  /* its intermediates are its work: no copy */
     if (dl) for (i = 0; i < FD; ++i) xn[i] += dl[t * FD + i];
     { double* sw = hb; hb = ha; ha = sw; }
   }
@@ -627,7 +623,7 @@ static void fused_rollout(const double* h0, const double* x0, const double* dl, 
 /* its adjoint for nk directions of seeds on S (sS: direction j, step t at (j nt + t) FD, CasADi's layout of nk
    horizontally stacked seeds): the adjoints of h0 (C x nk), x0 (D x nk) and dl (D x nt nk), reading the forward's
    aux (recomputed when NULL) */
-#define ROLL_ADJ_WORK(NT, NK) (ROLL_WORK(NT) + 2 * (FD + FC) * (NK) + FUSED_WORK(1, NK))
+#define ROLL_ADJ_WORK(NT, NK) (ROLL_WORK(NT) + 2 * (FD + FC) * (NK) + FUSED_WORK(NK))
 static void fused_rollout_adjoint(const double* h0, const double* x0, const double* dl, const double* aux,
                                   casadi_int nt, casadi_int nk, const double* sS, double* ah0, double* ax0,
                                   double* adl, double* ws) {
@@ -644,7 +640,7 @@ static void fused_rollout_adjoint(const double* h0, const double* x0, const doub
         if (adl) adl[(j * nt + t) * FD + i] = a;  /* x_t = x_next + dl_t */
       }
     for (j = 0; j < nk * FC; ++j) sh[j] = t < nt - 1 ? ah[j] : 0;
-    fused_adjoint(0, 0, aux + t * FUSED_AUX(1), 1, nk, sx, sh, ax, ah, wk);
+    fused_adjoint(aux + t * FUSED_AUX(1), 1, nk, sx, sh, ax, ah, wk);
   }
   if (ax0) for (j = 0; j < nk * FD; ++j) ax0[j] = ax[j];
   if (ah0) for (j = 0; j < nk * FC; ++j) ah0[j] = ah[j];
